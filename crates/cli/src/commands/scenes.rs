@@ -1,0 +1,405 @@
+//! `neonav scenes …`: the embedded benchmark and AVD scenes.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand};
+use neonav_env::dataset::{Dataset, GenerateEvent, GenerateOptions, generate_dataset};
+use neonav_env::expert::SceneExperts;
+use neonav_env::generator::GeneratorConfig;
+use neonav_env::metrics::Summary;
+use neonav_env::render::NoiseConfig;
+use neonav_env::{Scene, episode, io, picture};
+use serde_json::json;
+
+use crate::progress;
+
+#[derive(Subcommand)]
+pub enum ScenesCommand {
+    /// Generate the procedural benchmark (train and test homes, tasks) into a directory.
+    Generate(GenerateArgs),
+    /// Summarise a dataset directory (or one scene directory).
+    Info {
+        dir: PathBuf,
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Draw the 4 panorama views of a view: depth, RGB and class mask, side by side.
+    Render {
+        dir: PathBuf,
+        #[arg(long)]
+        scene: String,
+        #[arg(long)]
+        view: u32,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Draw the top-down map of a scene: walls, furniture, reachable positions, targets.
+    Map {
+        dir: PathBuf,
+        #[arg(long)]
+        scene: String,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Import a real Active Vision Dataset scene folder into the scene format.
+    ImportAvd(ImportAvdArgs),
+    /// Run a built-in policy (random or oracle) on a split's task file.
+    Baseline {
+        dir: PathBuf,
+        #[arg(long, value_parser = ["random", "oracle"], default_value = "random")]
+        policy: String,
+        #[arg(long, default_value = "test")]
+        split: String,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Args)]
+pub struct GenerateArgs {
+    #[arg(long)]
+    out: PathBuf,
+    /// Number of training homes.
+    #[arg(long, default_value_t = 8)]
+    train: usize,
+    /// Number of test homes.
+    #[arg(long, default_value_t = 3)]
+    test: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Image side in pixels.
+    #[arg(long)]
+    resolution: Option<u32>,
+    /// Evaluation tasks per split.
+    #[arg(long, default_value_t = 1000)]
+    tasks: usize,
+    /// `default` (3–7 rooms, 6–16 m) or `tiny` (small homes at 16×16, for tests).
+    #[arg(long, default_value = "default")]
+    preset: String,
+    /// Add seeded Kinect-like depth noise (Gaussian noise and holes).
+    #[arg(long)]
+    noise: bool,
+    /// Do not store RGB images (depth and class masks only; a third of the size).
+    #[arg(long)]
+    no_rgb: bool,
+    /// Replace a dataset already in the output directory.
+    #[arg(long)]
+    force: bool,
+}
+
+#[derive(Args)]
+pub struct ImportAvdArgs {
+    /// An AVD scene folder (annotations.json, image_structs.mat, jpg_rgb/, high_res_depth/).
+    src: PathBuf,
+    /// Output scene directory.
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long, default_value_t = 64)]
+    resolution: u32,
+    /// Scene name (defaults to the folder's name).
+    #[arg(long)]
+    name: Option<String>,
+}
+
+pub fn run(cmd: ScenesCommand) -> Result<()> {
+    match cmd {
+        ScenesCommand::Generate(args) => generate(args),
+        ScenesCommand::Info { dir, json } => info(&dir, json),
+        ScenesCommand::Render {
+            dir,
+            scene,
+            view,
+            out,
+        } => render(&dir, &scene, view, &out),
+        ScenesCommand::Map { dir, scene, out } => map(&dir, &scene, &out),
+        ScenesCommand::ImportAvd(args) => import_avd(args),
+        ScenesCommand::Baseline {
+            dir,
+            policy,
+            split,
+            seed,
+            json,
+        } => baseline(&dir, &policy, &split, seed, json),
+    }
+}
+
+fn generate(args: GenerateArgs) -> Result<()> {
+    let mut cfg = GeneratorConfig::preset(&args.preset)?;
+    if let Some(r) = args.resolution {
+        cfg.resolution = r;
+    }
+    if args.noise {
+        cfg.noise = Some(NoiseConfig::default());
+    }
+    cfg.store_rgb = !args.no_rgb;
+    let opts = GenerateOptions {
+        train: args.train,
+        test: args.test,
+        seed: args.seed,
+        tasks_per_split: args.tasks,
+        overwrite: args.force,
+        ..GenerateOptions::default()
+    };
+    let span = tracing::info_span!("generate", out = %args.out.display(), seed = args.seed);
+    let _guard = span.enter();
+    let bar = progress::bar((args.train + args.test) as u64, "scenes");
+    let meta = generate_dataset(&cfg, &opts, &args.out, |event| match event {
+        GenerateEvent::SceneDone { name, views, .. } => {
+            bar.inc(1);
+            bar.set_message(format!("{name}: {views} views"));
+            tracing::debug!(scene = %name, views, "scene written");
+        }
+        GenerateEvent::TasksDone {
+            split,
+            count,
+            difficulty_p,
+        } => {
+            tracing::info!(%split, count, difficulty_p, "task file written");
+        }
+    })
+    .with_context(|| format!("generating the benchmark into {}", args.out.display()))?;
+    bar.finish_and_clear();
+    let scenes: usize = meta.splits.values().map(|v| v.len()).sum();
+    println!(
+        "wrote {} scenes and {} task files to {}",
+        scenes,
+        meta.task_files.len(),
+        args.out.display()
+    );
+    Ok(())
+}
+
+/// A dataset directory, or a single scene directory.
+enum Source {
+    Dataset(Dataset),
+    Scene(PathBuf),
+}
+
+fn open(dir: &Path) -> Result<Source> {
+    if dir.join(neonav_env::dataset::DATASET_JSON).is_file() {
+        Ok(Source::Dataset(Dataset::open(dir)?))
+    } else if dir.join(io::SCENE_JSON).is_file() {
+        Ok(Source::Scene(dir.to_path_buf()))
+    } else {
+        bail!(
+            "{} holds neither dataset.json nor scene.json",
+            dir.display()
+        )
+    }
+}
+
+fn load_named(dir: &Path, name: &str) -> Result<Scene> {
+    match open(dir)? {
+        Source::Dataset(ds) => ds
+            .load_scene(name)
+            .with_context(|| format!("loading scene {name}")),
+        Source::Scene(path) => {
+            let scene = io::load_scene(&path)?;
+            if scene.name() != name {
+                bail!(
+                    "{} holds scene {:?}, not {name:?}",
+                    path.display(),
+                    scene.name()
+                );
+            }
+            Ok(scene)
+        }
+    }
+}
+
+fn scene_summary(meta: &neonav_env::SceneMeta) -> serde_json::Value {
+    let positions: std::collections::HashSet<_> = meta
+        .views
+        .iter()
+        .map(|v| (v.position[0].to_bits(), v.position[1].to_bits()))
+        .collect();
+    let blocked = meta
+        .views
+        .iter()
+        .flat_map(|v| v.transitions.to_array())
+        .filter(|t| t.is_none())
+        .count();
+    let furniture = meta.objects.iter().filter(|o| o.class != "wall").count();
+    json!({
+        "name": meta.name,
+        "source": meta.source,
+        "views": meta.views.len(),
+        "positions": positions.len(),
+        "rooms": meta.rooms.len(),
+        "furniture": furniture,
+        "targets": meta.targets.len(),
+        "blocked_move_share": blocked as f64 / (6 * meta.views.len()).max(1) as f64,
+        "resolution": [meta.resolution.width, meta.resolution.height],
+    })
+}
+
+fn info(dir: &Path, as_json: bool) -> Result<()> {
+    let (summary, scenes) = match open(dir)? {
+        Source::Scene(path) => {
+            let meta = io::load_scene_meta(&path)?;
+            (
+                json!({ "scene": scene_summary(&meta) }),
+                vec![scene_summary(&meta)],
+            )
+        }
+        Source::Dataset(ds) => {
+            let mut scenes = Vec::new();
+            let mut splits = serde_json::Map::new();
+            for (split, names) in &ds.meta.splits {
+                for name in names {
+                    let meta = io::load_scene_meta(&ds.scene_dir(name))?;
+                    let mut s = scene_summary(&meta);
+                    s["split"] = json!(split);
+                    scenes.push(s);
+                }
+                let tasks = ds.meta.task_files.get(split).map(|rel| ds.root.join(rel));
+                let task_info = match tasks {
+                    Some(path) => {
+                        let file: neonav_env::tasks::TaskFile = io::read_json(&path)?;
+                        json!({"tasks": file.tasks.len(), "difficulty_p": file.difficulty_p, "mean_shortest_moves": file.mean_shortest_moves})
+                    }
+                    None => json!(null),
+                };
+                splits.insert(
+                    split.clone(),
+                    json!({"scenes": names.len(), "task_file": task_info}),
+                );
+            }
+            (
+                json!({ "source": ds.meta.source, "seed": ds.meta.seed, "splits": splits, "scenes": scenes }),
+                scenes,
+            )
+        }
+    };
+    if as_json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+        return Ok(());
+    }
+    if let Some(splits) = summary.get("splits").and_then(|s| s.as_object()) {
+        for (split, s) in splits {
+            let tf = &s["task_file"];
+            println!(
+                "split {split}: {} scenes, {} tasks, P = {}, mean shortest moves {}",
+                s["scenes"], tf["tasks"], tf["difficulty_p"], tf["mean_shortest_moves"]
+            );
+        }
+        println!();
+    }
+    println!(
+        "{:<14} {:>6} {:>9} {:>6} {:>9} {:>7} {:>8}",
+        "scene", "views", "positions", "rooms", "furniture", "targets", "blocked"
+    );
+    for s in scenes {
+        println!(
+            "{:<14} {:>6} {:>9} {:>6} {:>9} {:>7} {:>7.1}%",
+            s["name"].as_str().unwrap_or("?"),
+            s["views"].as_u64().unwrap_or(0),
+            s["positions"].as_u64().unwrap_or(0),
+            s["rooms"].as_u64().unwrap_or(0),
+            s["furniture"].as_u64().unwrap_or(0),
+            s["targets"].as_u64().unwrap_or(0),
+            s["blocked_move_share"].as_f64().unwrap_or(0.0) * 100.0
+        );
+    }
+    Ok(())
+}
+
+fn save_png(img: &image::RgbImage, out: &Path) -> Result<()> {
+    if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("creating {}", parent.display()))?;
+    }
+    img.save_with_format(out, image::ImageFormat::Png)
+        .with_context(|| format!("writing {}", out.display()))
+}
+
+fn render(dir: &Path, name: &str, view: u32, out: &Path) -> Result<()> {
+    let scene = load_named(dir, name)?;
+    if view as usize >= scene.num_views() {
+        bail!(
+            "--view {view} is out of range: scene {name} has {} views",
+            scene.num_views()
+        );
+    }
+    let img = picture::views_image(&scene, view).context("the view's rotation chain is broken")?;
+    save_png(&img, out)?;
+    println!("wrote {}", out.display());
+    Ok(())
+}
+
+fn map(dir: &Path, name: &str, out: &Path) -> Result<()> {
+    let scene = load_named(dir, name)?;
+    save_png(&picture::map_image(&scene, None), out)?;
+    println!("wrote {}", out.display());
+    Ok(())
+}
+
+fn import_avd(args: ImportAvdArgs) -> Result<()> {
+    let name = match args.name {
+        Some(n) => n,
+        None => args
+            .src
+            .file_name()
+            .and_then(|n| n.to_str())
+            .map(str::to_string)
+            .context("cannot take a scene name from the source path; pass --name")?,
+    };
+    let scene = neonav_env::avd::import(&args.src, &name, args.resolution)
+        .with_context(|| format!("importing AVD scene {}", args.src.display()))?;
+    io::save_scene(&args.out, &scene)?;
+    println!(
+        "imported {} views and {} targets from {} into {}",
+        scene.num_views(),
+        scene.meta.targets.len(),
+        args.src.display(),
+        args.out.display()
+    );
+    Ok(())
+}
+
+fn baseline(dir: &Path, policy: &str, split: &str, seed: u64, as_json: bool) -> Result<()> {
+    let ds = Dataset::open(dir)?;
+    let scenes = ds.load_split(split)?;
+    let file = ds.load_tasks(split, &scenes)?;
+    let experts: Vec<SceneExperts> = scenes
+        .iter()
+        .map(|s| SceneExperts::new(s, ds.meta.success))
+        .collect();
+    let pairs: Vec<_> = scenes.iter().zip(&experts).collect();
+    let results = match policy {
+        "oracle" => episode::evaluate(&pairs, &file.tasks, seed, |_, e, _| {
+            Box::new(episode::OraclePolicy::new(e))
+        }),
+        _ => episode::evaluate(&pairs, &file.tasks, seed, |_, _, s| {
+            Box::new(episode::RandomPolicy::new(s))
+        }),
+    };
+    let summary = Summary::of(&results);
+    if as_json {
+        let mut v = serde_json::to_value(&summary)?;
+        v["policy"] = json!(policy);
+        v["split"] = json!(split);
+        println!("{}", serde_json::to_string(&v)?);
+    } else {
+        println!("{policy} on {split}: {} episodes", summary.overall.episodes);
+        println!(
+            "{:<14} {:>8} {:>8} {:>8} {:>10}",
+            "scene", "episodes", "success", "spl", "collisions"
+        );
+        for (scene, m) in summary
+            .per_scene
+            .iter()
+            .chain(std::iter::once((&"overall".to_string(), &summary.overall)))
+        {
+            println!(
+                "{:<14} {:>8} {:>8.3} {:>8.3} {:>10.2}",
+                scene, m.episodes, m.success, m.spl, m.collisions
+            );
+        }
+    }
+    Ok(())
+}

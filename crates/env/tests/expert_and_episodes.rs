@@ -1,0 +1,259 @@
+//! Expert, episodes and metrics on hand-made graphs, where the answers are known.
+
+mod common;
+
+use neonav_env::episode::{self, EpisodeResult, OraclePolicy, Policy, StepInput, run_episode, spl};
+use neonav_env::expert::{SceneExperts, SuccessCriterion};
+use neonav_env::metrics::{Metrics, Summary};
+use neonav_env::tasks::{SamplerConfig, Task, TaskSampler, difficulty_p};
+use neonav_env::{Action, Scene};
+
+fn task(scene: &Scene, start: u32, moves: u32) -> Task {
+    Task {
+        id: 0,
+        scene: scene.name().into(),
+        target: 0,
+        start,
+        shortest_moves: moves,
+        geodesic_m: 0.0,
+        euclidean_m: 0.0,
+    }
+}
+
+/// Plays a fixed list of actions, then stops.
+struct Scripted(Vec<Action>, usize);
+
+impl Policy for Scripted {
+    fn act(&mut self, _input: &StepInput<'_>) -> Action {
+        let a = self.0.get(self.1).copied().unwrap_or(Action::Stop);
+        self.1 += 1;
+        a
+    }
+}
+
+#[test]
+fn expert_distances_and_all_optimal_actions_on_a_corridor() {
+    // 5 positions at x = 0..4; the target faces +x at x = 4. Success: within 1 m and under 90°
+    // of heading, so the region is {x=3, x=4} facing +x.
+    let scene = common::corridor(5);
+    let experts = SceneExperts::new(&scene, SuccessCriterion::default());
+    let e = experts.target(0);
+    let view = |p: u32, h: u32| p * 4 + h;
+    assert_eq!(e.distance(view(4, 0)), Some(0));
+    assert_eq!(e.distance(view(3, 0)), Some(0));
+    assert_eq!(e.distance(view(2, 0)), Some(1));
+    assert_eq!(e.distance(view(0, 0)), Some(3));
+    // Facing −x at x = 0: "backward" ×3 reaches x = 3 still facing away, so two rotations
+    // are needed either way: 5 actions.
+    assert_eq!(e.distance(view(0, 2)), Some(5));
+    assert!(e.optimal_actions(view(3, 0)).contains(Action::Stop));
+    assert_eq!(e.optimal_actions(view(3, 0)).len(), 1);
+    assert_eq!(
+        e.optimal_actions(view(2, 0)).iter().collect::<Vec<_>>(),
+        vec![Action::Forward]
+    );
+    // ... and every order of those moves is shortest: three optimal first actions, the
+    // multi-modality the method is about.
+    let set = e.optimal_actions(view(0, 2));
+    assert_eq!(
+        set.iter().collect::<Vec<_>>(),
+        vec![Action::Backward, Action::RotateCcw, Action::RotateCw]
+    );
+    // Facing +y at x = 0 only rotate_cw leads straight to a translation towards the goal.
+    assert_eq!(
+        e.optimal_actions(view(0, 1)).iter().collect::<Vec<_>>(),
+        vec![Action::RotateCw]
+    );
+    assert_eq!(e.distance(view(0, 1)), Some(4));
+}
+
+#[test]
+fn oracle_reaches_every_start_with_spl_one() {
+    let scene = common::corridor(6);
+    let experts = SceneExperts::new(&scene, SuccessCriterion::default());
+    let e = experts.target(0);
+    for start in 0..scene.num_views() as u32 {
+        let d = e.distance(start).expect("corridor is connected");
+        let r = run_episode(
+            &scene,
+            e,
+            &task(&scene, start, d),
+            &mut OraclePolicy::new(e),
+            episode::MAX_ACTIONS,
+        );
+        assert!(r.success, "start {start}");
+        assert_eq!(r.spl, 1.0, "start {start}");
+        assert_eq!(r.actions, d + 1);
+        assert_eq!(r.collisions, 0);
+    }
+}
+
+#[test]
+fn collisions_count_steps_and_spl_uses_actions_taken() {
+    let scene = common::corridor(5);
+    let experts = SceneExperts::new(&scene, SuccessCriterion::default());
+    let e = experts.target(0);
+    // Start at x = 0 facing +x: shortest is 3 moves + stop = 4 actions.
+    let start = 0;
+    // Two blocked "left" moves (collisions, the agent stays), then the optimal path.
+    let mut p = Scripted(
+        vec![
+            Action::Left,
+            Action::Left,
+            Action::Forward,
+            Action::Forward,
+            Action::Forward,
+        ],
+        0,
+    );
+    let r = run_episode(
+        &scene,
+        e,
+        &task(&scene, start, 3),
+        &mut p,
+        episode::MAX_ACTIONS,
+    );
+    assert!(r.success);
+    assert_eq!(r.collisions, 2);
+    assert_eq!(r.actions, 6);
+    assert_eq!(r.shortest_actions, 4);
+    assert!((r.spl - 4.0 / 6.0).abs() < 1e-12);
+    assert_eq!(r.trace.iter().filter(|s| s.collided).count(), 2);
+
+    // Stopping too early fails and scores 0.
+    let mut p = Scripted(vec![Action::Forward], 0);
+    let r = run_episode(
+        &scene,
+        e,
+        &task(&scene, start, 3),
+        &mut p,
+        episode::MAX_ACTIONS,
+    );
+    assert!(!r.success);
+    assert!(r.stopped);
+    assert_eq!(r.spl, 0.0);
+
+    // Never stopping ends at the action limit without success, even inside the region.
+    let mut p = Scripted(vec![Action::Forward; 200], 0);
+    let r = run_episode(&scene, e, &task(&scene, start, 3), &mut p, 10);
+    assert!(!r.stopped && !r.success);
+    assert_eq!(r.actions, 10);
+    assert_eq!(r.collisions, 10 - 4, "forward is blocked after x = 4");
+}
+
+#[test]
+fn spl_and_success_rate_arithmetic() {
+    assert_eq!(spl(true, 4, 4), 1.0);
+    assert_eq!(spl(true, 4, 8), 0.5);
+    assert_eq!(spl(false, 4, 4), 0.0);
+    // Taking fewer actions than the shortest cannot score above 1.
+    assert_eq!(spl(true, 4, 2), 1.0);
+    let mk =
+        |scene: &str, success: bool, spl: f64, collisions: u32, trace: Vec<bool>| EpisodeResult {
+            scene: scene.into(),
+            task: 0,
+            success,
+            spl,
+            collisions,
+            actions: trace.len() as u32,
+            shortest_actions: 1,
+            stopped: true,
+            final_view: 0,
+            trace: trace
+                .into_iter()
+                .map(|collided| episode::StepRecord {
+                    view: 0,
+                    action: Action::Forward,
+                    collided,
+                })
+                .collect(),
+        };
+    let results = vec![
+        mk("a", true, 1.0, 0, vec![false, false]),
+        mk("a", false, 0.0, 3, vec![true, true, true, false]),
+        mk("b", true, 0.5, 1, vec![true]),
+        mk("b", false, 0.0, 0, vec![false, false, false]),
+    ];
+    let s = Summary::of(&results);
+    assert_eq!(
+        s.overall,
+        Metrics {
+            episodes: 4,
+            success: 0.5,
+            spl: 0.375,
+            collisions: 1.0
+        }
+    );
+    assert_eq!(
+        s.per_scene["a"],
+        Metrics {
+            episodes: 2,
+            success: 0.5,
+            spl: 0.5,
+            collisions: 1.5
+        }
+    );
+    assert_eq!(s.per_scene["b"].spl, 0.25);
+    // Step 0: 2 of 4 collided; step 1: 1 of 3 running; step 2: 1 of 2; step 3: 0 of 1.
+    assert_eq!(s.collision_rate_per_step, vec![0.5, 1.0 / 3.0, 0.5, 0.0]);
+}
+
+#[test]
+fn sampler_respects_near_and_far_distances() {
+    let scene = common::corridor(12);
+    let experts = SceneExperts::new(&scene, SuccessCriterion::default());
+    let sampler = TaskSampler::new(vec![(&scene, &experts)], SamplerConfig::default()).unwrap();
+    let file = sampler.task_file("test", 2000, 3);
+    assert_eq!(file.tasks.len(), 2000);
+    let near = file.tasks.iter().filter(|t| t.shortest_moves <= 2).count() as f64 / 2000.0;
+    assert!((near - 1.0 / 7.0).abs() < 0.03, "near share {near}");
+    for t in &file.tasks {
+        assert!(t.shortest_moves >= 1);
+        assert_eq!(experts.target(0).distance(t.start), Some(t.shortest_moves));
+        assert!(t.geodesic_m + 1e-9 >= t.euclidean_m);
+    }
+    // On a straight corridor every task is straight: P = 1.
+    assert_eq!(file.difficulty_p, 1.0);
+    // Same seed, same tasks.
+    assert_eq!(
+        sampler.task_file("test", 50, 3),
+        sampler.task_file("test", 50, 3)
+    );
+}
+
+#[test]
+fn difficulty_counts_the_share_of_straight_tasks() {
+    let t = |geo: f64, euc: f64| Task {
+        id: 0,
+        scene: "s".into(),
+        target: 0,
+        start: 0,
+        shortest_moves: 1,
+        geodesic_m: geo,
+        euclidean_m: euc,
+    };
+    let tasks = vec![
+        t(1.0, 1.0),
+        t(1.1, 1.0),
+        t(1.5, 1.0),
+        t(0.0, 0.0),
+        t(3.0, 1.0),
+    ];
+    assert!((difficulty_p(&tasks) - 0.6).abs() < 1e-12);
+}
+
+#[test]
+fn evaluation_is_deterministic_for_a_seed() {
+    let scene = common::corridor(8);
+    let experts = SceneExperts::new(&scene, SuccessCriterion::default());
+    let sampler = TaskSampler::new(vec![(&scene, &experts)], SamplerConfig::default()).unwrap();
+    let tasks = sampler.task_file("test", 64, 1).tasks;
+    let pairs = [(&scene, &experts)];
+    let run = |seed| {
+        episode::evaluate(&pairs, &tasks, seed, |_, _, s| {
+            Box::new(episode::RandomPolicy::new(s))
+        })
+    };
+    assert_eq!(run(5), run(5));
+    assert_ne!(run(5), run(6));
+}
