@@ -41,12 +41,22 @@ pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<()> {
     write_atomic(path, &bytes)
 }
 
-/// Reads and parses a JSON file; serde's message names a missing or mistyped field.
+/// Reads and parses a JSON file. A syntax error names the line; a missing, unknown or
+/// mistyped field names its path (`views[3].heading`).
 pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
     let bytes = fs::read(path).map_err(|e| EnvError::io(path, e))?;
-    serde_json::from_slice(&bytes).map_err(|e| EnvError::Json {
-        path: path.to_path_buf(),
-        source: e,
+    let de = &mut serde_json::Deserializer::from_slice(&bytes);
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let field = e.path().to_string();
+        let source = e.into_inner();
+        if source.is_data() && field != "." {
+            EnvError::invalid(path, field, source.to_string())
+        } else {
+            EnvError::Json {
+                path: path.to_path_buf(),
+                source,
+            }
+        }
     })
 }
 
