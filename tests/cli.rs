@@ -1,1 +1,244 @@
+//! End-to-end tests of the `neonav` binary: each starts the real program as a user would.
 
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn neonav(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_neonav"))
+        .args(args)
+        .env("NEONAV_LOG", "warn")
+        .output()
+        .expect("the neonav binary runs")
+}
+
+fn ok(args: &[&str]) -> String {
+    let out = neonav(args);
+    assert!(
+        out.status.success(),
+        "neonav {args:?} failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).expect("utf-8 output")
+}
+
+fn fails(args: &[&str]) -> String {
+    let out = neonav(args);
+    assert!(!out.status.success(), "neonav {args:?} should fail");
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+fn tiny(dir: &Path) {
+    let d = dir.to_str().unwrap();
+    ok(&[
+        "scenes", "generate", "--out", d, "--preset", "tiny", "--train", "2", "--test", "1",
+        "--tasks", "40",
+    ]);
+}
+
+fn png_size(path: &Path) -> (u32, u32) {
+    let img = image::open(path).expect("a readable PNG");
+    (img.width(), img.height())
+}
+
+#[test]
+fn generate_info_render_and_map() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = tmp.path().join("bench");
+    tiny(&ds);
+    let d = ds.to_str().unwrap();
+
+    let info: serde_json::Value =
+        serde_json::from_str(&ok(&["scenes", "info", d, "--json"])).unwrap();
+    assert_eq!(info["splits"]["train"]["scenes"], 2);
+    assert_eq!(info["splits"]["test"]["task_file"]["tasks"], 40);
+    assert_eq!(info["scenes"].as_array().unwrap().len(), 3);
+    assert!(info["scenes"][0]["views"].as_u64().unwrap() > 12);
+    let table = ok(&["scenes", "info", d]);
+    assert!(
+        table.contains("train_000") && table.contains("P ="),
+        "{table}"
+    );
+
+    let views = tmp.path().join("views.png");
+    ok(&[
+        "scenes",
+        "render",
+        d,
+        "--scene",
+        "train_000",
+        "--view",
+        "0",
+        "--out",
+        views.to_str().unwrap(),
+    ]);
+    // 4 panorama views side by side, in 3 rows (depth, RGB, class), 6 px apart.
+    let (w, h) = png_size(&views);
+    let tile = (w - 5 * 6) / 4;
+    assert_eq!(h, 3 * tile + 4 * 6, "{w}×{h}");
+    let map = tmp.path().join("maps/map.png");
+    ok(&[
+        "scenes",
+        "map",
+        d,
+        "--scene",
+        "test_000",
+        "--out",
+        map.to_str().unwrap(),
+    ]);
+    let (w, h) = png_size(&map);
+    assert!(w >= 100 && h >= 100);
+
+    // A single scene directory works too.
+    let scene_dir = ds.join("scenes/train_001");
+    let info: serde_json::Value = serde_json::from_str(&ok(&[
+        "scenes",
+        "info",
+        scene_dir.to_str().unwrap(),
+        "--json",
+    ]))
+    .unwrap();
+    assert_eq!(info["scene"]["name"], "train_001");
+
+    // Built-in policies on the task file: the oracle is perfect.
+    let oracle: serde_json::Value = serde_json::from_str(&ok(&[
+        "scenes", "baseline", d, "--policy", "oracle", "--split", "test", "--json",
+    ]))
+    .unwrap();
+    assert_eq!(oracle["success"], 1.0);
+    assert_eq!(oracle["spl"], 1.0);
+    assert_eq!(oracle["episodes"], 40);
+}
+
+#[test]
+fn bad_input_gets_a_clear_error_and_loses_nothing() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = tmp.path().join("bench");
+    tiny(&ds);
+    let d = ds.to_str().unwrap();
+    let before = std::fs::read(ds.join("dataset.json")).unwrap();
+
+    let err = fails(&["scenes", "generate", "--out", d, "--preset", "tiny"]);
+    assert!(err.contains("already holds a dataset"), "{err}");
+    assert_eq!(std::fs::read(ds.join("dataset.json")).unwrap(), before);
+
+    let err = fails(&[
+        "scenes",
+        "render",
+        d,
+        "--scene",
+        "train_000",
+        "--view",
+        "999999",
+        "--out",
+        "/tmp/never.png",
+    ]);
+    assert!(err.contains("--view 999999 is out of range"), "{err}");
+    let err = fails(&[
+        "scenes",
+        "map",
+        d,
+        "--scene",
+        "nope",
+        "--out",
+        "/tmp/never.png",
+    ]);
+    assert!(err.contains("unknown scene `nope`"), "{err}");
+    let err = fails(&[
+        "scenes",
+        "generate",
+        "--out",
+        tmp.path().join("x").to_str().unwrap(),
+        "--resolution",
+        "7",
+    ]);
+    assert!(err.contains("resolution must be even"), "{err}");
+    let err = fails(&["scenes", "info", tmp.path().to_str().unwrap()]);
+    assert!(err.contains("neither dataset.json nor scene.json"), "{err}");
+
+    // A damaged scene file names the file and the field.
+    let scene_json = ds.join("scenes/train_000/scene.json");
+    let mut v: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&scene_json).unwrap()).unwrap();
+    v["views"][0]["transitions"]["forward"] = 1_000_000.into();
+    std::fs::write(&scene_json, serde_json::to_vec(&v).unwrap()).unwrap();
+    let err = fails(&[
+        "scenes",
+        "render",
+        d,
+        "--scene",
+        "train_000",
+        "--view",
+        "0",
+        "--out",
+        "/tmp/never.png",
+    ]);
+    assert!(
+        err.contains("scene.json") && err.contains("views[0].transitions.forward"),
+        "{err}"
+    );
+}
+
+#[test]
+fn import_avd_writes_a_loadable_scene() {
+    let tmp = tempfile::tempdir().unwrap();
+    let src = tmp.path().join("Home_001_1");
+    neonav_env::avd::write_fixture(&src).unwrap();
+    let out = tmp.path().join("imported");
+    let msg = ok(&[
+        "scenes",
+        "import-avd",
+        src.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--resolution",
+        "32",
+    ]);
+    assert!(msg.contains("imported 72 views"), "{msg}");
+    let scene = neonav_env::io::load_scene(&out).unwrap();
+    assert_eq!(scene.name(), "Home_001_1");
+    assert_eq!(scene.observations.resolution.width, 32);
+    let map = tmp.path().join("avd_map.png");
+    ok(&[
+        "scenes",
+        "map",
+        out.to_str().unwrap(),
+        "--scene",
+        "Home_001_1",
+        "--out",
+        map.to_str().unwrap(),
+    ]);
+    assert!(map.is_file());
+    let err = fails(&[
+        "scenes",
+        "import-avd",
+        tmp.path().join("nowhere").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(err.contains("annotations.json"), "{err}");
+}
+
+#[test]
+fn bench_render_prints_its_figures_as_json() {
+    let out = ok(&[
+        "bench",
+        "render",
+        "--resolution",
+        "16",
+        "--seconds",
+        "0.2",
+        "--json",
+    ]);
+    let last = out.lines().last().expect("a JSON line");
+    let v: serde_json::Value = serde_json::from_str(last).unwrap();
+    assert!(v["views_per_s_per_core"].as_f64().unwrap() > 0.0);
+    let (views, pixels) = (
+        v["views_per_s_per_core"].as_f64().unwrap(),
+        v["pixels_per_s_per_core"].as_f64().unwrap(),
+    );
+    assert!(
+        (pixels - views * 256.0).abs() <= 256.0,
+        "{pixels} pixels/s for {views} views/s of 16×16"
+    );
+}

@@ -174,12 +174,10 @@ fn image_err(path: &Path, reason: impl std::fmt::Display) -> EnvError {
     }
 }
 
-/// Loaded images of one view, resized: depth mm, RGB, and the source size.
-fn load_view_images(
-    src: &Path,
-    image_name: &str,
-    res: Resolution,
-) -> Result<(Vec<u16>, Vec<u8>, (u32, u32))> {
+/// One view's images, resized: depth in millimetres, RGB, and the source image size.
+type ViewImages = (Vec<u16>, Vec<u8>, (u32, u32));
+
+fn load_view_images(src: &Path, image_name: &str, res: Resolution) -> Result<ViewImages> {
     let (w, h) = (res.width as usize, res.height as usize);
     let rgb_path = src.join(RGB_DIR).join(image_name);
     let rgb = image::open(&rgb_path)
@@ -338,7 +336,7 @@ pub fn import(src: &Path, name: &str, resolution: u32) -> Result<Scene> {
         .map(|(i, &id)| (id, i as u8 + 1))
         .collect();
 
-    let loaded: Vec<(Vec<u16>, Vec<u8>, (u32, u32))> = names
+    let loaded: Vec<ViewImages> = names
         .par_iter()
         .map(|n| load_view_images(src, n, res))
         .collect::<Result<_>>()?;

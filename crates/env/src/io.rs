@@ -205,7 +205,7 @@ pub fn validate_meta(path: &Path, meta: &SceneMeta) -> Result<()> {
         );
     }
     let cam = &meta.camera;
-    if !(cam.max_depth_m > 0.0 && cam.max_depth_m <= 65.535) || !cam.height_m.is_finite() {
+    if !(cam.max_depth_m > 0.0 && cam.max_depth_m <= 65.535 && cam.height_m.is_finite()) {
         return bad(
             "camera".into(),
             "max_depth_m must be in (0, 65.535] and height_m finite".into(),

@@ -86,8 +86,9 @@ pub struct Frame<'a> {
     pub instance: Option<&'a mut [u32]>,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 enum Surface {
+    #[default]
     Nothing,
     Floor,
     Ceiling,
@@ -121,6 +122,9 @@ pub struct RenderScratch {
     stamp: Vec<u32>,
     counter: u32,
     spans: Vec<Span>,
+    /// Per row of the current column: nearest depth so far and what it hit.
+    best: Vec<f32>,
+    surface: Vec<Surface>,
 }
 
 const WALL_CLASS_NAME: &str = "wall";
@@ -227,6 +231,8 @@ impl World {
             stamp: vec![0; self.prisms.len()],
             counter: 0,
             spans: Vec::with_capacity(16),
+            best: Vec::new(),
+            surface: Vec::new(),
         }
     }
 
@@ -343,47 +349,89 @@ impl World {
         let want_color = rgb.is_some();
         let want_labels = want_color || class.is_some() || instance.is_some();
 
-        for c in 0..w {
-            let u = ((c as f32 + 0.5) - w as f32 / 2.0) / fx;
-            let d = [forward[0] + u * right[0], forward[1] + u * right[1]];
-            self.column_spans(o, d, max_s, scratch);
-            let dxy = (d[0] * d[0] + d[1] * d[1]).sqrt();
-            for r in 0..h {
-                let v = (h as f32 / 2.0 - (r as f32 + 0.5)) / fy;
-                let (mut best, mut surface) = if v < 0.0 {
+        // Per row: the ray's slope, and the floor or ceiling depth (z-depth does not depend
+        // on the column).
+        let row_v: Vec<f32> = (0..h)
+            .map(|r| (h as f32 / 2.0 - (r as f32 + 0.5)) / fy)
+            .collect();
+        let (base_s, base_surface): (Vec<f32>, Vec<Surface>) = row_v
+            .iter()
+            .map(|&v| {
+                if v < 0.0 {
                     (-cam_h / v, Surface::Floor)
                 } else if v > 0.0 {
                     ((self.ceiling - cam_h) / v, Surface::Ceiling)
                 } else {
                     (f32::INFINITY, Surface::Nothing)
-                };
-                for span in &scratch.spans {
-                    if span.s_in >= best {
-                        break;
-                    }
-                    let p = &self.prisms[span.prism as usize];
-                    let z_in = cam_h + span.s_in * v;
-                    if z_in >= p.bottom && z_in <= p.top {
-                        best = span.s_in;
-                        surface = Surface::Side {
+                }
+            })
+            .unzip();
+        scratch.best.resize(h, 0.0);
+        scratch.surface.resize(h, Surface::Nothing);
+        let last_row = (h - 1) as f32;
+        for c in 0..w {
+            let u = ((c as f32 + 0.5) - w as f32 / 2.0) / fx;
+            let d = [forward[0] + u * right[0], forward[1] + u * right[1]];
+            self.column_spans(o, d, max_s, scratch);
+            let dxy = (d[0] * d[0] + d[1] * d[1]).sqrt();
+            // Every span touches a contiguous band of rows (its front face, its top seen
+            // from above, its bottom seen from below); only those rows are tested, each with
+            // the exact per-pixel predicate, and the nearest surface wins.
+            let RenderScratch {
+                spans,
+                best,
+                surface: surf,
+                ..
+            } = &mut *scratch;
+            best.copy_from_slice(&base_s);
+            surf.copy_from_slice(&base_surface);
+            // Truncating casts instead of floor/ceil (library calls without SSE4.1); the
+            // margin of two rows covers the rounding and the exact test decides.
+            let rows = |v_lo: f32, v_hi: f32| {
+                let a = (h as f32 / 2.0 - 0.5 - v_hi * fy) - 2.0;
+                let b = (h as f32 / 2.0 - 0.5 - v_lo * fy) + 2.0;
+                a.clamp(0.0, last_row) as usize..=b.clamp(0.0, last_row) as usize
+            };
+            for span in spans.iter() {
+                let p = &self.prisms[span.prism as usize];
+                let s_in = span.s_in;
+                for r in rows((p.bottom - cam_h) / s_in, (p.top - cam_h) / s_in) {
+                    let z = cam_h + s_in * row_v[r];
+                    if z >= p.bottom && z <= p.top && s_in < best[r] {
+                        best[r] = s_in;
+                        surf[r] = Surface::Side {
                             prism: span.prism,
                             axis: span.axis,
                             sign: span.sign,
                         };
-                    } else if z_in > p.top && v < 0.0 {
-                        let s_top = (p.top - cam_h) / v;
-                        if s_top <= span.s_out && s_top < best {
-                            best = s_top;
-                            surface = Surface::Top { prism: span.prism };
-                        }
-                    } else if z_in < p.bottom && v > 0.0 {
-                        let s_bottom = (p.bottom - cam_h) / v;
-                        if s_bottom <= span.s_out && s_bottom < best {
-                            best = s_bottom;
-                            surface = Surface::Bottom { prism: span.prism };
+                    }
+                }
+                if p.top < cam_h {
+                    let k = p.top - cam_h;
+                    for r in rows(k / s_in, k / span.s_out) {
+                        let v = row_v[r];
+                        let s = k / v;
+                        if v < 0.0 && s >= s_in && s <= span.s_out && s < best[r] {
+                            best[r] = s;
+                            surf[r] = Surface::Top { prism: span.prism };
                         }
                     }
                 }
+                if p.bottom > cam_h {
+                    let k = p.bottom - cam_h;
+                    for r in rows(k / span.s_out, k / s_in) {
+                        let v = row_v[r];
+                        let s = k / v;
+                        if v > 0.0 && s >= s_in && s <= span.s_out && s < best[r] {
+                            best[r] = s;
+                            surf[r] = Surface::Bottom { prism: span.prism };
+                        }
+                    }
+                }
+            }
+            for (r, &v) in row_v.iter().enumerate() {
+                let best = scratch.best[r];
+                let mut surface = scratch.surface[r];
                 if best > max_s {
                     surface = Surface::Nothing;
                 }
@@ -396,7 +444,8 @@ impl World {
                 if let Some((cfg, rng)) = rng.as_mut() {
                     z = apply_noise(z, surface, d, dxy, v, max_s, cfg, rng);
                 }
-                depth[idx] = (z * 1000.0).round().clamp(0.0, 65535.0) as u16;
+                // Saturating cast; z ≥ 0, so adding a half rounds to the nearest millimetre.
+                depth[idx] = (z * 1000.0 + 0.5) as u16;
                 if !want_labels {
                     continue;
                 }
@@ -518,7 +567,8 @@ fn slab(o: [f32; 2], d: [f32; 2], p: &Prism, index: u32) -> Option<Span> {
         return None;
     }
     Some(Span {
-        s_in: s_in.max(0.0),
+        // Never exactly 0: row bands divide by it.
+        s_in: s_in.max(1e-4),
         s_out,
         prism: index,
         axis,

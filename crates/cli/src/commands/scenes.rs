@@ -175,13 +175,13 @@ fn generate(args: GenerateArgs) -> Result<()> {
 
 /// A dataset directory, or a single scene directory.
 enum Source {
-    Dataset(Dataset),
+    Dataset(Box<Dataset>),
     Scene(PathBuf),
 }
 
 fn open(dir: &Path) -> Result<Source> {
     if dir.join(neonav_env::dataset::DATASET_JSON).is_file() {
-        Ok(Source::Dataset(Dataset::open(dir)?))
+        Ok(Source::Dataset(Box::new(Dataset::open(dir)?)))
     } else if dir.join(io::SCENE_JSON).is_file() {
         Ok(Source::Scene(dir.to_path_buf()))
     } else {

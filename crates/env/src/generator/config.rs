@@ -112,7 +112,7 @@ impl GeneratorConfig {
         if !(self.snap_tolerance_m > 0.0 && self.snap_tolerance_m < self.step_m) {
             return bad("snap_tolerance_m must be in (0, step_m)");
         }
-        if self.resolution < 4 || self.resolution > 1024 || self.resolution % 2 != 0 {
+        if self.resolution < 4 || self.resolution > 1024 || !self.resolution.is_multiple_of(2) {
             return bad("resolution must be even and in [4, 1024]");
         }
         if !(self.camera.height_m > 0.0 && self.camera.height_m < self.ceiling_m) {

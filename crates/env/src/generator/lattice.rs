@@ -19,10 +19,15 @@ use crate::geometry::{Rect, distance};
 use crate::graph;
 use crate::scene::{NUM_HEADINGS, ROTATION_DEG};
 
+/// Per heading, the six move targets as (position index, heading).
+pub type PositionMoves = [[Option<(u32, u8)>; NUM_MOVES]; NUM_HEADINGS];
+/// Kept views as (position, heading), and their transitions by new view id.
+pub type Component = (Vec<(u32, u8)>, Vec<[Option<u32>; NUM_MOVES]>);
+
 pub struct Lattice {
     pub positions: Vec<[f64; 2]>,
     /// Per position, per heading: the six move targets as (position index, heading).
-    pub moves: Vec<[[Option<(u32, u8)>; NUM_MOVES]; NUM_HEADINGS]>,
+    pub moves: Vec<PositionMoves>,
 }
 
 /// Offsets of the 8 neighbours in lattice units.
@@ -133,7 +138,7 @@ pub fn build(cfg: &GeneratorConfig, outline: Rect, obstacles: &[Rect]) -> Lattic
 impl Lattice {
     /// Keeps the largest strongly connected component of the view graph and numbers its
     /// views densely: returns (position, heading) per kept view and their transitions.
-    pub fn largest_component(&self) -> (Vec<(u32, u8)>, Vec<[Option<u32>; NUM_MOVES]>) {
+    pub fn largest_component(&self) -> Component {
         let view_id = |p: u32, h: u8| p * NUM_HEADINGS as u32 + h as u32;
         let all: Vec<[Option<u32>; NUM_MOVES]> = self
             .moves
