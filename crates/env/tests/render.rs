@@ -7,7 +7,10 @@ use neonav_env::scene::{Object, Resolution, Room};
 
 const RES: u32 = 64;
 
-fn world_with(objects: Vec<(&str, [f64; 2], [f64; 2], f64, f64)>) -> World {
+/// (class, min corner, max corner, bottom, top) of a prism.
+type Solid<'a> = (&'a str, [f64; 2], [f64; 2], f64, f64);
+
+fn world_with(objects: Vec<Solid<'_>>) -> World {
     let mut scene = common::corridor(1);
     let meta = &mut scene.meta;
     meta.ceiling_m = Some(2.6);
