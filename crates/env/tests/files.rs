@@ -12,6 +12,11 @@ use neonav_env::io::{self, OBSERVATIONS, SCENE_JSON};
 use safetensors::{Dtype, tensor::TensorView};
 use serde_json::Value;
 
+/// A change to a scene.json and the field its error must name.
+type JsonEdit = Box<dyn Fn(&mut Value)>;
+/// (name, dtype, shape, bytes) of a tensor to write.
+type RawTensor = (&'static str, Dtype, Vec<usize>, Vec<u8>);
+
 fn saved_corridor() -> (tempfile::TempDir, neonav_env::Scene) {
     let dir = tempfile::tempdir().unwrap();
     let scene = common::corridor(3);
@@ -78,7 +83,7 @@ fn a_transition_out_of_range_is_named() {
 
 #[test]
 fn inconsistent_ids_and_references_are_named() {
-    let cases: Vec<(&str, Box<dyn Fn(&mut Value)>)> = vec![
+    let cases: Vec<(&str, JsonEdit)> = vec![
         ("views[2].id", Box::new(|v| v["views"][2]["id"] = 7.into())),
         (
             "targets[0].view",
@@ -106,7 +111,7 @@ fn inconsistent_ids_and_references_are_named() {
     }
 }
 
-fn write_tensors(dir: &Path, tensors: Vec<(&str, Dtype, Vec<usize>, Vec<u8>)>) {
+fn write_tensors(dir: &Path, tensors: Vec<RawTensor>) {
     let views: Vec<(&str, TensorView<'_>)> = tensors
         .iter()
         .map(|(n, d, s, b)| (*n, TensorView::new(*d, s.clone(), b).unwrap()))
@@ -122,7 +127,7 @@ fn write_tensors(dir: &Path, tensors: Vec<(&str, Dtype, Vec<usize>, Vec<u8>)>) {
 fn tensor_shape_dtype_and_presence_are_checked() {
     // The corridor has 12 views of 4 × 4.
     let v = 12;
-    let cases: Vec<(&str, Vec<(&str, Dtype, Vec<usize>, Vec<u8>)>)> = vec![
+    let cases: Vec<(&str, Vec<RawTensor>)> = vec![
         (
             "shape",
             vec![("depth", Dtype::U16, vec![v, 4, 5], vec![0; v * 20 * 2])],
