@@ -1,5 +1,7 @@
 //! Log set-up: human-readable text by default, JSON lines for log collectors.
 
+use std::io::IsTerminal;
+
 use tracing_subscriber::EnvFilter;
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]

@@ -15,6 +15,7 @@
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 use matrw::{MatFile, MatVariable, MatlabType};
 use rayon::prelude::*;
@@ -235,6 +236,17 @@ fn instance_names(src: &Path) -> HashMap<u32, String> {
 
 /// Imports the AVD scene folder `src` as scene `name` at `resolution`×`resolution`.
 pub fn import(src: &Path, name: &str, resolution: u32) -> Result<Scene> {
+    import_with_progress(src, name, resolution, &|_, _| {})
+}
+
+/// As [`import`], calling `progress(images_loaded, images_total)` as images load (from
+/// several threads).
+pub fn import_with_progress(
+    src: &Path,
+    name: &str,
+    resolution: u32,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<Scene> {
     if !(4..=1024).contains(&resolution) {
         return Err(EnvError::config(
             "resolution",
@@ -336,9 +348,17 @@ pub fn import(src: &Path, name: &str, resolution: u32) -> Result<Scene> {
         .map(|(i, &id)| (id, i as u8 + 1))
         .collect();
 
+    let loaded_count = AtomicUsize::new(0);
     let loaded: Vec<ViewImages> = names
         .par_iter()
-        .map(|n| load_view_images(src, n, res))
+        .map(|n| {
+            let images = load_view_images(src, n, res);
+            progress(
+                loaded_count.fetch_add(1, Ordering::Relaxed) + 1,
+                names.len(),
+            );
+            images
+        })
         .collect::<Result<_>>()?;
     let n = res.pixels();
     let mut depth = Vec::with_capacity(n * names.len());

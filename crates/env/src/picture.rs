@@ -265,7 +265,8 @@ fn depth_color(mm: u16, max_mm: f64) -> [u8; 3] {
     if mm == 0 {
         return [90, 0, 0];
     }
-    let t = (mm as f64 / max_mm).clamp(0.0, 1.0);
+    // Indoor depths sit in the first half of the range: stretch it for contrast.
+    let t = (mm as f64 / (0.6 * max_mm)).clamp(0.0, 1.0);
     let g = (255.0 * (1.0 - t).powf(1.5)) as u8;
     [g, g, g]
 }

@@ -348,8 +348,14 @@ fn import_avd(args: ImportAvdArgs) -> Result<()> {
             .map(str::to_string)
             .context("cannot take a scene name from the source path; pass --name")?,
     };
-    let scene = neonav_env::avd::import(&args.src, &name, args.resolution)
+    let bar = progress::bar(0, "images");
+    let scene =
+        neonav_env::avd::import_with_progress(&args.src, &name, args.resolution, &|done, total| {
+            bar.set_length(total as u64);
+            bar.set_position(done as u64);
+        })
         .with_context(|| format!("importing AVD scene {}", args.src.display()))?;
+    bar.finish_and_clear();
     io::save_scene(&args.out, &scene)?;
     println!(
         "imported {} views and {} targets from {} into {}",
