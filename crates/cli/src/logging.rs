@@ -14,6 +14,7 @@ pub fn init(format: LogFormat) {
     let filter = EnvFilter::try_from_env("NEONAV_LOG").unwrap_or_else(|_| EnvFilter::new("info"));
     let builder = tracing_subscriber::fmt()
         .with_env_filter(filter)
+        .with_ansi(std::io::stderr().is_terminal())
         .with_writer(std::io::stderr);
     match format {
         LogFormat::Text => builder.with_target(false).init(),
