@@ -122,37 +122,30 @@ fn bad_input_gets_a_clear_error_and_loses_nothing() {
     assert!(err.contains("already holds a dataset"), "{err}");
     assert_eq!(std::fs::read(ds.join("dataset.json")).unwrap(), before);
 
-    let err = fails(&[
-        "scenes",
-        "render",
-        d,
-        "--scene",
-        "train_000",
-        "--view",
-        "999999",
-        "--out",
-        "/tmp/never.png",
-    ]);
-    assert!(err.contains("--view 999999 is out of range"), "{err}");
-    let err = fails(&[
-        "scenes",
-        "map",
-        d,
-        "--scene",
-        "nope",
-        "--out",
-        "/tmp/never.png",
-    ]);
-    assert!(err.contains("unknown scene `nope`"), "{err}");
-    let err = fails(&[
-        "scenes",
-        "generate",
-        "--out",
-        tmp.path().join("x").to_str().unwrap(),
-        "--resolution",
-        "7",
-    ]);
-    assert!(err.contains("resolution must be even"), "{err}");
+    // Each bad command line fails with a message that says what is wrong.
+    let x = tmp.path().join("x");
+    for (line, expected) in [
+        (
+            format!("scenes render {d} --scene train_000 --view 999999 --out /tmp/never.png"),
+            "--view 999999 is out of range",
+        ),
+        (
+            format!("scenes map {d} --scene nope --out /tmp/never.png"),
+            "unknown scene `nope`",
+        ),
+        (
+            format!("scenes generate --out {} --resolution 7", x.display()),
+            "resolution must be even",
+        ),
+        (
+            format!("scenes baseline {d} --split nowhere"),
+            "unknown split `nowhere`",
+        ),
+    ] {
+        let args: Vec<&str> = line.split_whitespace().collect();
+        let err = fails(&args);
+        assert!(err.contains(expected), "{line}: {err}");
+    }
     let err = fails(&["scenes", "info", tmp.path().to_str().unwrap()]);
     assert!(err.contains("neither dataset.json nor scene.json"), "{err}");
 
