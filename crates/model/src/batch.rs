@@ -1,0 +1,144 @@
+//! Turning labelled steps into tensors. Each distinct image of a batch (a view of a scene)
+//! goes through the CNN once; samples index into the resulting feature rows.
+
+use std::collections::HashMap;
+
+use burn::tensor::{Device, Int, Tensor, TensorData};
+use neonav_env::NUM_ACTIONS;
+use neonav_env::scene::{Modality, Scene};
+
+use crate::data::Step;
+use crate::error::{ModelError, Result};
+use crate::loss::Labels;
+
+/// A batch ready for the network.
+#[derive(Debug, Clone)]
+pub struct Batch {
+    /// Distinct images, [U, C, S, S].
+    pub images: Tensor<4>,
+    /// Rows of `images` for the 4 panorama views of each sample, [B·4].
+    pub views: Tensor<1, Int>,
+    pub target: Tensor<1, Int>,
+    pub next: Tensor<1, Int>,
+    /// One-hot previous action (zeros at an episode's first step), [B, 7].
+    pub previous: Tensor<2>,
+    /// One-hot label action, [B, 7].
+    pub label_onehot: Tensor<2>,
+    pub labels: Labels,
+    pub size: usize,
+}
+
+pub fn one_hot(actions: impl Iterator<Item = Option<usize>>, device: &Device) -> Tensor<2> {
+    let mut data = Vec::new();
+    let mut n = 0;
+    for a in actions {
+        let mut row = [0f32; NUM_ACTIONS];
+        if let Some(a) = a {
+            row[a] = 1.0;
+        }
+        data.extend_from_slice(&row);
+        n += 1;
+    }
+    Tensor::from_data(TensorData::new(data, [n, NUM_ACTIONS]), device)
+}
+
+/// Collects distinct images and hands out their row numbers.
+struct ImageTable<'a> {
+    scenes: &'a [&'a Scene],
+    modality: Modality,
+    rows: HashMap<(usize, u32), i64>,
+    pixels: Vec<f32>,
+}
+
+impl ImageTable<'_> {
+    fn row(&mut self, scene: usize, view: u32) -> Result<i64> {
+        if let Some(&r) = self.rows.get(&(scene, view)) {
+            return Ok(r);
+        }
+        let s = self
+            .scenes
+            .get(scene)
+            .ok_or_else(|| ModelError::Data(format!("scene index {scene} out of range")))?;
+        s.model_input_into(view, self.modality, &mut self.pixels)
+            .ok_or_else(|| {
+                ModelError::Data(format!(
+                    "scene {} has no images for modality {:?}",
+                    s.name(),
+                    self.modality
+                ))
+            })?;
+        let r = self.rows.len() as i64;
+        self.rows.insert((scene, view), r);
+        Ok(r)
+    }
+}
+
+pub fn make_batch(
+    steps: &[&Step],
+    scenes: &[&Scene],
+    modality: Modality,
+    device: &Device,
+) -> Result<Batch> {
+    let first = scenes
+        .first()
+        .ok_or_else(|| ModelError::Data("no scenes".into()))?;
+    let res = first.observations.resolution;
+    if res.width != res.height {
+        return Err(ModelError::Data(format!(
+            "images must be square, found {}×{}",
+            res.width, res.height
+        )));
+    }
+    if scenes.iter().any(|s| s.observations.resolution != res) {
+        return Err(ModelError::Data(
+            "all scenes of a batch must share one resolution".into(),
+        ));
+    }
+    let side = res.width as usize;
+    let mut table = ImageTable {
+        scenes,
+        modality,
+        rows: HashMap::new(),
+        pixels: Vec::new(),
+    };
+    let (mut views, mut target, mut next) = (Vec::new(), Vec::new(), Vec::new());
+    for s in steps {
+        for &v in &s.panorama {
+            views.push(table.row(s.scene, v)?);
+        }
+        target.push(table.row(s.scene, s.target_view)?);
+        next.push(table.row(s.scene, s.next_view)?);
+    }
+    let u = table.rows.len();
+    let c = modality.channels();
+    let b = steps.len();
+    let ints =
+        |v: Vec<i64>| Tensor::<1, Int>::from_data(TensorData::new(v.clone(), [v.len()]), device);
+    let collision: Vec<f32> = steps
+        .iter()
+        .flat_map(|s| s.collision.map(|c| c as u8 as f32))
+        .collect();
+    Ok(Batch {
+        images: Tensor::from_data(TensorData::new(table.pixels, [u, c, side, side]), device),
+        views: ints(views),
+        target: ints(target),
+        next: ints(next),
+        previous: one_hot(steps.iter().map(|s| s.previous.map(|a| a.id())), device),
+        label_onehot: one_hot(steps.iter().map(|s| Some(s.label.id())), device),
+        labels: Labels {
+            action: ints(steps.iter().map(|s| s.label.id() as i64).collect()),
+            collision: Tensor::from_data(TensorData::new(collision, [b, NUM_ACTIONS]), device),
+            stop: Tensor::from_data(
+                TensorData::new(
+                    steps
+                        .iter()
+                        .map(|s| s.stop as u8 as f32)
+                        .collect::<Vec<_>>(),
+                    [b],
+                ),
+                device,
+            ),
+        },
+        size: b,
+    })
+}

@@ -1,0 +1,268 @@
+//! Checkpoints: `weights.safetensors` (burn-store), `optimizer.bpk` (burn's optimiser
+//! record) and `meta.json` (step, configs, variant, preset, sha256 and size of each file).
+//!
+//! A checkpoint is written into a hidden temporary directory, every file fsynced, then the
+//! directory is renamed into place, so a crash leaves either the whole checkpoint or none.
+//! Loading verifies sizes and hashes before anything is parsed, and names the file at fault.
+
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use burn::store::{ModuleSnapshot, SafetensorsStore};
+use burn::tensor::{Bytes, Device};
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use crate::config::{LossConfig, NetworkConfig};
+use crate::error::{ModelError, Result};
+use crate::network::NeoNav;
+use crate::train::{OptimConfig, Trainer, rmsprop};
+
+pub const META: &str = "meta.json";
+pub const WEIGHTS: &str = "weights.safetensors";
+pub const OPTIMIZER: &str = "optimizer.bpk";
+pub const CHECKPOINT_FORMAT: &str = "neonav-checkpoint";
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FileDigest {
+    pub sha256: String,
+    pub bytes: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CheckpointMeta {
+    pub format: String,
+    pub step: u64,
+    pub preset: String,
+    pub variant: String,
+    pub network: NetworkConfig,
+    pub loss: LossConfig,
+    pub optim: OptimConfig,
+    /// File name → digest.
+    pub files: std::collections::BTreeMap<String, FileDigest>,
+    /// Anything the trainer wants to keep (data seed, samples seen, …).
+    pub extra: serde_json::Value,
+}
+
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    let digest = Sha256::digest(bytes);
+    digest.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// Checkpoint directory name for a step; sorts by step.
+pub fn dir_name(step: u64) -> String {
+    format!("step-{step:010}")
+}
+
+fn write_synced(path: &Path, bytes: &[u8]) -> Result<()> {
+    let mut f = fs::File::create(path).map_err(|e| ModelError::io(path, e))?;
+    f.write_all(bytes).map_err(|e| ModelError::io(path, e))?;
+    f.sync_all().map_err(|e| ModelError::io(path, e))
+}
+
+pub fn weights_bytes(model: &NeoNav, path: &Path) -> Result<Vec<u8>> {
+    let mut store = SafetensorsStore::from_bytes(None);
+    model
+        .save_into(&mut store)
+        .map_err(|e| ModelError::checkpoint(path, format!("serialising weights: {e}")))?;
+    store
+        .get_bytes()
+        .map_err(|e| ModelError::checkpoint(path, format!("serialising weights: {e}")))
+}
+
+/// Writes a checkpoint of `trainer` under `root` and returns its directory.
+pub fn save(
+    root: &Path,
+    trainer: &Trainer,
+    preset: &str,
+    extra: serde_json::Value,
+) -> Result<PathBuf> {
+    fs::create_dir_all(root).map_err(|e| ModelError::io(root, e))?;
+    let name = dir_name(trainer.step);
+    let final_dir = root.join(&name);
+    let tmp = root.join(format!(".{name}.tmp"));
+    if tmp.exists() {
+        fs::remove_dir_all(&tmp).map_err(|e| ModelError::io(&tmp, e))?;
+    }
+    fs::create_dir_all(&tmp).map_err(|e| ModelError::io(&tmp, e))?;
+    let weights = weights_bytes(&trainer.model, &tmp)?;
+    let optimizer = trainer
+        .optim
+        .into_bytes()
+        .map_err(|e| ModelError::checkpoint(&tmp, format!("serialising optimiser state: {e:?}")))?;
+    let mut files = std::collections::BTreeMap::new();
+    for (file, bytes) in [(WEIGHTS, &weights[..]), (OPTIMIZER, &optimizer[..])] {
+        write_synced(&tmp.join(file), bytes)?;
+        files.insert(
+            file.to_string(),
+            FileDigest {
+                sha256: sha256_hex(bytes),
+                bytes: bytes.len() as u64,
+            },
+        );
+    }
+    let meta = CheckpointMeta {
+        format: CHECKPOINT_FORMAT.into(),
+        step: trainer.step,
+        preset: preset.into(),
+        variant: trainer.network.variant.name().into(),
+        network: trainer.network.clone(),
+        loss: trainer.loss.clone(),
+        optim: trainer.optim_config,
+        files,
+        extra,
+    };
+    let json = serde_json::to_vec_pretty(&meta)
+        .map_err(|e| ModelError::checkpoint(&tmp, e.to_string()))?;
+    write_synced(&tmp.join(META), &json)?;
+    if final_dir.exists() {
+        fs::remove_dir_all(&final_dir).map_err(|e| ModelError::io(&final_dir, e))?;
+    }
+    fs::rename(&tmp, &final_dir).map_err(|e| ModelError::io(&final_dir, e))?;
+    if let Ok(d) = fs::File::open(root) {
+        // Make the rename itself durable.
+        let _ = d.sync_all();
+    }
+    Ok(final_dir)
+}
+
+/// Reads `meta.json` and checks every listed file's size and sha256.
+pub fn verify(dir: &Path) -> Result<CheckpointMeta> {
+    let meta_path = dir.join(META);
+    let bytes = fs::read(&meta_path).map_err(|e| ModelError::io(&meta_path, e))?;
+    let meta: CheckpointMeta = serde_json::from_slice(&bytes)
+        .map_err(|e| ModelError::checkpoint(&meta_path, format!("invalid meta.json: {e}")))?;
+    if meta.format != CHECKPOINT_FORMAT {
+        return Err(ModelError::checkpoint(
+            &meta_path,
+            format!(
+                "format is {:?}, expected {CHECKPOINT_FORMAT:?}",
+                meta.format
+            ),
+        ));
+    }
+    for required in [WEIGHTS, OPTIMIZER] {
+        if !meta.files.contains_key(required) {
+            return Err(ModelError::checkpoint(
+                &meta_path,
+                format!("lists no {required}"),
+            ));
+        }
+    }
+    for (file, digest) in &meta.files {
+        if file.contains('/') || file.contains("..") {
+            return Err(ModelError::checkpoint(
+                &meta_path,
+                format!("file name {file:?} is not plain"),
+            ));
+        }
+        let path = dir.join(file);
+        let data = fs::read(&path).map_err(|e| ModelError::io(&path, e))?;
+        if data.len() as u64 != digest.bytes {
+            return Err(ModelError::checkpoint(
+                &path,
+                format!(
+                    "is {} bytes, meta.json says {} (truncated?)",
+                    data.len(),
+                    digest.bytes
+                ),
+            ));
+        }
+        if sha256_hex(&data) != digest.sha256 {
+            return Err(ModelError::checkpoint(
+                &path,
+                "sha256 does not match meta.json (the file was altered)",
+            ));
+        }
+    }
+    Ok(meta)
+}
+
+/// Loads the weights of a verified checkpoint into a fresh model on `device`.
+pub fn load_model(dir: &Path, device: &Device) -> Result<(NeoNav, CheckpointMeta)> {
+    let meta = verify(dir)?;
+    let mut model = meta.network.init(device)?;
+    let path = dir.join(WEIGHTS);
+    let bytes = fs::read(&path).map_err(|e| ModelError::io(&path, e))?;
+    let mut store = SafetensorsStore::from_bytes(Some(bytes));
+    let result = model
+        .load_from(&mut store)
+        .map_err(|e| ModelError::checkpoint(&path, format!("cannot load weights: {e}")))?;
+    if !result.errors.is_empty() || !result.missing.is_empty() {
+        return Err(ModelError::checkpoint(
+            &path,
+            format!(
+                "weights do not fit the configured network: missing {:?}, errors {:?}",
+                result.missing, result.errors
+            ),
+        ));
+    }
+    Ok((model, meta))
+}
+
+/// Restores a trainer (weights, optimiser state, step) from a checkpoint; `device` must
+/// have autodiff enabled.
+pub fn load_trainer(dir: &Path, device: &Device) -> Result<(Trainer, CheckpointMeta)> {
+    let (model, meta) = load_model(dir, device)?;
+    let path = dir.join(OPTIMIZER);
+    let bytes = fs::read(&path).map_err(|e| ModelError::io(&path, e))?;
+    let optim = rmsprop(&meta.optim)
+        .from_bytes(Bytes::from_bytes_vec(bytes))
+        .map_err(|e| {
+            ModelError::checkpoint(&path, format!("cannot load optimiser state: {e:?}"))
+        })?;
+    let trainer = Trainer {
+        model,
+        optim,
+        step: meta.step,
+        network: meta.network.clone(),
+        loss: meta.loss.clone(),
+        optim_config: meta.optim,
+        device: device.clone(),
+    };
+    Ok((trainer, meta))
+}
+
+/// Checkpoint directories under `root`, oldest first.
+pub fn list(root: &Path) -> Result<Vec<PathBuf>> {
+    let mut dirs = Vec::new();
+    let entries = match fs::read_dir(root) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(dirs),
+        Err(e) => return Err(ModelError::io(root, e)),
+    };
+    for entry in entries {
+        let entry = entry.map_err(|e| ModelError::io(root, e))?;
+        let name = entry.file_name().to_string_lossy().to_string();
+        if name.starts_with("step-") && entry.path().is_dir() {
+            dirs.push(entry.path());
+        }
+    }
+    dirs.sort();
+    Ok(dirs)
+}
+
+/// The newest checkpoint that verifies, skipping damaged ones (each reported in the log).
+pub fn latest_valid(root: &Path) -> Result<Option<(PathBuf, CheckpointMeta)>> {
+    for dir in list(root)?.into_iter().rev() {
+        match verify(&dir) {
+            Ok(meta) => return Ok(Some((dir, meta))),
+            Err(e) => {
+                tracing::warn!(checkpoint = %dir.display(), error = %e, "skipping a damaged checkpoint")
+            }
+        }
+    }
+    Ok(None)
+}
+
+/// Deletes all but the newest `keep` checkpoints.
+pub fn prune(root: &Path, keep: usize) -> Result<()> {
+    let dirs = list(root)?;
+    if dirs.len() > keep {
+        for d in &dirs[..dirs.len() - keep] {
+            fs::remove_dir_all(d).map_err(|e| ModelError::io(d, e))?;
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,194 @@
+//! What a model is: its size preset, variant (the paper's ablations and baselines), input
+//! modality and loss weights. Serialised into every checkpoint.
+
+use burn::config::Config;
+use neonav_env::Modality;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{ModelError, Result};
+
+/// The paper's ablations and baselines, one switch each.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Hash)]
+#[serde(rename_all = "kebab-case")]
+pub enum Variant {
+    /// The full model: generative NEO module, collision head, target checker.
+    Ours,
+    /// No generative module: the controller sees the fused feature.
+    NoVg,
+    /// No collision head.
+    NoCp,
+    /// No target checker: stop is a seventh policy action.
+    NoTc,
+    /// The prior work: generative module, no collision head, no target checker.
+    Neonav,
+    /// Target-driven siamese policy trained by imitation, with collision head and checker.
+    TdA3cIl,
+    /// Uniformly random actions (nothing to train).
+    Random,
+}
+
+impl Variant {
+    pub const ALL: [Variant; 7] = [
+        Variant::Ours,
+        Variant::NoVg,
+        Variant::NoCp,
+        Variant::NoTc,
+        Variant::Neonav,
+        Variant::TdA3cIl,
+        Variant::Random,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Variant::Ours => "ours",
+            Variant::NoVg => "no-vg",
+            Variant::NoCp => "no-cp",
+            Variant::NoTc => "no-tc",
+            Variant::Neonav => "neonav",
+            Variant::TdA3cIl => "td-a3c-il",
+            Variant::Random => "random",
+        }
+    }
+
+    pub fn parse(name: &str) -> Result<Variant> {
+        Self::ALL
+            .into_iter()
+            .find(|v| v.name() == name)
+            .ok_or_else(|| {
+                ModelError::Config(format!(
+                    "unknown variant {name:?} (expected one of {})",
+                    Self::ALL.map(|v| v.name()).join(", ")
+                ))
+            })
+    }
+
+    /// Has the conditional VAE (posterior, prior, decoder) that imagines the next view.
+    pub fn generative(self) -> bool {
+        matches!(
+            self,
+            Variant::Ours | Variant::NoCp | Variant::NoTc | Variant::Neonav
+        )
+    }
+
+    pub fn collision_head(self) -> bool {
+        matches!(
+            self,
+            Variant::Ours | Variant::NoVg | Variant::NoTc | Variant::TdA3cIl
+        )
+    }
+
+    pub fn target_checker(self) -> bool {
+        matches!(
+            self,
+            Variant::Ours | Variant::NoVg | Variant::NoCp | Variant::TdA3cIl
+        )
+    }
+
+    /// Without a target checker, stop is chosen by the policy itself.
+    pub fn policy_stops(self) -> bool {
+        !self.target_checker()
+    }
+}
+
+impl std::fmt::Display for Variant {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// Weights of the loss terms (the reference code's values by default).
+#[derive(Config, Debug, PartialEq)]
+pub struct LossConfig {
+    #[config(default = 1.0)]
+    pub action: f64,
+    #[config(default = 0.4)]
+    pub collision: f64,
+    #[config(default = 0.4)]
+    pub target_check: f64,
+    /// Weight of each feature-space reconstruction MSE (the paper states 0.01).
+    #[config(default = 0.1)]
+    pub reconstruction: f64,
+    #[config(default = 1e-4)]
+    pub kl: f64,
+}
+
+impl LossConfig {
+    /// The reference code's weights.
+    pub fn reference() -> Self {
+        Self::new()
+    }
+    /// The paper's stated α = 0.01 for reconstruction.
+    pub fn paper() -> Self {
+        Self::new().with_reconstruction(0.01)
+    }
+    pub fn named(name: &str) -> Result<Self> {
+        match name {
+            "reference" => Ok(Self::reference()),
+            "paper" => Ok(Self::paper()),
+            other => Err(ModelError::Config(format!(
+                "unknown loss weights {other:?} (expected reference or paper)"
+            ))),
+        }
+    }
+}
+
+/// The network's sizes.
+#[derive(Config, Debug, PartialEq)]
+pub struct NetworkConfig {
+    /// Side of the square input images.
+    #[config(default = 64)]
+    pub image_size: usize,
+    /// Channels of the first convolution; each stride-2 convolution doubles them.
+    #[config(default = 64)]
+    pub cnn_width: usize,
+    /// Feature size F: the CNN output, fused features, latent code. Hidden layers are 2F.
+    #[config(default = 512)]
+    pub feature: usize,
+    #[config(default = "Modality::Depth")]
+    pub modality: Modality,
+    #[config(default = "Variant::Ours")]
+    pub variant: Variant,
+}
+
+impl NetworkConfig {
+    /// Sizes by preset: `paper` (DESIGN.md's shapes), `small` (CPU training in minutes),
+    /// `tiny` (tests, 16×16 images).
+    pub fn preset(name: &str) -> Result<Self> {
+        match name {
+            "paper" => Ok(Self::new()),
+            "small" => Ok(Self::new().with_cnn_width(16).with_feature(128)),
+            "tiny" => Ok(Self::new()
+                .with_image_size(16)
+                .with_cnn_width(4)
+                .with_feature(16)),
+            other => Err(ModelError::Config(format!(
+                "unknown preset {other:?} (expected paper, small or tiny)"
+            ))),
+        }
+    }
+
+    pub fn in_channels(&self) -> usize {
+        self.modality.channels()
+    }
+
+    /// Stride-2 convolutions that bring the image down to 4×4.
+    pub fn downsamplings(&self) -> Result<usize> {
+        let s = self.image_size;
+        if s < 8 || !s.is_power_of_two() {
+            return Err(ModelError::Config(format!(
+                "image_size {s} must be a power of two of at least 8"
+            )));
+        }
+        Ok(s.trailing_zeros() as usize - 2)
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        self.downsamplings()?;
+        if self.cnn_width == 0 || self.feature < 2 {
+            return Err(ModelError::Config(
+                "cnn_width must be positive and feature at least 2".into(),
+            ));
+        }
+        Ok(())
+    }
+}

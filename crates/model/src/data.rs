@@ -1,0 +1,246 @@
+//! Training data: on-policy rollouts with expert relabelling, pure expert rollouts, or a
+//! β-mixture of the two, cut into segments of consecutive steps.
+//!
+//! The worker executes the policy's action; the label is that action when it shortened the
+//! geodesic distance, otherwise the expert's first optimal action; inside the success
+//! region the label is stop. The NEO target is the front view the label action reaches
+//! (the current view for stop). Collision labels are 1 for every blocked move.
+
+use neonav_env::expert::SceneExperts;
+use neonav_env::rng::Rng;
+use neonav_env::scene::Scene;
+use neonav_env::tasks::{SamplerConfig, TaskSampler};
+use neonav_env::{Action, NUM_ACTIONS};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{ModelError, Result};
+
+/// One labelled step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Step {
+    /// Index of the scene in the collector's scene list.
+    pub scene: usize,
+    pub panorama: [u32; 4],
+    pub target_view: u32,
+    /// The front view reached by the label action.
+    pub next_view: u32,
+    pub label: Action,
+    pub previous: Option<Action>,
+    /// Blocked actions (stop never is).
+    pub collision: [bool; NUM_ACTIONS],
+    pub stop: bool,
+    /// Actions to the success region before this step.
+    pub distance: u32,
+    /// The action that was executed.
+    pub executed: Action,
+}
+
+/// Consecutive steps of one rollout stream (a new episode may begin inside it).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Segment {
+    pub steps: Vec<Step>,
+}
+
+/// How actions are chosen during collection.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RolloutConfig {
+    pub segments: usize,
+    pub segment_len: usize,
+    /// Probability that a step executes the expert's action instead of the policy's
+    /// (0: on-policy, 1: behaviour cloning).
+    pub expert_mix: f64,
+    pub max_episode_actions: usize,
+}
+
+impl Default for RolloutConfig {
+    fn default() -> Self {
+        Self {
+            segments: 6,
+            segment_len: 10,
+            expert_mix: 0.0,
+            max_episode_actions: neonav_env::episode::MAX_ACTIONS,
+        }
+    }
+}
+
+/// Picks an action from what the agent sees; the trained policy or anything else.
+pub trait Actor {
+    fn act(
+        &mut self,
+        scene: &Scene,
+        scene_index: usize,
+        panorama: [u32; 4],
+        target_view: u32,
+        previous: Option<Action>,
+    ) -> Action;
+}
+
+#[derive(Debug, Clone)]
+struct Stream {
+    scene: usize,
+    target: u32,
+    view: u32,
+    previous: Option<Action>,
+    actions: usize,
+}
+
+/// Relabels one executed step (the rule in the module doc).
+pub fn relabel(
+    scene: &Scene,
+    experts: &SceneExperts,
+    scene_index: usize,
+    target: u32,
+    view: u32,
+    previous: Option<Action>,
+    executed: Action,
+) -> Result<Step> {
+    let expert = experts.target(target);
+    let distance = expert.distance(view).ok_or_else(|| {
+        ModelError::Data(format!(
+            "view {view} of {} cannot reach target {target}",
+            scene.name()
+        ))
+    })?;
+    let panorama = scene.panorama(view).ok_or_else(|| {
+        ModelError::Data(format!("view {view} of {} has no panorama", scene.name()))
+    })?;
+    let label = if distance == 0 {
+        Action::Stop
+    } else {
+        let shortened = executed.is_move()
+            && scene
+                .next(view, executed)
+                .and_then(|w| expert.distance(w))
+                .is_some_and(|d| d < distance);
+        if shortened {
+            executed
+        } else {
+            expert
+                .first_action(view)
+                .ok_or_else(|| ModelError::Data(format!("no optimal action at view {view}")))?
+        }
+    };
+    let next_view = if label == Action::Stop {
+        view
+    } else {
+        scene.next(view, label).unwrap_or(view)
+    };
+    let mut collision = [false; NUM_ACTIONS];
+    for a in Action::MOVES {
+        collision[a.id()] = scene.next(view, a).is_none();
+    }
+    Ok(Step {
+        scene: scene_index,
+        panorama,
+        target_view: scene.target(target).view,
+        next_view,
+        label,
+        previous,
+        collision,
+        stop: distance == 0,
+        distance,
+        executed,
+    })
+}
+
+/// Rolls out parallel episode streams on a set of scenes.
+pub struct Collector<'a> {
+    scenes: Vec<(&'a Scene, &'a SceneExperts)>,
+    sampler: TaskSampler<'a>,
+    streams: Vec<Stream>,
+    config: RolloutConfig,
+    rng: Rng,
+}
+
+impl<'a> Collector<'a> {
+    pub fn new(
+        scenes: Vec<(&'a Scene, &'a SceneExperts)>,
+        sampler: SamplerConfig,
+        config: RolloutConfig,
+        seed: u64,
+    ) -> Result<Self> {
+        if config.segments == 0 || config.segment_len == 0 {
+            return Err(ModelError::Config(
+                "segments and segment_len must be positive".into(),
+            ));
+        }
+        if !(0.0..=1.0).contains(&config.expert_mix) {
+            return Err(ModelError::Config("expert_mix must be in [0, 1]".into()));
+        }
+        let sampler = TaskSampler::new(scenes.clone(), sampler)?;
+        let mut rng = Rng::new(seed);
+        let streams = (0..config.segments)
+            .map(|_| Self::fresh(&sampler, &mut rng))
+            .collect();
+        Ok(Self {
+            scenes,
+            sampler,
+            streams,
+            config,
+            rng,
+        })
+    }
+
+    fn fresh(sampler: &TaskSampler<'_>, rng: &mut Rng) -> Stream {
+        let (scene, target, start, _) = sampler.sample(rng);
+        Stream {
+            scene,
+            target,
+            view: start,
+            previous: None,
+            actions: 0,
+        }
+    }
+
+    pub fn scenes(&self) -> &[(&'a Scene, &'a SceneExperts)] {
+        &self.scenes
+    }
+
+    /// One segment per stream, `segment_len` steps each.
+    pub fn collect(&mut self, actor: &mut dyn Actor) -> Result<Vec<Segment>> {
+        let mut segments = Vec::with_capacity(self.streams.len());
+        for s in 0..self.streams.len() {
+            let mut steps = Vec::with_capacity(self.config.segment_len);
+            for _ in 0..self.config.segment_len {
+                let st = self.streams[s].clone();
+                let (scene, experts) = self.scenes[st.scene];
+                let panorama = scene
+                    .panorama(st.view)
+                    .ok_or_else(|| ModelError::Data(format!("view {} has no panorama", st.view)))?;
+                let target_view = scene.target(st.target).view;
+                let use_expert =
+                    self.config.expert_mix > 0.0 && self.rng.chance(self.config.expert_mix);
+                let executed = if use_expert {
+                    let set = experts.target(st.target).optimal_actions(st.view);
+                    set.iter()
+                        .nth(self.rng.below(set.len().max(1)))
+                        .unwrap_or(Action::Stop)
+                } else {
+                    actor.act(scene, st.scene, panorama, target_view, st.previous)
+                };
+                let step = relabel(
+                    scene,
+                    experts,
+                    st.scene,
+                    st.target,
+                    st.view,
+                    st.previous,
+                    executed,
+                )?;
+                steps.push(step);
+                let stream = &mut self.streams[s];
+                stream.actions += 1;
+                if executed == Action::Stop || stream.actions >= self.config.max_episode_actions {
+                    *stream = Self::fresh(&self.sampler, &mut self.rng);
+                } else {
+                    if let Some(w) = scene.next(stream.view, executed) {
+                        stream.view = w;
+                    }
+                    stream.previous = Some(executed);
+                }
+            }
+            segments.push(Segment { steps });
+        }
+        Ok(segments)
+    }
+}

@@ -1,0 +1,69 @@
+//! The CNN φ shared by every image: stride-2 spectrally normalised convolutions down to
+//! 4×4 (four of them for 64×64 images: 2→64→128→256→512 in the `paper` preset), each
+//! followed by LeakyReLU(0.1); a plain 4×4 convolution to a 1×1 feature; Linear + ReLU.
+
+use burn::config::Config;
+use burn::module::Module;
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::{Linear, LinearConfig};
+use burn::tensor::activation::{leaky_relu, relu};
+use burn::tensor::{Device, Tensor};
+
+use crate::spectral_norm::{SnConv2d, SnConv2dConfig};
+
+#[derive(Config, Debug)]
+pub struct EncoderConfig {
+    pub in_channels: usize,
+    /// Number of stride-2 convolutions (log2(image_size) − 2).
+    pub downsamplings: usize,
+    pub width: usize,
+    pub feature: usize,
+}
+
+#[derive(Module, Debug)]
+pub struct Encoder {
+    pub convs: Vec<SnConv2d>,
+    pub last: Conv2d,
+    pub fc: Linear,
+}
+
+impl EncoderConfig {
+    pub fn init(&self, device: &Device) -> Encoder {
+        let mut channels = self.in_channels;
+        let mut convs = Vec::with_capacity(self.downsamplings);
+        for i in 0..self.downsamplings {
+            let out = self.width << i;
+            convs.push(
+                SnConv2dConfig::new([channels, out], 4)
+                    .with_stride(2)
+                    .with_padding(1)
+                    .init(device),
+            );
+            channels = out;
+        }
+        Encoder {
+            convs,
+            last: Conv2dConfig::new([channels, self.feature], [4, 4]).init(device),
+            fc: LinearConfig::new(self.feature, self.feature).init(device),
+        }
+    }
+}
+
+impl Encoder {
+    /// [N, C, S, S] → [N, F].
+    pub fn forward(&self, images: Tensor<4>) -> Tensor<2> {
+        let mut x = images;
+        for conv in &self.convs {
+            x = leaky_relu(conv.forward(x), 0.1);
+        }
+        let x = self.last.forward(x);
+        let [n, f, _, _] = x.dims();
+        relu(self.fc.forward(x.reshape([n, f])))
+    }
+
+    pub fn power_iteration(&mut self) {
+        for conv in &mut self.convs {
+            conv.power_iteration();
+        }
+    }
+}

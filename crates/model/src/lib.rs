@@ -1,0 +1,22 @@
+//! The Enhanced NeoNav model in burn: the network exactly as DESIGN.md specifies it, its
+//! loss, the training step with on-policy rollouts and expert relabelling, checkpoints, and
+//! a policy that acts in the environment crate's episodes.
+//!
+//! The backend is chosen at run time through burn's `Device` (flex on the CPU by default,
+//! wgpu with the `wgpu` feature). Nothing here knows of gRPC or async runtimes.
+
+pub mod config;
+pub mod encoder;
+pub mod error;
+pub mod loss;
+pub mod network;
+pub mod spectral_norm;
+
+pub use config::{LossConfig, NetworkConfig, Variant};
+pub use error::{ModelError, Result};
+pub use network::NeoNav;
+pub mod batch;
+pub mod checkpoint;
+pub mod data;
+pub mod policy;
+pub mod train;

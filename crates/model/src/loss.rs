@@ -1,0 +1,112 @@
+//! The training loss, term by term as the reference code weighs them:
+//! CE(controller, label) + 0.4·BCE(CPM, collision labels) + 0.4·BCE(TCM, [not-stop, stop])
+//! + 0.1·(MSE(φ(x_{t+1}), x̂) + MSE(φ(x_{t+1}), x̂_p)) + 1e-4·KL(prior ∥ posterior).
+//!
+//! The KL term is the reference code's formula, which treats s as a standard deviation
+//! while the sample z = μ + exp(s/2)·ε treats it as a log-variance; both are kept as the
+//! reference has them so that results compare.
+
+use burn::tensor::activation::log_softmax;
+use burn::tensor::{Int, Tensor};
+
+use crate::config::LossConfig;
+use crate::network::Outputs;
+
+/// Scalar values of every term, for logs and metrics.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct LossTerms {
+    pub total: f64,
+    pub action: f64,
+    pub collision: f64,
+    pub target_check: f64,
+    pub reconstruction: f64,
+    pub kl: f64,
+}
+
+/// Labels of a batch.
+#[derive(Debug, Clone)]
+pub struct Labels {
+    /// Action ids, [B].
+    pub action: Tensor<1, Int>,
+    /// 1 where that action is blocked (stop never is), [B, 7].
+    pub collision: Tensor<2>,
+    /// 1 where the step is inside the success region, [B].
+    pub stop: Tensor<1>,
+}
+
+/// Mean cross-entropy of logits [B, C] against class ids [B].
+pub fn cross_entropy(logits: Tensor<2>, labels: Tensor<1, Int>) -> Tensor<1> {
+    let [b, _] = logits.dims();
+    let picked = log_softmax(logits, 1).gather(1, labels.reshape([b, 1]));
+    picked.mean().neg()
+}
+
+/// Mean binary cross-entropy of sigmoid(logits) against targets, in the stable
+/// max(x, 0) − x·y + log(1 + e^{−|x|}) form.
+pub fn bce_with_logits<const D: usize>(logits: Tensor<D>, targets: Tensor<D>) -> Tensor<1> {
+    let pos = logits.clone().clamp_min(0.0);
+    let softplus_neg_abs = (logits.clone().abs().neg().exp() + 1.0).log();
+    (pos - logits * targets + softplus_neg_abs).mean()
+}
+
+pub fn mse(a: Tensor<2>, b: Tensor<2>) -> Tensor<1> {
+    (a - b).powf_scalar(2.0).mean()
+}
+
+/// The reference code's KL(prior ∥ posterior) with s as standard deviations.
+pub fn kl_prior_posterior(
+    mu_p: Tensor<2>,
+    s_p: Tensor<2>,
+    mu_q: Tensor<2>,
+    s_q: Tensor<2>,
+) -> Tensor<1> {
+    let num = (mu_p - mu_q).powf_scalar(2.0) + s_p.clone().powf_scalar(2.0)
+        - s_q.clone().powf_scalar(2.0);
+    let den = s_q.clone().powf_scalar(2.0) * 2.0 + 1e-8;
+    (num / den + (s_q + 1e-8).log() - (s_p + 1e-8).log()).mean()
+}
+
+fn scalar(t: &Tensor<1>) -> f64 {
+    t.clone().into_scalar::<f32>() as f64
+}
+
+/// The weighted total (differentiable) and each term's value. `next_feature` is
+/// φ(x_{t+1}), the feature the generative module should imagine.
+pub fn loss(
+    weights: &LossConfig,
+    out: &Outputs,
+    next_feature: Option<Tensor<2>>,
+    labels: &Labels,
+) -> (Tensor<1>, LossTerms) {
+    let mut terms = LossTerms::default();
+    let action = cross_entropy(out.logits.clone(), labels.action.clone());
+    terms.action = scalar(&action);
+    let mut total = action * weights.action;
+    if let Some(c) = &out.collision {
+        let l = bce_with_logits(c.clone(), labels.collision.clone());
+        terms.collision = scalar(&l);
+        total = total + l * weights.collision;
+    }
+    if let Some(t) = &out.target_check {
+        let [b] = labels.stop.dims();
+        let stop = labels.stop.clone().reshape([b, 1]);
+        let target = Tensor::cat(vec![stop.clone().neg() + 1.0, stop], 1);
+        let l = bce_with_logits(t.clone(), target);
+        terms.target_check = scalar(&l);
+        total = total + l * weights.target_check;
+    }
+    if let (Some(neo), Some(neo_p), Some(next)) = (&out.neo, &out.neo_prior, next_feature) {
+        let l = mse(next.clone(), neo.clone()) + mse(next, neo_p.clone());
+        terms.reconstruction = scalar(&l);
+        total = total + l * weights.reconstruction;
+    }
+    if let (Some(mu_p), Some(s_p), Some(mu_q), Some(s_q)) =
+        (&out.mu_p, &out.s_p, &out.mu_q, &out.s_q)
+    {
+        let l = kl_prior_posterior(mu_p.clone(), s_p.clone(), mu_q.clone(), s_q.clone());
+        terms.kl = scalar(&l);
+        total = total + l * weights.kl;
+    }
+    terms.total = scalar(&total);
+    (total, terms)
+}

@@ -1,0 +1,259 @@
+//! The Enhanced NeoNav network: CNN φ, per-view fusion with the target, the conditional
+//! VAE (posterior q(z|x,g), prior p(z|x,a), shared decoder) that imagines the next view's
+//! feature, the controller, the collision head (CPM) and the target checker (TCM).
+//! Shapes for the `paper` preset are DESIGN.md's; other presets scale F and the CNN width.
+
+use burn::config::Config;
+use burn::module::Module;
+use burn::nn::{Linear, LinearConfig};
+use burn::tensor::activation::{relu, softplus};
+use burn::tensor::{Device, Tensor};
+use neonav_env::NUM_ACTIONS;
+
+use crate::config::{NetworkConfig, Variant};
+use crate::encoder::{Encoder, EncoderConfig};
+use crate::error::Result;
+
+/// Linear layers with ReLU between them (and after the last one when `relu_last`).
+#[derive(Config, Debug)]
+pub struct MlpConfig {
+    pub dims: Vec<usize>,
+    #[config(default = false)]
+    pub relu_last: bool,
+}
+
+#[derive(Module, Debug)]
+pub struct Mlp {
+    pub layers: Vec<Linear>,
+    #[module(skip)]
+    relu_last: bool,
+}
+
+impl MlpConfig {
+    pub fn init(&self, device: &Device) -> Mlp {
+        let layers = self
+            .dims
+            .windows(2)
+            .map(|w| LinearConfig::new(w[0], w[1]).init(device))
+            .collect();
+        Mlp {
+            layers,
+            relu_last: self.relu_last,
+        }
+    }
+}
+
+impl Mlp {
+    pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        let n = self.layers.len();
+        let mut x = x;
+        for (i, layer) in self.layers.iter().enumerate() {
+            x = layer.forward(x);
+            if i + 1 < n || self.relu_last {
+                x = relu(x);
+            }
+        }
+        x
+    }
+}
+
+/// A diagonal Gaussian head: body, then μ and s = softplus(·).
+#[derive(Module, Debug)]
+pub struct GaussianHead {
+    pub body: Mlp,
+    pub mu: Linear,
+    pub s: Linear,
+}
+
+impl GaussianHead {
+    fn new(dims: Vec<usize>, device: &Device) -> Self {
+        let f = *dims.last().expect("dims");
+        GaussianHead {
+            body: MlpConfig::new(dims).with_relu_last(true).init(device),
+            mu: LinearConfig::new(f, f).init(device),
+            s: LinearConfig::new(f, f).init(device),
+        }
+    }
+
+    fn forward(&self, x: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+        let h = self.body.forward(x);
+        (self.mu.forward(h.clone()), softplus(self.s.forward(h), 1.0))
+    }
+}
+
+/// Reparameterised sample as the reference code draws it: z = μ + exp(s/2)·ε.
+fn sample(mu: Tensor<2>, s: Tensor<2>, eps: Tensor<2>) -> Tensor<2> {
+    mu + (s / 2.0).exp() * eps
+}
+
+#[derive(Module, Debug)]
+pub struct NeoNav {
+    pub phi: Encoder,
+    pub fuse1: Linear,
+    pub fuse2: Linear,
+    pub posterior: Option<GaussianHead>,
+    pub prior: Option<GaussianHead>,
+    pub action_embedding: Option<Linear>,
+    pub decoder: Option<Mlp>,
+    /// Projects the fused feature for the controller of `no-vg`.
+    pub fused_projection: Option<Linear>,
+    pub previous_embedding: Option<Linear>,
+    pub controller: Mlp,
+    pub collision: Option<Mlp>,
+    pub target_check: Option<Mlp>,
+    #[module(skip)]
+    pub variant: Variant,
+    #[module(skip)]
+    pub feature: usize,
+}
+
+/// Everything the heads produce for a batch.
+#[derive(Debug, Clone)]
+pub struct Outputs {
+    /// Controller logits over the 7 actions, [B, 7].
+    pub logits: Tensor<2>,
+    /// Collision-head logits per action, [B, 7].
+    pub collision: Option<Tensor<2>>,
+    /// Target-checker logits for [not reached, reached], [B, 2].
+    pub target_check: Option<Tensor<2>>,
+    /// The imagined next feature from the posterior, [B, F].
+    pub neo: Option<Tensor<2>>,
+    pub mu_q: Option<Tensor<2>>,
+    pub s_q: Option<Tensor<2>>,
+    /// From the prior given the label action (training only).
+    pub neo_prior: Option<Tensor<2>>,
+    pub mu_p: Option<Tensor<2>>,
+    pub s_p: Option<Tensor<2>>,
+}
+
+impl NetworkConfig {
+    pub fn init(&self, device: &Device) -> Result<NeoNav> {
+        self.validate()?;
+        let f = self.feature;
+        let v = self.variant;
+        let generative = v.generative();
+        let controller_in = match v {
+            Variant::TdA3cIl => 4 * f,
+            _ => 3 * f,
+        };
+        Ok(NeoNav {
+            phi: EncoderConfig::new(self.in_channels(), self.downsamplings()?, self.cnn_width, f)
+                .init(device),
+            fuse1: LinearConfig::new(2 * f, f).init(device),
+            fuse2: LinearConfig::new(f, f).init(device),
+            posterior: generative.then(|| GaussianHead::new(vec![4 * f, 2 * f, f], device)),
+            prior: generative.then(|| GaussianHead::new(vec![2 * f, f, f], device)),
+            action_embedding: generative.then(|| LinearConfig::new(NUM_ACTIONS, f).init(device)),
+            decoder: generative.then(|| {
+                MlpConfig::new(vec![f, f, f])
+                    .with_relu_last(true)
+                    .init(device)
+            }),
+            fused_projection: (v == Variant::NoVg)
+                .then(|| LinearConfig::new(4 * f, f).init(device)),
+            previous_embedding: (v != Variant::TdA3cIl)
+                .then(|| LinearConfig::new(NUM_ACTIONS, f).init(device)),
+            controller: MlpConfig::new(vec![controller_in, 2 * f, f, (f / 2).max(1), NUM_ACTIONS])
+                .init(device),
+            collision: v
+                .collision_head()
+                .then(|| MlpConfig::new(vec![4 * f, 2 * f, f, NUM_ACTIONS]).init(device)),
+            target_check: v
+                .target_checker()
+                .then(|| MlpConfig::new(vec![4 * f, 2 * f, f, 2]).init(device)),
+            variant: v,
+            feature: f,
+        })
+    }
+}
+
+impl NeoNav {
+    /// Per-view fusion with the target: [B, 4, F] views (0°, 90°, 180°, 270°) and [B, F]
+    /// target → xx = [h_90, h_180, h_270, h_0], [B, 4F].
+    pub fn fuse(&self, views: Tensor<3>, target: Tensor<2>) -> Tensor<2> {
+        let [b, n, f] = views.dims();
+        let target = target.reshape([b, 1, f]).expand([b, n, f]);
+        let x = Tensor::cat(vec![views, target], 2).reshape([b * n, 2 * f]);
+        let h = relu(self.fuse2.forward(relu(self.fuse1.forward(x)))).reshape([b, n, f]);
+        let rotated = Tensor::cat(vec![h.clone().narrow(1, 1, n - 1), h.narrow(1, 0, 1)], 1);
+        rotated.reshape([b, n * f])
+    }
+
+    /// The heads from CNN features: `views` [B, 4, F], `target` [B, F], `previous` one-hot
+    /// [B, 7] (zeros at the first step), `eps` [B, F] noise for the posterior sample.
+    /// With `label` (one-hot [B, 7]) and `eps_prior`, the prior branch runs too (training).
+    pub fn heads(
+        &self,
+        views: Tensor<3>,
+        target: Tensor<2>,
+        previous: Tensor<2>,
+        eps: Tensor<2>,
+        label: Option<(Tensor<2>, Tensor<2>)>,
+    ) -> Outputs {
+        let [b, n, f] = views.dims();
+        let xx = self.fuse(views.clone(), target);
+        let current = views.clone().narrow(1, 0, 1).reshape([b, f]);
+        let mut out = Outputs {
+            logits: Tensor::zeros([b, NUM_ACTIONS], &xx.device()),
+            collision: self
+                .collision
+                .as_ref()
+                .map(|m| m.forward(views.reshape([b, n * f]))),
+            target_check: self.target_check.as_ref().map(|m| m.forward(xx.clone())),
+            neo: None,
+            mu_q: None,
+            s_q: None,
+            neo_prior: None,
+            mu_p: None,
+            s_p: None,
+        };
+        let previous = self
+            .previous_embedding
+            .as_ref()
+            .map(|e| relu(e.forward(previous)));
+        let controller_input = match (&self.posterior, &self.decoder, &self.fused_projection) {
+            (Some(posterior), Some(decoder), _) => {
+                let (mu_q, s_q) = posterior.forward(xx);
+                let neo = decoder.forward(sample(mu_q.clone(), s_q.clone(), eps));
+                if let (Some(prior), Some(embed), Some((label, eps_prior))) =
+                    (&self.prior, &self.action_embedding, label)
+                {
+                    let p_in = Tensor::cat(vec![current.clone(), relu(embed.forward(label))], 1);
+                    let (mu_p, s_p) = prior.forward(p_in);
+                    out.neo_prior =
+                        Some(decoder.forward(sample(mu_p.clone(), s_p.clone(), eps_prior)));
+                    out.mu_p = Some(mu_p);
+                    out.s_p = Some(s_p);
+                }
+                out.mu_q = Some(mu_q);
+                out.s_q = Some(s_q);
+                out.neo = Some(neo.clone());
+                Tensor::cat(
+                    vec![
+                        current,
+                        neo,
+                        previous.expect("generative variants embed the previous action"),
+                    ],
+                    1,
+                )
+            }
+            (_, _, Some(projection)) => Tensor::cat(
+                vec![
+                    current,
+                    relu(projection.forward(xx)),
+                    previous.expect("no-vg embeds the previous action"),
+                ],
+                1,
+            ),
+            _ => xx,
+        };
+        out.logits = self.controller.forward(controller_input);
+        out
+    }
+
+    /// One power-iteration step in every spectrally normalised layer (before a training
+    /// forward).
+    pub fn power_iteration(&mut self) {
+        self.phi.power_iteration();
+    }
+}

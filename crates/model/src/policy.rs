@@ -1,0 +1,232 @@
+//! The trained network as a policy. CNN features of every view are computed once per
+//! model and cached, so each decision is an MLP call over cached features.
+//!
+//! Acting: with a target checker, stop when it says the goal is reached (p > 0.5), else
+//! sample among the six moves from the controller's softmax; without one (`no-tc`,
+//! `neonav`), sample among all seven actions. `greedy` takes the argmax instead.
+
+use std::collections::HashMap;
+
+use burn::tensor::{Device, Tensor, TensorData};
+use neonav_env::episode::{Policy, StepInput};
+use neonav_env::rng::Rng;
+use neonav_env::scene::{Modality, Scene};
+use neonav_env::{Action, NUM_ACTIONS, NUM_MOVES};
+
+use crate::batch::one_hot;
+use crate::data::Actor;
+use crate::error::{ModelError, Result};
+use crate::network::NeoNav;
+
+/// Images per CNN call when filling the cache.
+const FEATURE_BATCH: usize = 128;
+
+pub struct Agent<'m> {
+    model: &'m NeoNav,
+    device: Device,
+    modality: Modality,
+    /// Per scene name: view → φ(view).
+    cache: HashMap<String, HashMap<u32, Vec<f32>>>,
+    rng: Rng,
+    pub greedy: bool,
+}
+
+impl<'m> Agent<'m> {
+    /// `model` should be an inference copy (`Module::valid`) on `device`.
+    pub fn new(
+        model: &'m NeoNav,
+        device: &Device,
+        modality: Modality,
+        seed: u64,
+        greedy: bool,
+    ) -> Self {
+        Self {
+            model,
+            device: device.clone(),
+            modality,
+            cache: HashMap::new(),
+            rng: Rng::new(seed),
+            greedy,
+        }
+    }
+
+    /// Reseeds the action sampling (per episode, for results independent of order).
+    pub fn reseed(&mut self, seed: u64) {
+        self.rng = Rng::new(seed);
+    }
+
+    /// Drops cached features (after the weights changed).
+    pub fn clear_cache(&mut self) {
+        self.cache.clear();
+    }
+
+    /// Computes φ for the given views of a scene that are not cached yet.
+    pub fn cache_views(&mut self, scene: &Scene, views: &[u32]) -> Result<()> {
+        let entry = self.cache.entry(scene.name().to_string()).or_default();
+        let mut missing: Vec<u32> = views
+            .iter()
+            .copied()
+            .filter(|v| !entry.contains_key(v))
+            .collect();
+        missing.sort_unstable();
+        missing.dedup();
+        let res = scene.observations.resolution;
+        let side = res.width as usize;
+        let c = self.modality.channels();
+        for chunk in missing.chunks(FEATURE_BATCH) {
+            let mut pixels = Vec::with_capacity(chunk.len() * c * side * side);
+            for &v in chunk {
+                scene
+                    .model_input_into(v, self.modality, &mut pixels)
+                    .ok_or_else(|| {
+                        ModelError::Data(format!(
+                            "scene {} lacks images for {:?}",
+                            scene.name(),
+                            self.modality
+                        ))
+                    })?;
+            }
+            let images = Tensor::<4>::from_data(
+                TensorData::new(pixels, [chunk.len(), c, side, side]),
+                &self.device,
+            );
+            let feats = self.model.phi.forward(images);
+            let f = feats.dims()[1];
+            let values: Vec<f32> = feats
+                .into_data()
+                .try_into_vec::<f32>()
+                .map_err(|e| ModelError::Data(format!("reading features: {e:?}")))?;
+            for (i, &v) in chunk.iter().enumerate() {
+                entry.insert(v, values[i * f..(i + 1) * f].to_vec());
+            }
+        }
+        Ok(())
+    }
+
+    /// Caches every view of a scene (what an evaluator does once per checkpoint).
+    pub fn cache_scene(&mut self, scene: &Scene) -> Result<()> {
+        let all: Vec<u32> = (0..scene.num_views() as u32).collect();
+        self.cache_views(scene, &all)
+    }
+
+    fn feature_rows(&self, scene: &Scene, views: &[u32]) -> Vec<f32> {
+        let entry = &self.cache[scene.name()];
+        views
+            .iter()
+            .flat_map(|v| entry[v].iter().copied())
+            .collect()
+    }
+
+    /// Controller logits and the target checker's stop probability for one decision.
+    pub fn evaluate(
+        &mut self,
+        scene: &Scene,
+        panorama: [u32; 4],
+        target_view: u32,
+        previous: Option<Action>,
+    ) -> Result<(Vec<f32>, Option<f32>)> {
+        let mut needed = panorama.to_vec();
+        needed.push(target_view);
+        self.cache_views(scene, &needed)?;
+        let f = self.model.feature;
+        let views = Tensor::<3>::from_data(
+            TensorData::new(self.feature_rows(scene, &panorama), [1, 4, f]),
+            &self.device,
+        );
+        let target = Tensor::<2>::from_data(
+            TensorData::new(self.feature_rows(scene, &[target_view]), [1, f]),
+            &self.device,
+        );
+        let prev = one_hot(std::iter::once(previous.map(|a| a.id())), &self.device);
+        let eps: Vec<f32> = (0..f).map(|_| self.rng.normal() as f32).collect();
+        let eps = Tensor::<2>::from_data(TensorData::new(eps, [1, f]), &self.device);
+        let out = self.model.heads(views, target, prev, eps, None);
+        let read = |t: Tensor<2>| {
+            t.into_data()
+                .try_into_vec::<f32>()
+                .map_err(|e| ModelError::Data(format!("{e:?}")))
+        };
+        let logits = read(out.logits)?;
+        let stop = match out.target_check {
+            Some(t) => {
+                let v = read(t)?;
+                Some(1.0 / (1.0 + (-v[1]).exp()))
+            }
+            None => None,
+        };
+        Ok((logits, stop))
+    }
+
+    pub fn decide(
+        &mut self,
+        scene: &Scene,
+        panorama: [u32; 4],
+        target_view: u32,
+        previous: Option<Action>,
+    ) -> Result<Action> {
+        let (logits, stop) = self.evaluate(scene, panorama, target_view, previous)?;
+        if let Some(p) = stop
+            && p > 0.5
+        {
+            return Ok(Action::Stop);
+        }
+        let n = if stop.is_some() {
+            NUM_MOVES
+        } else {
+            NUM_ACTIONS
+        };
+        let choice = if self.greedy {
+            (0..n)
+                .max_by(|&a, &b| logits[a].total_cmp(&logits[b]))
+                .unwrap_or(0)
+        } else {
+            let max = logits[..n]
+                .iter()
+                .copied()
+                .fold(f32::NEG_INFINITY, f32::max);
+            let weights: Vec<f64> = logits[..n]
+                .iter()
+                .map(|&l| ((l - max) as f64).exp())
+                .collect();
+            let total: f64 = weights.iter().sum();
+            let mut u = self.rng.unit() * total;
+            let mut pick = n - 1;
+            for (i, w) in weights.iter().enumerate() {
+                if u < *w {
+                    pick = i;
+                    break;
+                }
+                u -= w;
+            }
+            pick
+        };
+        Ok(Action::from_id(choice).unwrap_or(Action::Stop))
+    }
+}
+
+impl Policy for Agent<'_> {
+    fn act(&mut self, input: &StepInput<'_>) -> Action {
+        // A failure here means the scene lost its images mid-run; stopping ends the episode.
+        self.decide(
+            input.scene,
+            input.panorama,
+            input.target_view,
+            input.previous,
+        )
+        .unwrap_or(Action::Stop)
+    }
+}
+
+impl Actor for Agent<'_> {
+    fn act(
+        &mut self,
+        scene: &Scene,
+        _scene_index: usize,
+        panorama: [u32; 4],
+        target_view: u32,
+        previous: Option<Action>,
+    ) -> Action {
+        self.decide(scene, panorama, target_view, previous)
+            .unwrap_or(Action::Stop)
+    }
+}

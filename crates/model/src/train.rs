@@ -1,0 +1,176 @@
+//! The training step, written out plainly: one power iteration in every spectrally
+//! normalised layer, the forward pass over the batch's distinct images, the loss, the
+//! backward pass, a global gradient-norm clip, and an RMSprop update.
+
+use burn::module::{Module, ModuleVisitor, Param};
+use burn::optim::{GradientsParams, ModuleOptimizer, RmsPropConfig};
+use burn::tensor::{Device, Distribution, Tensor};
+use serde::{Deserialize, Serialize};
+
+use crate::batch::Batch;
+use crate::config::{LossConfig, NetworkConfig};
+use crate::error::Result;
+use crate::loss::{LossTerms, loss};
+use crate::network::{NeoNav, Outputs};
+
+/// Optimiser settings (the paper's by default).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct OptimConfig {
+    pub learning_rate: f64,
+    pub alpha: f64,
+    pub epsilon: f64,
+    /// Global gradient-norm clip.
+    pub max_grad_norm: f64,
+}
+
+impl Default for OptimConfig {
+    fn default() -> Self {
+        Self {
+            learning_rate: 1e-4,
+            alpha: 0.99,
+            epsilon: 1e-5,
+            max_grad_norm: 0.5,
+        }
+    }
+}
+
+pub fn rmsprop(cfg: &OptimConfig) -> ModuleOptimizer {
+    // PyTorch's RMSprop has no momentum unless asked; burn's default has 0.9.
+    RmsPropConfig::new()
+        .with_alpha(cfg.alpha as f32)
+        .with_epsilon(cfg.epsilon as f32)
+        .with_momentum(0.0)
+        .init()
+}
+
+/// Forward pass of a training batch; returns the outputs and φ(x_{t+1}).
+pub fn forward_batch(model: &NeoNav, batch: &Batch) -> (Outputs, Tensor<2>) {
+    let feats = model.phi.forward(batch.images.clone());
+    let f = model.feature;
+    let b = batch.size;
+    let views = feats
+        .clone()
+        .select(0, batch.views.clone())
+        .reshape([b, 4, f]);
+    let target = feats.clone().select(0, batch.target.clone());
+    let next = feats.select(0, batch.next.clone());
+    let device = views.device();
+    let eps = Tensor::random([b, f], Distribution::Normal(0.0, 1.0), &device);
+    let eps_prior = Tensor::random([b, f], Distribution::Normal(0.0, 1.0), &device);
+    let out = model.heads(
+        views,
+        target,
+        batch.previous.clone(),
+        eps,
+        Some((batch.label_onehot.clone(), eps_prior)),
+    );
+    (out, next)
+}
+
+/// Sum of squared gradient entries over every parameter.
+struct SquaredNorm<'a> {
+    grads: &'a GradientsParams,
+    total: Option<Tensor<1>>,
+}
+
+impl ModuleVisitor for SquaredNorm<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        if let Some(g) = self.grads.get::<D>(param.id) {
+            let s = g.powf_scalar(2.0).sum();
+            self.total = Some(match self.total.take() {
+                Some(t) => t + s,
+                None => s,
+            });
+        }
+    }
+}
+
+/// Multiplies every gradient by a factor.
+struct Scale<'a> {
+    grads: &'a mut GradientsParams,
+    factor: f64,
+}
+
+impl ModuleVisitor for Scale<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        if let Some(g) = self.grads.remove::<D>(param.id) {
+            self.grads.register::<D>(param.id, g * self.factor);
+        }
+    }
+}
+
+/// Scales all gradients so that their global L2 norm is at most `max_norm` (as PyTorch's
+/// `clip_grad_norm_`); returns the norm before clipping.
+pub fn clip_global_norm(model: &NeoNav, grads: &mut GradientsParams, max_norm: f64) -> f64 {
+    let mut sq = SquaredNorm { grads, total: None };
+    model.visit(&mut sq);
+    let norm = sq
+        .total
+        .map(|t| (t.into_scalar::<f32>() as f64).sqrt())
+        .unwrap_or(0.0);
+    if norm > max_norm && norm.is_finite() {
+        let mut scale = Scale {
+            grads,
+            factor: max_norm / (norm + 1e-6),
+        };
+        model.visit(&mut scale);
+    }
+    norm
+}
+
+/// A model being trained: weights, optimiser state and the update counter.
+pub struct Trainer {
+    pub model: NeoNav,
+    pub optim: ModuleOptimizer,
+    pub step: u64,
+    pub network: NetworkConfig,
+    pub loss: LossConfig,
+    pub optim_config: OptimConfig,
+    pub device: Device,
+}
+
+/// What one update did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct UpdateStats {
+    pub loss: LossTerms,
+    pub grad_norm: f64,
+}
+
+impl Trainer {
+    /// A fresh model on `device`, which must have autodiff enabled.
+    pub fn new(
+        network: NetworkConfig,
+        loss: LossConfig,
+        optim_config: OptimConfig,
+        device: &Device,
+    ) -> Result<Self> {
+        let model = network.init(device)?;
+        Ok(Self {
+            model,
+            optim: rmsprop(&optim_config),
+            step: 0,
+            network,
+            loss,
+            optim_config,
+            device: device.clone(),
+        })
+    }
+
+    pub fn update(&mut self, batch: &Batch) -> UpdateStats {
+        self.model.power_iteration();
+        let (out, next) = forward_batch(&self.model, batch);
+        let next = self.model.variant.generative().then_some(next);
+        let (total, terms) = loss(&self.loss, &out, next, &batch.labels);
+        let grads = total.backward();
+        let mut grads = GradientsParams::from_grads(grads, &self.model);
+        let grad_norm = clip_global_norm(&self.model, &mut grads, self.optim_config.max_grad_norm);
+        self.model = self
+            .optim
+            .step(self.optim_config.learning_rate, self.model.clone(), grads);
+        self.step += 1;
+        UpdateStats {
+            loss: terms,
+            grad_norm,
+        }
+    }
+}

@@ -1,0 +1,221 @@
+//! The network on the tiny preset: shapes, loss terms by hand, a learning step, spectral
+//! norm against a float64 reference.
+
+use burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
+use neonav_model::config::{NetworkConfig, Variant};
+use neonav_model::loss::{Labels, bce_with_logits, cross_entropy, kl_prior_posterior, mse};
+use neonav_model::spectral_norm::SnConv2dConfig;
+
+fn device() -> Device {
+    Device::flex().autodiff()
+}
+
+fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().try_into_vec::<f32>().unwrap()
+}
+
+#[test]
+fn every_variant_has_the_right_output_shapes() {
+    let dev = device();
+    for variant in Variant::ALL.into_iter().filter(|v| *v != Variant::Random) {
+        let cfg = NetworkConfig::preset("tiny").unwrap().with_variant(variant);
+        let model = cfg.init(&dev).unwrap();
+        let f = cfg.feature;
+        let b = 3;
+        let images = Tensor::<4>::random([b, 2, 16, 16], Distribution::Default, &dev);
+        let feats = model.phi.forward(images);
+        assert_eq!(feats.dims(), [b, f]);
+        let views = Tensor::<3>::random([b, 4, f], Distribution::Default, &dev);
+        let target = Tensor::<2>::random([b, f], Distribution::Default, &dev);
+        assert_eq!(model.fuse(views.clone(), target.clone()).dims(), [b, 4 * f]);
+        let prev = Tensor::<2>::zeros([b, 7], &dev);
+        let eps = Tensor::<2>::zeros([b, f], &dev);
+        let out = model.heads(views, target, prev.clone(), eps.clone(), Some((prev, eps)));
+        assert_eq!(out.logits.dims(), [b, 7], "{variant}");
+        assert_eq!(
+            out.collision.as_ref().map(|t| t.dims()),
+            variant.collision_head().then_some([b, 7]),
+            "{variant}"
+        );
+        assert_eq!(
+            out.target_check.as_ref().map(|t| t.dims()),
+            variant.target_checker().then_some([b, 2]),
+            "{variant}"
+        );
+        assert_eq!(
+            out.neo.as_ref().map(|t| t.dims()),
+            variant.generative().then_some([b, f]),
+            "{variant}"
+        );
+        assert_eq!(
+            out.neo_prior.as_ref().map(|t| t.dims()),
+            variant.generative().then_some([b, f]),
+            "{variant}"
+        );
+    }
+}
+
+#[test]
+fn the_paper_preset_has_the_designed_shapes() {
+    let dev = Device::flex();
+    let cfg = NetworkConfig::preset("paper").unwrap();
+    let model = cfg.init(&dev).unwrap();
+    let channels: Vec<[usize; 4]> = model
+        .phi
+        .convs
+        .iter()
+        .map(|c| c.weight.val().dims())
+        .collect();
+    assert_eq!(
+        channels,
+        vec![
+            [64, 2, 4, 4],
+            [128, 64, 4, 4],
+            [256, 128, 4, 4],
+            [512, 256, 4, 4]
+        ]
+    );
+    assert_eq!(model.phi.last.weight.val().dims(), [512, 512, 4, 4]);
+    assert_eq!(model.fuse1.weight.val().dims(), [1024, 512]);
+    let ctrl: Vec<[usize; 2]> = model
+        .controller
+        .layers
+        .iter()
+        .map(|l| l.weight.val().dims())
+        .collect();
+    assert_eq!(ctrl, vec![[1536, 1024], [1024, 512], [512, 256], [256, 7]]);
+    let tcm: Vec<[usize; 2]> = model
+        .target_check
+        .as_ref()
+        .unwrap()
+        .layers
+        .iter()
+        .map(|l| l.weight.val().dims())
+        .collect();
+    assert_eq!(tcm, vec![[2048, 1024], [1024, 512], [512, 2]]);
+    let out = model.phi.forward(Tensor::zeros([1, 2, 64, 64], &dev));
+    assert_eq!(out.dims(), [1, 512]);
+}
+
+#[test]
+fn loss_terms_match_hand_computations() {
+    let dev = Device::flex();
+    // CE of logits [0, ln 3] against class 1: −log(3/4).
+    let logits = Tensor::<2>::from_data(TensorData::new(vec![0.0f32, 3f32.ln()], [1, 2]), &dev);
+    let labels = Tensor::<1, Int>::from_data(TensorData::new(vec![1i64], [1]), &dev);
+    let ce = values(cross_entropy(logits, labels))[0];
+    assert!((ce - (-(0.75f32).ln())).abs() < 1e-6, "{ce}");
+    // BCE with logits of x = 0 is ln 2 whatever the target; of x = 2, y = 1: ln(1 + e^−2).
+    let x = Tensor::<2>::from_data(TensorData::new(vec![0.0f32, 2.0], [1, 2]), &dev);
+    let y = Tensor::<2>::from_data(TensorData::new(vec![0.0f32, 1.0], [1, 2]), &dev);
+    let bce = values(bce_with_logits(x, y))[0];
+    let expected = (2f32.ln() + (1.0 + (-2f32).exp()).ln()) / 2.0;
+    assert!((bce - expected).abs() < 1e-6, "{bce} vs {expected}");
+    // MSE.
+    let a = Tensor::<2>::from_data(TensorData::new(vec![1.0f32, 2.0], [1, 2]), &dev);
+    let b = Tensor::<2>::from_data(TensorData::new(vec![0.0f32, 4.0], [1, 2]), &dev);
+    assert!((values(mse(a, b))[0] - 2.5).abs() < 1e-6);
+    // KL of identical Gaussians is 0; with σp = 1, σq = 2, μ equal: (1 − 4)/8 + ln 2.
+    let one = Tensor::<2>::ones([1, 1], &dev);
+    let zero = Tensor::<2>::zeros([1, 1], &dev);
+    assert!(
+        values(kl_prior_posterior(
+            zero.clone(),
+            one.clone(),
+            zero.clone(),
+            one.clone()
+        ))[0]
+            .abs()
+            < 1e-6
+    );
+    let kl = values(kl_prior_posterior(
+        zero.clone(),
+        one.clone(),
+        zero,
+        one * 2.0,
+    ))[0];
+    assert!((kl - (-3.0 / 8.0 + 2f32.ln())).abs() < 1e-5, "{kl}");
+}
+
+#[test]
+fn spectral_norm_matches_a_float64_power_iteration() {
+    let dev = Device::flex();
+    let mut conv = SnConv2dConfig::new([3, 5], 3).init(&dev);
+    for _ in 0..60 {
+        conv.power_iteration();
+    }
+    let sigma = values(conv.sigma())[0] as f64;
+    // Reference: the largest singular value of W [5, 27] by f64 power iteration on WᵀW.
+    let w: Vec<f64> = values(conv.weight.val())
+        .into_iter()
+        .map(|x| x as f64)
+        .collect();
+    let (rows, cols) = (5, 27);
+    let mut v = vec![1.0f64; cols];
+    let mut s = 0.0;
+    for _ in 0..500 {
+        let wv: Vec<f64> = (0..rows)
+            .map(|r| (0..cols).map(|c| w[r * cols + c] * v[c]).sum())
+            .collect();
+        let wtwv: Vec<f64> = (0..cols)
+            .map(|c| (0..rows).map(|r| w[r * cols + c] * wv[r]).sum())
+            .collect();
+        let norm = wtwv.iter().map(|x| x * x).sum::<f64>().sqrt();
+        v = wtwv.iter().map(|x| x / norm).collect();
+        s = norm.sqrt();
+    }
+    assert!((sigma - s).abs() / s < 1e-3, "burn {sigma} vs f64 {s}");
+    // The normalised kernel has spectral norm 1: its output scales accordingly.
+    let x = Tensor::<4>::random([1, 3, 8, 8], Distribution::Default, &dev);
+    let y = conv.forward(x);
+    assert_eq!(y.dims(), [1, 5, 6, 6]);
+}
+
+#[test]
+fn a_gradient_step_lowers_the_loss_on_a_fixed_batch() {
+    use neonav_model::batch::{Batch, one_hot};
+    use neonav_model::config::LossConfig;
+    use neonav_model::train::{OptimConfig, Trainer, forward_batch};
+    let dev = device();
+    let cfg = NetworkConfig::preset("tiny").unwrap();
+    let optim = OptimConfig {
+        learning_rate: 1e-3,
+        ..OptimConfig::default()
+    };
+    let mut trainer = Trainer::new(cfg, LossConfig::reference(), optim, &dev).unwrap();
+    let b = 12;
+    let ints =
+        |v: Vec<i64>| Tensor::<1, Int>::from_data(TensorData::new(v.clone(), [v.len()]), &dev);
+    let labels: Vec<usize> = (0..b).map(|i| i % 7).collect();
+    let batch = Batch {
+        images: Tensor::random([b * 2, 2, 16, 16], Distribution::Default, &dev),
+        views: ints((0..b * 4).map(|i| (i % (2 * b)) as i64).collect()),
+        target: ints((0..b).map(|i| (b + i) as i64).collect()),
+        next: ints((0..b).map(|i| ((i + 1) % (2 * b)) as i64).collect()),
+        previous: one_hot((0..b).map(|i| Some((i + 3) % 7)), &dev),
+        label_onehot: one_hot(labels.iter().map(|&l| Some(l)), &dev),
+        labels: Labels {
+            action: ints(labels.iter().map(|&l| l as i64).collect()),
+            collision: Tensor::random([b, 7], Distribution::Bernoulli(0.3), &dev),
+            stop: Tensor::from_data(
+                TensorData::new(
+                    labels
+                        .iter()
+                        .map(|&l| (l == 6) as u8 as f32)
+                        .collect::<Vec<_>>(),
+                    [b],
+                ),
+                &dev,
+            ),
+        },
+        size: b,
+    };
+    let first = trainer.update(&batch).loss.total;
+    let mut last = first;
+    for _ in 0..30 {
+        last = trainer.update(&batch).loss.total;
+    }
+    assert!(last < first * 0.8, "loss went from {first} to {last}");
+    assert_eq!(trainer.step, 31);
+    let _ = forward_batch(&trainer.model, &batch);
+}
