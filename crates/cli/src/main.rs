@@ -25,6 +25,10 @@ enum Command {
     /// Generate, inspect, draw and import scenes.
     #[command(subcommand)]
     Scenes(commands::scenes::ScenesCommand),
+    /// Train the navigation model on a benchmark (one process).
+    Train(commands::train::TrainArgs),
+    /// Evaluate a checkpoint (or the random baseline) on a split's task file.
+    Eval(commands::train::EvalArgs),
     /// Benchmarks that print figures.
     #[command(subcommand)]
     Bench(commands::bench::BenchCommand),
@@ -35,6 +39,8 @@ fn main() -> std::process::ExitCode {
     logging::init(cli.log_format);
     let result = match cli.command {
         Command::Scenes(cmd) => commands::scenes::run(cmd),
+        Command::Train(args) => commands::train::run_train(args),
+        Command::Eval(args) => commands::train::run_eval(args),
         Command::Bench(cmd) => commands::bench::run(cmd),
     };
     match result {

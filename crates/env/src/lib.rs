@@ -23,6 +23,7 @@ pub mod render;
 pub mod rng;
 pub mod scene;
 pub mod tasks;
+pub mod testing;
 
 pub use action::{Action, ActionSet, NUM_ACTIONS, NUM_MOVES};
 pub use error::{EnvError, Result};

@@ -1,7 +1,5 @@
 //! Expert, episodes and metrics on hand-made graphs, where the answers are known.
 
-mod common;
-
 use neonav_env::episode::{self, EpisodeResult, OraclePolicy, Policy, StepInput, run_episode, spl};
 use neonav_env::expert::{SceneExperts, SuccessCriterion};
 use neonav_env::metrics::{Metrics, Summary};
@@ -35,7 +33,7 @@ impl Policy for Scripted {
 fn expert_distances_and_all_optimal_actions_on_a_corridor() {
     // 5 positions at x = 0..4; the target faces +x at x = 4. Success: within 1 m and under 90°
     // of heading, so the region is {x=3, x=4} facing +x.
-    let scene = common::corridor(5);
+    let scene = neonav_env::testing::corridor(5);
     let experts = SceneExperts::new(&scene, SuccessCriterion::default());
     let e = experts.target(0);
     let view = |p: u32, h: u32| p * 4 + h;
@@ -69,7 +67,7 @@ fn expert_distances_and_all_optimal_actions_on_a_corridor() {
 
 #[test]
 fn oracle_reaches_every_start_with_spl_one() {
-    let scene = common::corridor(6);
+    let scene = neonav_env::testing::corridor(6);
     let experts = SceneExperts::new(&scene, SuccessCriterion::default());
     let e = experts.target(0);
     for start in 0..scene.num_views() as u32 {
@@ -90,7 +88,7 @@ fn oracle_reaches_every_start_with_spl_one() {
 
 #[test]
 fn collisions_count_steps_and_spl_uses_actions_taken() {
-    let scene = common::corridor(5);
+    let scene = neonav_env::testing::corridor(5);
     let experts = SceneExperts::new(&scene, SuccessCriterion::default());
     let e = experts.target(0);
     // Start at x = 0 facing +x: shortest is 3 moves + stop = 4 actions.
@@ -200,7 +198,7 @@ fn spl_and_success_rate_arithmetic() {
 
 #[test]
 fn sampler_respects_near_and_far_distances() {
-    let scene = common::corridor(12);
+    let scene = neonav_env::testing::corridor(12);
     let experts = SceneExperts::new(&scene, SuccessCriterion::default());
     let sampler = TaskSampler::new(vec![(&scene, &experts)], SamplerConfig::default()).unwrap();
     let file = sampler.task_file("test", 2000, 3);
@@ -244,7 +242,7 @@ fn difficulty_counts_the_share_of_straight_tasks() {
 
 #[test]
 fn evaluation_is_deterministic_for_a_seed() {
-    let scene = common::corridor(8);
+    let scene = neonav_env::testing::corridor(8);
     let experts = SceneExperts::new(&scene, SuccessCriterion::default());
     let sampler = TaskSampler::new(vec![(&scene, &experts)], SamplerConfig::default()).unwrap();
     let tasks = sampler.task_file("test", 64, 1).tasks;

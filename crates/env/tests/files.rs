@@ -1,8 +1,6 @@
 //! Scene and dataset files: round trips, and a clear error naming the file and the field
 //! for every kind of damage.
 
-mod common;
-
 use std::path::Path;
 
 use neonav_env::EnvError;
@@ -19,7 +17,7 @@ type RawTensor = (&'static str, Dtype, Vec<usize>, Vec<u8>);
 
 fn saved_corridor() -> (tempfile::TempDir, neonav_env::Scene) {
     let dir = tempfile::tempdir().unwrap();
-    let scene = common::corridor(3);
+    let scene = neonav_env::testing::corridor(3);
     io::save_scene(dir.path(), &scene).unwrap();
     (dir, scene)
 }

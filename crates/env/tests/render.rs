@@ -1,7 +1,5 @@
 //! The renderer against depths worked out by hand.
 
-mod common;
-
 use neonav_env::render::{Frame, NoiseConfig, World};
 use neonav_env::scene::{Object, Resolution, Room};
 
@@ -11,7 +9,7 @@ const RES: u32 = 64;
 type Solid<'a> = (&'a str, [f64; 2], [f64; 2], f64, f64);
 
 fn world_with(objects: Vec<Solid<'_>>) -> World {
-    let mut scene = common::corridor(1);
+    let mut scene = neonav_env::testing::corridor(1);
     let meta = &mut scene.meta;
     meta.ceiling_m = Some(2.6);
     meta.classes = ["none", "floor", "ceiling", "wall", "table"]

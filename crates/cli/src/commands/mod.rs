@@ -1,2 +1,4 @@
 pub mod bench;
+pub mod device;
 pub mod scenes;
+pub mod train;

@@ -1,8 +1,7 @@
-//! Hand-made scenes for tests: small graphs whose right answers can be worked out by hand.
+//! Hand-made scenes for tests and examples: small graphs whose right answers can be worked
+//! out by hand.
 
-#![allow(dead_code)]
-
-use neonav_env::scene::{
+use crate::scene::{
     Camera, Observations, Resolution, SCENE_FORMAT, SCENE_VERSION, Scene, SceneMeta, Target,
     Transitions, View,
 };
@@ -11,6 +10,11 @@ use neonav_env::scene::{
 /// 270°; rotate_ccw turns 90° here). Forward at heading 0 moves +x, backward −x; every other
 /// translation is blocked. One target: the view at the last position facing +x.
 pub fn corridor(len: usize) -> Scene {
+    corridor_with_images(len, 4)
+}
+
+/// [`corridor`] with `side`×`side` images (depth varies per view so views differ).
+pub fn corridor_with_images(len: usize, side: u32) -> Scene {
     let headings = 4;
     let id = |p: usize, h: usize| (p * headings + h) as u32;
     let mut views = Vec::new();
@@ -42,7 +46,8 @@ pub fn corridor(len: usize) -> Scene {
         }
     }
     let n = views.len();
-    let res = Resolution::square(4);
+    let res = Resolution::square(side);
+    let px = res.pixels();
     Scene {
         meta: SceneMeta {
             format: SCENE_FORMAT.into(),
@@ -68,9 +73,9 @@ pub fn corridor(len: usize) -> Scene {
         },
         observations: Observations {
             resolution: res,
-            depth: (0..n * 16).map(|i| (i % 5000) as u16).collect(),
-            rgb: Some(vec![7; n * 16 * 3]),
-            class: Some(vec![1; n * 16]),
+            depth: (0..n * px).map(|i| ((i * 37) % 9000) as u16).collect(),
+            rgb: Some(vec![7; n * px * 3]),
+            class: Some(vec![1; n * px]),
         },
     }
 }

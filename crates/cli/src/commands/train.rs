@@ -1,0 +1,274 @@
+//! `neonav train` and `neonav eval`: the model on the benchmark, in one process.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use neonav_env::dataset::Dataset;
+use neonav_env::expert::SceneExperts;
+use neonav_env::metrics::Summary;
+use neonav_env::scene::Scene;
+use neonav_model::Variant;
+use neonav_model::checkpoint;
+use neonav_model::data::RolloutConfig;
+use neonav_model::evaluate::{Acting, evaluate_model, evaluate_random};
+use neonav_model::run::{TrainOptions, checkpoints_dir, train};
+use neonav_model::train::OptimConfig;
+use serde_json::json;
+
+use crate::commands::device::{DeviceKind, device};
+use crate::progress;
+
+#[derive(Args)]
+pub struct TrainArgs {
+    /// Dataset directory (from `neonav scenes generate`).
+    #[arg(long)]
+    data: PathBuf,
+    /// Run directory: checkpoints, metrics.jsonl.
+    #[arg(long)]
+    out: PathBuf,
+    /// `paper`, `small` (CPU in minutes) or `tiny` (tests, 16×16 images).
+    #[arg(long, default_value = "small")]
+    preset: String,
+    /// ours, no-vg, no-cp, no-tc, neonav, td-a3c-il.
+    #[arg(long, default_value = "ours")]
+    variant: String,
+    /// Total updates (a resumed run counts its earlier ones).
+    #[arg(long, default_value_t = 1000)]
+    steps: u64,
+    /// Continue from the newest valid checkpoint in --out.
+    #[arg(long)]
+    resume: bool,
+    #[arg(long, default_value_t = 100)]
+    checkpoint_every: u64,
+    #[arg(long, default_value_t = 3)]
+    keep_checkpoints: usize,
+    /// Evaluate on the test split every E updates (0: never).
+    #[arg(long, default_value_t = 100)]
+    eval_every: u64,
+    #[arg(long, default_value_t = 100)]
+    eval_tasks: usize,
+    /// Probability of executing the expert's action (0 on-policy, 1 behaviour cloning).
+    #[arg(long, default_value_t = 0.0)]
+    expert_mix: f64,
+    /// Trajectory segments per update and steps per segment (the paper: 6 × 10).
+    #[arg(long, default_value_t = 6)]
+    segments: usize,
+    #[arg(long, default_value_t = 10)]
+    segment_len: usize,
+    #[arg(long, default_value_t = 1e-4)]
+    lr: f64,
+    /// Loss weights: `reference` (reconstruction 0.1) or `paper` (0.01).
+    #[arg(long, default_value = "reference")]
+    loss: String,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long, value_enum, default_value_t = DeviceKind::Cpu)]
+    device: DeviceKind,
+}
+
+pub fn run_train(args: TrainArgs) -> Result<()> {
+    let variant = Variant::parse(&args.variant)?;
+    let mut opts = TrainOptions::new(args.data.clone(), args.out.clone());
+    opts.preset = args.preset.clone();
+    opts.variant = variant;
+    opts.loss = args.loss.clone();
+    opts.steps = args.steps;
+    opts.resume = args.resume;
+    opts.checkpoint_every = args.checkpoint_every;
+    opts.keep_checkpoints = args.keep_checkpoints;
+    opts.eval_every = args.eval_every;
+    opts.eval_tasks = args.eval_tasks;
+    opts.rollout = RolloutConfig {
+        segments: args.segments,
+        segment_len: args.segment_len,
+        expert_mix: args.expert_mix,
+        ..RolloutConfig::default()
+    };
+    opts.optim = OptimConfig {
+        learning_rate: args.lr,
+        ..OptimConfig::default()
+    };
+    opts.seed = args.seed;
+    let dev = device(args.device)?.autodiff();
+    let bar = progress::bar(args.steps, "train");
+    let trainer = train(&opts, &dev, |p| {
+        bar.set_position(p.step);
+        let mut msg = format!(
+            "loss {:.3} (ce {:.3} cpm {:.3} tcm {:.3} rec {:.3} kl {:.3}) {:.1} samples/s",
+            p.loss.total,
+            p.loss.action,
+            p.loss.collision,
+            p.loss.target_check,
+            p.loss.reconstruction,
+            p.loss.kl,
+            p.samples_per_s
+        );
+        if let Some(m) = p.eval {
+            msg.push_str(&format!(" | test SR {:.3} SPL {:.3}", m.success, m.spl));
+            tracing::info!(
+                step = p.step,
+                success = m.success,
+                spl = m.spl,
+                collisions = m.collisions,
+                "evaluation"
+            );
+        }
+        bar.set_message(msg);
+    })
+    .with_context(|| format!("training into {}", args.out.display()))?;
+    bar.finish_and_clear();
+    println!(
+        "trained {} updates; checkpoints in {}",
+        trainer.step,
+        checkpoints_dir(&args.out).display()
+    );
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct EvalArgs {
+    /// A checkpoint directory, or a run directory (its newest valid checkpoint).
+    #[arg(long, required_unless_present = "variant")]
+    checkpoint: Option<PathBuf>,
+    /// Evaluate a built-in baseline instead of a checkpoint (only `random`).
+    #[arg(long, conflicts_with = "checkpoint")]
+    variant: Option<String>,
+    #[arg(long)]
+    data: PathBuf,
+    #[arg(long, default_value = "test")]
+    split: String,
+    /// How many of the split's tasks (from the start of its task file).
+    #[arg(long, default_value_t = 500)]
+    tasks: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Take the most likely action instead of sampling.
+    #[arg(long)]
+    greedy: bool,
+    #[arg(long)]
+    json: bool,
+    /// Write per-episode rows (scene, task, success, spl, …) to this CSV file.
+    #[arg(long)]
+    csv: Option<PathBuf>,
+    #[arg(long, value_enum, default_value_t = DeviceKind::Cpu)]
+    device: DeviceKind,
+}
+
+/// A checkpoint directory itself, or the newest valid one of a run.
+pub fn resolve_checkpoint(path: &Path) -> Result<PathBuf> {
+    if path.join(checkpoint::META).is_file() {
+        return Ok(path.to_path_buf());
+    }
+    for root in [checkpoints_dir(path), path.to_path_buf()] {
+        if let Some((dir, _)) = checkpoint::latest_valid(&root)? {
+            return Ok(dir);
+        }
+    }
+    bail!(
+        "{} is neither a checkpoint nor a run directory with a valid checkpoint",
+        path.display()
+    )
+}
+
+pub fn run_eval(args: EvalArgs) -> Result<()> {
+    let dataset = Dataset::open(&args.data)?;
+    let scenes = dataset.load_split(&args.split)?;
+    let file = dataset.load_tasks(&args.split, &scenes)?;
+    let tasks = &file.tasks[..args.tasks.min(file.tasks.len())];
+    let experts: Vec<SceneExperts> = scenes
+        .iter()
+        .map(|s| SceneExperts::new(s, dataset.meta.success))
+        .collect();
+    let pairs: Vec<(&Scene, &SceneExperts)> = scenes.iter().zip(&experts).collect();
+    let span = tracing::info_span!("job", split = %args.split, tasks = tasks.len());
+    let _guard = span.enter();
+    let (label, results) = match (&args.checkpoint, &args.variant) {
+        (Some(path), _) => {
+            let dir = resolve_checkpoint(path)?;
+            let dev = device(args.device)?;
+            let (model, meta) = checkpoint::load_model(&dir, &dev)
+                .with_context(|| format!("loading {}", dir.display()))?;
+            let res = scenes
+                .first()
+                .map(|s| s.observations.resolution.width as usize);
+            if res != Some(meta.network.image_size) {
+                bail!(
+                    "the checkpoint expects {}×{} images but split {} has {:?}",
+                    meta.network.image_size,
+                    meta.network.image_size,
+                    args.split,
+                    res
+                );
+            }
+            let bar = progress::bar(tasks.len() as u64, "episodes");
+            let results = evaluate_model(
+                &model,
+                &dev,
+                meta.network.modality,
+                &pairs,
+                tasks,
+                Acting {
+                    seed: args.seed,
+                    greedy: args.greedy,
+                },
+                |done, _| bar.set_position(done as u64),
+            )?;
+            bar.finish_and_clear();
+            (
+                format!("{} ({}, step {})", dir.display(), meta.variant, meta.step),
+                results,
+            )
+        }
+        (None, Some(v)) if v == "random" => (
+            "random".to_string(),
+            evaluate_random(&pairs, tasks, args.seed)?,
+        ),
+        (None, Some(v)) => bail!("--variant {v:?}: only `random` runs without a checkpoint"),
+        (None, None) => bail!("pass --checkpoint PATH or --variant random"),
+    };
+    let summary = Summary::of(&results);
+    if let Some(csv) = &args.csv {
+        let mut text = String::from("scene,task,success,spl,collisions,actions,shortest_actions\n");
+        for r in &results {
+            text.push_str(&format!(
+                "{},{},{},{:.6},{},{},{}\n",
+                r.scene,
+                r.task,
+                r.success as u8,
+                r.spl,
+                r.collisions,
+                r.actions,
+                r.shortest_actions
+            ));
+        }
+        std::fs::write(csv, text).with_context(|| format!("writing {}", csv.display()))?;
+    }
+    if args.json {
+        let mut v = serde_json::to_value(&summary)?;
+        v["policy"] = json!(label);
+        v["split"] = json!(args.split);
+        println!("{}", serde_json::to_string(&v)?);
+    } else {
+        println!(
+            "{label} on {}: {} episodes",
+            args.split, summary.overall.episodes
+        );
+        println!(
+            "{:<14} {:>8} {:>8} {:>8} {:>10}",
+            "scene", "episodes", "success", "spl", "collisions"
+        );
+        for (scene, m) in summary.per_scene.iter() {
+            println!(
+                "{:<14} {:>8} {:>8.3} {:>8.3} {:>10.2}",
+                scene, m.episodes, m.success, m.spl, m.collisions
+            );
+        }
+        let m = summary.overall;
+        println!(
+            "{:<14} {:>8} {:>8.3} {:>8.3} {:>10.2}",
+            "overall", m.episodes, m.success, m.spl, m.collisions
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,278 @@
+//! A training run in one process: load the benchmark, roll out, update, checkpoint every
+//! K updates, evaluate on the test split every E updates into `RUN/metrics.jsonl`, and
+//! resume from the newest valid checkpoint.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::tensor::Device;
+use neonav_env::dataset::Dataset;
+use neonav_env::expert::SceneExperts;
+use neonav_env::metrics::{Metrics, Summary};
+use neonav_env::rng::mix_seed;
+use neonav_env::scene::Scene;
+use neonav_env::tasks::Task;
+use serde::{Deserialize, Serialize};
+
+use crate::batch::make_batch;
+use crate::checkpoint;
+use crate::config::{LossConfig, NetworkConfig, Variant};
+use crate::data::{Collector, RolloutConfig, Step};
+use crate::error::{ModelError, Result};
+use crate::evaluate::{Acting, evaluate_model};
+use crate::loss::LossTerms;
+use crate::policy::Agent;
+use crate::train::{OptimConfig, Trainer};
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TrainOptions {
+    pub data: PathBuf,
+    pub run: PathBuf,
+    pub preset: String,
+    pub variant: Variant,
+    pub loss: String,
+    /// Train until this many updates in total (a resumed run counts its earlier ones).
+    pub steps: u64,
+    pub checkpoint_every: u64,
+    pub keep_checkpoints: usize,
+    pub eval_every: u64,
+    pub eval_tasks: usize,
+    pub rollout: RolloutConfig,
+    pub optim: OptimConfig,
+    pub seed: u64,
+    pub resume: bool,
+}
+
+impl TrainOptions {
+    pub fn new(data: PathBuf, run: PathBuf) -> Self {
+        Self {
+            data,
+            run,
+            preset: "small".into(),
+            variant: Variant::Ours,
+            loss: "reference".into(),
+            steps: 1000,
+            checkpoint_every: 100,
+            keep_checkpoints: 3,
+            eval_every: 100,
+            eval_tasks: 100,
+            rollout: RolloutConfig::default(),
+            optim: OptimConfig::default(),
+            seed: 0,
+            resume: false,
+        }
+    }
+}
+
+/// One line of `metrics.jsonl`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct MetricsLine {
+    pub step: u64,
+    pub loss: LossTerms,
+    pub grad_norm: f64,
+    pub samples_per_s: f64,
+    pub eval: Option<Metrics>,
+}
+
+/// What the caller hears after every update.
+#[derive(Debug, Clone)]
+pub struct Progress {
+    pub step: u64,
+    pub target_steps: u64,
+    pub loss: LossTerms,
+    pub samples_per_s: f64,
+    pub eval: Option<Metrics>,
+    pub checkpoint: Option<PathBuf>,
+}
+
+pub fn checkpoints_dir(run: &Path) -> PathBuf {
+    run.join("checkpoints")
+}
+
+/// Evaluates an inference copy of `model` on the first `count` tasks.
+pub fn quick_eval(
+    model: &crate::NeoNav,
+    device: &Device,
+    modality: neonav_env::Modality,
+    scenes: &[(&Scene, &SceneExperts)],
+    tasks: &[Task],
+    seed: u64,
+) -> Result<Metrics> {
+    let results = evaluate_model(
+        model,
+        device,
+        modality,
+        scenes,
+        tasks,
+        Acting {
+            seed,
+            greedy: false,
+        },
+        |_, _| {},
+    )?;
+    Ok(Summary::of(&results).overall)
+}
+
+pub fn train(
+    opts: &TrainOptions,
+    device: &Device,
+    mut progress: impl FnMut(&Progress),
+) -> Result<Trainer> {
+    if opts.variant == Variant::Random {
+        return Err(ModelError::Config("the random variant has nothing to train; evaluate it with `neonav eval --variant random`".into()));
+    }
+    let dataset = Dataset::open(&opts.data)?;
+    let train_scenes = dataset.load_split("train")?;
+    let test_scenes = dataset.load_split("test")?;
+    let test_file = dataset.load_tasks("test", &test_scenes)?;
+    let network = NetworkConfig::preset(&opts.preset)?.with_variant(opts.variant);
+    let res = train_scenes
+        .first()
+        .ok_or_else(|| ModelError::Data("the train split is empty".into()))?
+        .observations
+        .resolution;
+    if res.width as usize != network.image_size || res.height as usize != network.image_size {
+        return Err(ModelError::Config(format!(
+            "preset {} expects {}×{} images but the dataset has {}×{} (generate it with --resolution {} or pick another preset)",
+            opts.preset,
+            network.image_size,
+            network.image_size,
+            res.width,
+            res.height,
+            network.image_size
+        )));
+    }
+    let train_experts: Vec<SceneExperts> = train_scenes
+        .iter()
+        .map(|s| SceneExperts::new(s, dataset.meta.success))
+        .collect();
+    let test_experts: Vec<SceneExperts> = test_scenes
+        .iter()
+        .map(|s| SceneExperts::new(s, dataset.meta.success))
+        .collect();
+    let train_pairs: Vec<(&Scene, &SceneExperts)> =
+        train_scenes.iter().zip(&train_experts).collect();
+    let test_pairs: Vec<(&Scene, &SceneExperts)> = test_scenes.iter().zip(&test_experts).collect();
+    let eval_tasks = &test_file.tasks[..opts.eval_tasks.min(test_file.tasks.len())];
+
+    let ckpt_root = checkpoints_dir(&opts.run);
+    std::fs::create_dir_all(&opts.run).map_err(|e| ModelError::io(&opts.run, e))?;
+    let mut trainer = match (opts.resume, checkpoint::latest_valid(&ckpt_root)?) {
+        (true, Some((dir, meta))) => {
+            if meta.network != network {
+                return Err(ModelError::Config(format!(
+                    "{} was trained with another network ({} / {}); resume it with the same --preset and --variant",
+                    dir.display(),
+                    meta.preset,
+                    meta.variant
+                )));
+            }
+            tracing::info!(checkpoint = %dir.display(), step = meta.step, "resuming");
+            checkpoint::load_trainer(&dir, device)?.0
+        }
+        (false, Some((dir, _))) => {
+            return Err(ModelError::Config(format!(
+                "{} already holds checkpoints ({}); pass --resume to continue or choose another run directory",
+                opts.run.display(),
+                dir.display()
+            )));
+        }
+        (_, None) => Trainer::new(
+            network.clone(),
+            LossConfig::named(&opts.loss)?,
+            opts.optim,
+            device,
+        )?,
+    };
+    device.seed(mix_seed(&[opts.seed, trainer.step]));
+    // Rollout streams are seeded by the step, so a resumed run draws fresh tasks.
+    let mut collector = Collector::new(
+        train_pairs.clone(),
+        dataset.meta.sampler,
+        opts.rollout,
+        mix_seed(&[opts.seed, trainer.step, 1]),
+    )?;
+    let plain = device.clone().without_autodiff();
+    let modality = network.modality;
+    let scene_refs: Vec<&Scene> = train_scenes.iter().collect();
+    let metrics_path = opts.run.join("metrics.jsonl");
+    let mut metrics_file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&metrics_path)
+        .map_err(|e| ModelError::io(&metrics_path, e))?;
+
+    while trainer.step < opts.steps {
+        let span = tracing::info_span!("step", step = trainer.step + 1);
+        let _guard = span.enter();
+        let started = Instant::now();
+        let segments = {
+            let inference = trainer.model.valid();
+            let mut agent = Agent::new(
+                &inference,
+                &plain,
+                modality,
+                mix_seed(&[opts.seed, trainer.step, 2]),
+                false,
+            );
+            collector.collect(&mut agent)?
+        };
+        let steps: Vec<&Step> = segments.iter().flat_map(|s| s.steps.iter()).collect();
+        let batch = make_batch(&steps, &scene_refs, modality, device)?;
+        let stats = trainer.update(&batch);
+        let samples_per_s = steps.len() as f64 / started.elapsed().as_secs_f64();
+        if !stats.loss.total.is_finite() {
+            return Err(ModelError::Data(format!(
+                "the loss became {} at step {}",
+                stats.loss.total, trainer.step
+            )));
+        }
+        let mut eval = None;
+        if opts.eval_every > 0
+            && (trainer.step % opts.eval_every == 0 || trainer.step == opts.steps)
+        {
+            let inference = trainer.model.valid();
+            eval = Some(quick_eval(
+                &inference,
+                &plain,
+                modality,
+                &test_pairs,
+                eval_tasks,
+                opts.seed,
+            )?);
+        }
+        let mut saved = None;
+        if (opts.checkpoint_every > 0 && trainer.step % opts.checkpoint_every == 0)
+            || trainer.step == opts.steps
+        {
+            let extra = serde_json::json!({ "data": opts.data, "seed": opts.seed, "rollout": opts.rollout });
+            let dir = checkpoint::save(&ckpt_root, &trainer, &opts.preset, extra)?;
+            checkpoint::prune(&ckpt_root, opts.keep_checkpoints.max(1))?;
+            tracing::info!(checkpoint = %dir.display(), "checkpoint written");
+            saved = Some(dir);
+        }
+        let line = MetricsLine {
+            step: trainer.step,
+            loss: stats.loss,
+            grad_norm: stats.grad_norm,
+            samples_per_s,
+            eval,
+        };
+        let mut json = serde_json::to_vec(&line).map_err(|e| ModelError::Data(e.to_string()))?;
+        json.push(b'\n');
+        metrics_file
+            .write_all(&json)
+            .map_err(|e| ModelError::io(&metrics_path, e))?;
+        progress(&Progress {
+            step: trainer.step,
+            target_steps: opts.steps,
+            loss: stats.loss,
+            samples_per_s,
+            eval,
+            checkpoint: saved,
+        });
+    }
+    Ok(trainer)
+}

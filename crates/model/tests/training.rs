@@ -1,0 +1,253 @@
+//! Relabelling on hand-made graphs, checkpoints, deterministic evaluation and a resumed
+//! run, on the tiny preset.
+
+use std::path::Path;
+
+use burn::module::Module;
+use burn::tensor::Device;
+use neonav_env::Action;
+use neonav_env::dataset::{GenerateOptions, generate_dataset};
+use neonav_env::expert::{SceneExperts, SuccessCriterion};
+use neonav_env::generator::GeneratorConfig;
+use neonav_env::metrics::Summary;
+use neonav_env::tasks::{SamplerConfig, TaskSampler};
+use neonav_env::testing::corridor_with_images;
+use neonav_model::checkpoint::{self, OPTIMIZER, WEIGHTS};
+use neonav_model::config::{LossConfig, NetworkConfig};
+use neonav_model::data::relabel;
+use neonav_model::evaluate::{Acting, evaluate_model};
+use neonav_model::run::{TrainOptions, checkpoints_dir, train};
+use neonav_model::train::{OptimConfig, Trainer};
+
+fn view(p: u32, h: u32) -> u32 {
+    p * 4 + h
+}
+
+#[test]
+fn relabelling_keeps_shortening_actions_and_otherwise_takes_the_expert() {
+    // Corridor x = 0..4, target at x = 4 facing +x; success region {x = 3, 4} facing +x.
+    let scene = corridor_with_images(5, 16);
+    let experts = SceneExperts::new(&scene, SuccessCriterion::default());
+    // Forward from x = 0 facing +x shortens the distance: kept, NEO target is where it leads.
+    let s = relabel(&scene, &experts, 0, 0, view(0, 0), None, Action::Forward).unwrap();
+    assert_eq!(
+        (s.label, s.next_view, s.distance, s.stop),
+        (Action::Forward, view(1, 0), 3, false)
+    );
+    // A blocked move: the expert's first optimal action instead.
+    let s = relabel(
+        &scene,
+        &experts,
+        0,
+        0,
+        view(0, 0),
+        Some(Action::Forward),
+        Action::Left,
+    )
+    .unwrap();
+    assert_eq!(s.label, Action::Forward);
+    assert_eq!(s.executed, Action::Left);
+    assert!(s.collision[Action::Left.id()] && s.collision[Action::Right.id()]);
+    assert!(!s.collision[Action::Forward.id()] && !s.collision[Action::Stop.id()]);
+    assert!(
+        s.collision[Action::Backward.id()],
+        "x = 0 has nothing behind"
+    );
+    // A move that goes the wrong way: relabelled.
+    let s = relabel(&scene, &experts, 0, 0, view(2, 0), None, Action::Backward).unwrap();
+    assert_eq!(s.label, Action::Forward);
+    // Facing −x at x = 0, the first optimal action (in id order) is backward; a rotation is
+    // optimal too and is kept when executed: the labels stay multi-modal.
+    let s = relabel(&scene, &experts, 0, 0, view(0, 2), None, Action::RotateCcw).unwrap();
+    assert_eq!(s.label, Action::RotateCcw);
+    let s = relabel(&scene, &experts, 0, 0, view(0, 2), None, Action::Forward).unwrap();
+    assert_eq!(s.label, Action::Backward);
+    // Inside the success region the label is stop and the NEO target the current view.
+    let s = relabel(&scene, &experts, 0, 0, view(3, 0), None, Action::Forward).unwrap();
+    assert_eq!(
+        (s.label, s.next_view, s.stop),
+        (Action::Stop, view(3, 0), true)
+    );
+    // The corridor turns 90° per rotation, so ×3, ×6, ×9 visit headings 3, 2, 1.
+    assert_eq!(s.panorama, [view(3, 0), view(3, 3), view(3, 2), view(3, 1)]);
+}
+
+fn tiny_trainer(device: &Device) -> Trainer {
+    Trainer::new(
+        NetworkConfig::preset("tiny").unwrap(),
+        LossConfig::reference(),
+        OptimConfig::default(),
+        device,
+    )
+    .unwrap()
+}
+
+#[test]
+fn checkpoints_round_trip_and_reject_damage() {
+    let dev = Device::flex().autodiff();
+    let root = tempfile::tempdir().unwrap();
+    let mut trainer = tiny_trainer(&dev);
+    trainer.step = 42;
+    let dir = checkpoint::save(root.path(), &trainer, "tiny", serde_json::json!({})).unwrap();
+    assert!(dir.ends_with("step-0000000042"));
+    let (restored, meta) = checkpoint::load_trainer(&dir, &dev).unwrap();
+    assert_eq!(meta.step, 42);
+    assert_eq!(restored.step, 42);
+    let tensors = |m: &neonav_model::NeoNav| {
+        let bytes = checkpoint::weights_bytes(m, Path::new("x")).unwrap();
+        let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+        let mut out: Vec<(String, Vec<u8>)> = st
+            .tensors()
+            .into_iter()
+            .map(|(n, t)| (n, t.data().to_vec()))
+            .collect();
+        out.sort();
+        out
+    };
+    let (a, b) = (tensors(&restored.model), tensors(&trainer.model));
+    let names: Vec<&String> = a.iter().map(|(n, _)| n).collect();
+    assert!(
+        names.iter().any(|n| n.ends_with(".u")) && names.iter().any(|n| n.ends_with(".v")),
+        "{names:?}"
+    );
+    let differing: Vec<&String> = a
+        .iter()
+        .zip(&b)
+        .filter(|(x, y)| x != y)
+        .map(|(x, _)| &x.0)
+        .collect();
+    assert!(
+        differing.is_empty() && a.len() == b.len(),
+        "weights differ after a round trip: {differing:?}"
+    );
+
+    // A truncated weights file and an altered optimiser file are refused, naming the file.
+    let w = dir.join(WEIGHTS);
+    let original = std::fs::read(&w).unwrap();
+    std::fs::write(&w, &original[..original.len() - 100]).unwrap();
+    let err = checkpoint::load_model(&dir, &dev).unwrap_err().to_string();
+    assert!(err.contains(WEIGHTS) && err.contains("truncated"), "{err}");
+    std::fs::write(&w, &original).unwrap();
+    let o = dir.join(OPTIMIZER);
+    let mut data = std::fs::read(&o).unwrap();
+    let mid = data.len() / 2;
+    data[mid] ^= 0xff;
+    std::fs::write(&o, &data).unwrap();
+    let err = checkpoint::load_trainer(&dir, &dev)
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(err.contains(OPTIMIZER) && err.contains("sha256"), "{err}");
+    // The newest valid checkpoint skips the damaged one.
+    trainer.step = 7;
+    checkpoint::save(root.path(), &trainer, "tiny", serde_json::json!({})).unwrap();
+    let (newest, _) = checkpoint::latest_valid(root.path()).unwrap().unwrap();
+    assert!(newest.ends_with("step-0000000007"));
+    checkpoint::prune(root.path(), 1).unwrap();
+    assert_eq!(checkpoint::list(root.path()).unwrap().len(), 1);
+}
+
+#[test]
+fn evaluation_with_a_fixed_seed_is_deterministic() {
+    let dev = Device::flex();
+    let scene = corridor_with_images(6, 16);
+    let experts = SceneExperts::new(&scene, SuccessCriterion::default());
+    let sampler = TaskSampler::new(vec![(&scene, &experts)], SamplerConfig::default()).unwrap();
+    let tasks = sampler.task_file("test", 12, 1).tasks;
+    let model = NetworkConfig::preset("tiny").unwrap().init(&dev).unwrap();
+    let pairs = [(&scene, &experts)];
+    let run = |seed| {
+        evaluate_model(
+            &model,
+            &dev,
+            neonav_env::Modality::Depth,
+            &pairs,
+            &tasks,
+            Acting {
+                seed,
+                greedy: false,
+            },
+            |_, _| {},
+        )
+        .unwrap()
+    };
+    let a = run(3);
+    assert_eq!(a.len(), 12);
+    assert_eq!(a, run(3));
+    let greedy = evaluate_model(
+        &model,
+        &dev,
+        neonav_env::Modality::Depth,
+        &pairs,
+        &tasks,
+        Acting {
+            seed: 3,
+            greedy: true,
+        },
+        |_, _| {},
+    )
+    .unwrap();
+    assert_eq!(
+        greedy,
+        evaluate_model(
+            &model,
+            &dev,
+            neonav_env::Modality::Depth,
+            &pairs,
+            &tasks,
+            Acting {
+                seed: 9,
+                greedy: true
+            },
+            |_, _| {}
+        )
+        .unwrap()
+    );
+    let s = Summary::of(&a);
+    assert!((0.0..=1.0).contains(&s.overall.success));
+}
+
+#[test]
+fn a_killed_run_resumes_with_its_step_and_optimiser_state() {
+    let data = tempfile::tempdir().unwrap();
+    let opts = GenerateOptions {
+        train: 1,
+        test: 1,
+        tasks_per_split: 20,
+        ..GenerateOptions::default()
+    };
+    generate_dataset(&GeneratorConfig::tiny(), &opts, data.path(), |_| {}).unwrap();
+    let run = tempfile::tempdir().unwrap();
+    let dev = Device::flex().autodiff();
+    let mut o = TrainOptions::new(data.path().to_path_buf(), run.path().to_path_buf());
+    o.preset = "tiny".into();
+    o.steps = 4;
+    o.checkpoint_every = 2;
+    o.eval_every = 4;
+    o.eval_tasks = 5;
+    o.rollout.segments = 2;
+    o.rollout.segment_len = 4;
+    let first = train(&o, &dev, |_| {}).unwrap();
+    assert_eq!(first.step, 4);
+    // Without --resume an existing run is not overwritten.
+    let err = train(&o, &dev, |_| {}).err().expect("refused").to_string();
+    assert!(err.contains("--resume"), "{err}");
+    o.resume = true;
+    o.steps = 6;
+    let mut steps = Vec::new();
+    let resumed = train(&o, &dev, |p| steps.push(p.step)).unwrap();
+    assert_eq!(steps, vec![5, 6], "the step counter continues");
+    assert_eq!(resumed.step, 6);
+    let (_, meta) = checkpoint::latest_valid(&checkpoints_dir(run.path()))
+        .unwrap()
+        .unwrap();
+    assert_eq!(meta.step, 6);
+    // The optimiser state came back: the restored record holds per-parameter state.
+    let (restored, _) =
+        checkpoint::load_trainer(&checkpoints_dir(run.path()).join("step-0000000004"), &dev)
+            .unwrap();
+    assert!(restored.optim.to_record().into_bytes().unwrap().len() > 1000);
+    let lines = std::fs::read_to_string(run.path().join("metrics.jsonl")).unwrap();
+    assert_eq!(lines.lines().count(), 6);
+    let _ = restored.model.valid();
+}
