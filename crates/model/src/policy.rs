@@ -3,7 +3,8 @@
 //!
 //! Acting: with a target checker, stop when it says the goal is reached (p > 0.5), else
 //! sample among the six moves from the controller's softmax; without one (`no-tc`,
-//! `neonav`), sample among all seven actions. `greedy` takes the argmax instead.
+//! `neonav`), sample among all seven actions. `greedy` takes the argmax instead, with the
+//! latent at the posterior mean.
 
 use std::collections::HashMap;
 
@@ -138,7 +139,12 @@ impl<'m> Agent<'m> {
             &self.device,
         );
         let prev = one_hot(std::iter::once(previous.map(|a| a.id())), &self.device);
-        let eps: Vec<f32> = (0..f).map(|_| self.rng.normal() as f32).collect();
+        // Greedy acting uses the posterior mean (ε = 0), so it depends on no seed.
+        let eps: Vec<f32> = if self.greedy {
+            vec![0.0; f]
+        } else {
+            (0..f).map(|_| self.rng.normal() as f32).collect()
+        };
         let eps = Tensor::<2>::from_data(TensorData::new(eps, [1, f]), &self.device);
         let out = self.model.heads(views, target, prev, eps, None);
         let read = |t: Tensor<2>| {
