@@ -22,6 +22,10 @@ fn ok(args: &[&str]) -> String {
     String::from_utf8(out.stdout).expect("utf-8 output")
 }
 
+fn as_refs(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
+}
+
 fn fails(args: &[&str]) -> String {
     let out = neonav(args);
     assert!(!out.status.success(), "neonav {args:?} should fail");
@@ -234,4 +238,133 @@ fn bench_render_prints_its_figures_as_json() {
         (pixels - views * 256.0).abs() <= 256.0,
         "{pixels} pixels/s for {views} views/s of 16×16"
     );
+}
+
+#[test]
+fn train_eval_navigate_and_resume_on_the_tiny_preset() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = tmp.path().join("bench");
+    tiny(&ds);
+    let d = ds.to_str().unwrap();
+    let run = tmp.path().join("run");
+    let r = run.to_str().unwrap();
+    let train = |steps: &str, extra: &[&str]| {
+        let mut args = vec![
+            "train",
+            "--data",
+            d,
+            "--out",
+            r,
+            "--preset",
+            "tiny",
+            "--steps",
+            steps,
+            "--checkpoint-every",
+            "2",
+            "--eval-every",
+            "2",
+            "--eval-tasks",
+            "4",
+            "--segments",
+            "2",
+            "--segment-len",
+            "4",
+        ];
+        args.extend_from_slice(extra);
+        args.into_iter().map(String::from).collect::<Vec<_>>()
+    };
+    let first = train("2", &[]);
+    let out = ok(&as_refs(&first));
+    assert!(out.contains("trained 2 updates"), "{out}");
+    let metrics = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap();
+    let last: serde_json::Value = serde_json::from_str(metrics.lines().last().unwrap()).unwrap();
+    assert_eq!(last["step"], 2);
+    assert!(last["eval"]["success"].as_f64().is_some());
+    assert!(last["loss"]["action"].as_f64().unwrap() > 0.0);
+
+    // An existing run is not overwritten; --resume continues its step counter.
+    let err = fails(&as_refs(&first));
+    assert!(err.contains("--resume"), "{err}");
+    let out = ok(&as_refs(&train("3", &["--resume"])));
+    assert!(out.contains("trained 3 updates"), "{out}");
+
+    let eval: serde_json::Value = serde_json::from_str(&ok(&[
+        "eval",
+        "--checkpoint",
+        r,
+        "--data",
+        d,
+        "--tasks",
+        "6",
+        "--json",
+        "--csv",
+        tmp.path().join("e.csv").to_str().unwrap(),
+    ]))
+    .unwrap();
+    assert_eq!(eval["episodes"], 6);
+    assert!((0.0..=1.0).contains(&eval["spl"].as_f64().unwrap()));
+    assert!(eval["per_scene"]["test_000"]["episodes"].as_u64().is_some());
+    let csv = std::fs::read_to_string(tmp.path().join("e.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 7, "{csv}");
+    assert!(csv.starts_with("scene,task,success,spl"));
+    let random: serde_json::Value = serde_json::from_str(&ok(&[
+        "eval",
+        "--variant",
+        "random",
+        "--data",
+        d,
+        "--tasks",
+        "6",
+        "--json",
+    ]))
+    .unwrap();
+    assert_eq!(random["policy"], "random");
+
+    let tasks: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(ds.join("tasks/test.json")).unwrap()).unwrap();
+    let task = &tasks["tasks"][0];
+    let picture = tmp.path().join("nav.png");
+    let id = task["id"].to_string();
+    ok(&[
+        "navigate",
+        "--checkpoint",
+        r,
+        "--data",
+        d,
+        "--scene",
+        task["scene"].as_str().unwrap(),
+        "--task",
+        &id,
+        "--out",
+        picture.to_str().unwrap(),
+    ]);
+    assert!(png_size(&picture).0 > 100);
+
+    // A damaged checkpoint is refused with the file named.
+    let ckpt = run.join("checkpoints/step-0000000003/weights.safetensors");
+    let bytes = std::fs::read(&ckpt).unwrap();
+    std::fs::write(&ckpt, &bytes[..bytes.len() / 2]).unwrap();
+    let err = fails(&[
+        "eval",
+        "--checkpoint",
+        run.join("checkpoints/step-0000000003").to_str().unwrap(),
+        "--data",
+        d,
+        "--tasks",
+        "2",
+    ]);
+    assert!(err.contains("weights.safetensors"), "{err}");
+}
+
+#[test]
+fn model_benchmarks_print_their_figures() {
+    let out = ok(&[
+        "bench", "train", "--preset", "tiny", "--batch", "6", "--iters", "1", "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    assert!(v["train_samples_per_s"].as_f64().unwrap() > 0.0);
+    let out = ok(&["bench", "act", "--preset", "tiny", "--iters", "3", "--json"]);
+    let v: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    assert!(v["decision_ms"].as_f64().unwrap() > 0.0);
+    assert!(v["decision_cached_ms"].as_f64().unwrap() > 0.0);
 }

@@ -29,6 +29,8 @@ enum Command {
     Train(commands::train::TrainArgs),
     /// Evaluate a checkpoint (or the random baseline) on a split's task file.
     Eval(commands::train::EvalArgs),
+    /// Run one episode of a checkpoint and draw its path on the map.
+    Navigate(commands::navigate::NavigateArgs),
     /// Benchmarks that print figures.
     #[command(subcommand)]
     Bench(commands::bench::BenchCommand),
@@ -41,6 +43,7 @@ fn main() -> std::process::ExitCode {
         Command::Scenes(cmd) => commands::scenes::run(cmd),
         Command::Train(args) => commands::train::run_train(args),
         Command::Eval(args) => commands::train::run_eval(args),
+        Command::Navigate(args) => commands::navigate::run_navigate(args),
         Command::Bench(cmd) => commands::bench::run(cmd),
     };
     match result {

@@ -329,3 +329,48 @@ pub fn views_image(scene: &Scene, view: u32) -> Option<RgbImage> {
     }
     Some(img)
 }
+
+/// One view's front image as a picture: RGB when the scene has it, else depth.
+pub fn view_image(scene: &Scene, view: u32, scale: u32) -> RgbImage {
+    let res = scene.observations.resolution;
+    let (w, h) = (res.width as usize, res.height as usize);
+    let k = scale.max(1);
+    let mut img = RgbImage::new(w as u32 * k, h as u32 * k);
+    match scene.rgb(view) {
+        Some(rgb) => blit(&mut img, 0, 0, w, h, k, |p| {
+            [rgb[3 * p], rgb[3 * p + 1], rgb[3 * p + 2]]
+        }),
+        None => {
+            let depth = scene.depth(view);
+            let max_mm = scene.meta.camera.max_depth_m * 1000.0;
+            blit(&mut img, 0, 0, w, h, k, |p| depth_color(depth[p], max_mm))
+        }
+    }
+    img
+}
+
+/// Pictures side by side on a white background, top-aligned, `gap` pixels apart.
+pub fn side_by_side(images: &[RgbImage], gap: u32) -> RgbImage {
+    let width = images.iter().map(|i| i.width()).sum::<u32>() + gap * (images.len() as u32 + 1);
+    let height = images.iter().map(|i| i.height()).max().unwrap_or(0) + 2 * gap;
+    let mut out = RgbImage::from_pixel(width, height, Rgb([255, 255, 255]));
+    let mut x = gap;
+    for img in images {
+        image::imageops::replace(&mut out, img, x as i64, gap as i64);
+        x += img.width() + gap;
+    }
+    out
+}
+
+/// Pictures stacked vertically, left-aligned.
+pub fn stacked(images: &[RgbImage], gap: u32) -> RgbImage {
+    let height = images.iter().map(|i| i.height()).sum::<u32>() + gap * (images.len() as u32 + 1);
+    let width = images.iter().map(|i| i.width()).max().unwrap_or(0) + 2 * gap;
+    let mut out = RgbImage::from_pixel(width, height, Rgb([255, 255, 255]));
+    let mut y = gap;
+    for img in images {
+        image::imageops::replace(&mut out, img, gap as i64, y as i64);
+        y += img.height() + gap;
+    }
+    out
+}

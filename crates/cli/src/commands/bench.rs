@@ -9,8 +9,180 @@ use neonav_env::render::{Frame, World};
 use rayon::prelude::*;
 use serde_json::json;
 
+use burn::tensor::{Distribution, Int, Tensor, TensorData};
+use neonav_model::batch::{Batch, one_hot};
+use neonav_model::loss::Labels;
+use neonav_model::train::{OptimConfig, Trainer};
+use neonav_model::{LossConfig, NetworkConfig};
+
+use crate::commands::device::{DeviceKind, device};
+
+fn median(mut xs: Vec<f64>) -> f64 {
+    xs.sort_by(f64::total_cmp);
+    xs[xs.len() / 2]
+}
+
+/// A batch of random inputs shaped like the PyTorch reference's: 6 distinct images per
+/// sample (4 views, target, next view), random labels.
+fn random_batch(cfg: &NetworkConfig, b: usize, dev: &burn::tensor::Device) -> Batch {
+    let s = cfg.image_size;
+    let ints =
+        |v: Vec<i64>| Tensor::<1, Int>::from_data(TensorData::new(v.clone(), [v.len()]), dev);
+    let labels: Vec<usize> = (0..b).map(|i| (i * 5 + 3) % 7).collect();
+    Batch {
+        images: Tensor::random([6 * b, cfg.in_channels(), s, s], Distribution::Default, dev),
+        views: ints((0..4 * b as i64).collect()),
+        target: ints((4 * b as i64..5 * b as i64).collect()),
+        next: ints((5 * b as i64..6 * b as i64).collect()),
+        previous: one_hot((0..b).map(|i| Some((i * 3) % 7)), dev),
+        label_onehot: one_hot(labels.iter().map(|&l| Some(l)), dev),
+        labels: Labels {
+            action: ints(labels.iter().map(|&l| l as i64).collect()),
+            collision: Tensor::random([b, 7], Distribution::Bernoulli(0.3), dev),
+            stop: Tensor::from_data(
+                TensorData::new(
+                    labels
+                        .iter()
+                        .map(|&l| (l == 6) as u8 as f32)
+                        .collect::<Vec<_>>(),
+                    [b],
+                ),
+                dev,
+            ),
+        },
+        size: b,
+    }
+}
+
+fn bench_train(
+    preset: &str,
+    b: usize,
+    iters: usize,
+    kind: DeviceKind,
+    as_json: bool,
+) -> Result<()> {
+    if b == 0 || iters == 0 {
+        anyhow::bail!("--batch and --iters must be positive");
+    }
+    let cfg = NetworkConfig::preset(preset)?;
+    let dev = device(kind)?.autodiff();
+    let mut trainer = Trainer::new(
+        cfg.clone(),
+        LossConfig::reference(),
+        OptimConfig::default(),
+        &dev,
+    )?;
+    let batch = random_batch(&cfg, b, &dev);
+    trainer.update(&batch); // warm-up
+    let mut times = Vec::with_capacity(iters);
+    for _ in 0..iters {
+        let t = Instant::now();
+        let stats = trainer.update(&batch);
+        // Reading the loss back waits for the backend to finish the step.
+        let _ = stats.loss.total;
+        times.push(t.elapsed().as_secs_f64());
+    }
+    let sps = b as f64 / median(times.clone());
+    if !as_json {
+        println!(
+            "preset {preset}, batch {b}, {:?}: median step {:.3} s",
+            kind,
+            median(times)
+        );
+    }
+    println!(
+        "{}",
+        json!({"impl": "neonav", "preset": preset, "batch": b, "device": format!("{kind:?}").to_lowercase(), "threads": rayon::current_num_threads(), "train_samples_per_s": (sps * 100.0).round() / 100.0})
+    );
+    Ok(())
+}
+
+fn bench_act(preset: &str, iters: usize, kind: DeviceKind, as_json: bool) -> Result<()> {
+    if iters == 0 {
+        anyhow::bail!("--iters must be positive");
+    }
+    let cfg = NetworkConfig::preset(preset)?;
+    let dev = device(kind)?;
+    let model = cfg.init(&dev)?;
+    let f = cfg.feature;
+    let s = cfg.image_size;
+    let read = |t: Tensor<2>| t.into_data();
+    let decide = |views: Tensor<3>, target: Tensor<2>| {
+        let out = model.heads(
+            views,
+            target,
+            Tensor::zeros([1, 7], &dev),
+            Tensor::random([1, f], Distribution::Normal(0.0, 1.0), &dev),
+            None,
+        );
+        let _ = read(out.logits);
+        let _ = out.target_check.map(read);
+    };
+    let full = || {
+        let images = Tensor::<4>::random([5, cfg.in_channels(), s, s], Distribution::Default, &dev);
+        let feats = model.phi.forward(images);
+        let views = feats.clone().narrow(0, 0, 4).reshape([1, 4, f]);
+        let target = feats.narrow(0, 4, 1);
+        decide(views, target);
+    };
+    full();
+    let mut full_times = Vec::new();
+    for _ in 0..iters.max(20) {
+        let t = Instant::now();
+        full();
+        full_times.push(t.elapsed().as_secs_f64() * 1000.0);
+    }
+    let cached_views = Tensor::<3>::random([1, 4, f], Distribution::Default, &dev);
+    let cached_target = Tensor::<2>::random([1, f], Distribution::Default, &dev);
+    decide(cached_views.clone(), cached_target.clone());
+    let mut cached_times = Vec::new();
+    for _ in 0..200 {
+        let t = Instant::now();
+        decide(cached_views.clone(), cached_target.clone());
+        cached_times.push(t.elapsed().as_secs_f64() * 1000.0);
+    }
+    let (full_ms, cached_ms) = (median(full_times), median(cached_times));
+    if !as_json {
+        println!(
+            "preset {preset}, {:?}: full decision {full_ms:.3} ms, cached {cached_ms:.4} ms",
+            kind
+        );
+    }
+    println!(
+        "{}",
+        json!({"impl": "neonav", "preset": preset, "device": format!("{kind:?}").to_lowercase(), "threads": rayon::current_num_threads(), "decision_ms": (full_ms * 1000.0).round() / 1000.0, "decision_cached_ms": (cached_ms * 10000.0).round() / 10000.0})
+    );
+    Ok(())
+}
+
 #[derive(Subcommand)]
 pub enum BenchCommand {
+    /// Training speed: samples/s of forward + backward + RMSprop over a batch of random
+    /// inputs (each sample: 4 views, a target and a next view), as the PyTorch reference.
+    Train {
+        #[arg(long, default_value = "paper")]
+        preset: String,
+        #[arg(long, default_value_t = 60)]
+        batch: usize,
+        #[arg(long, default_value_t = 5)]
+        iters: usize,
+        #[arg(long, value_enum, default_value_t = DeviceKind::Cpu)]
+        device: DeviceKind,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Decision latency: a full decision (5 images through the CNN, then the heads) and
+    /// one from cached CNN features (heads only), batch 1, medians.
+    Act {
+        #[arg(long, default_value = "paper")]
+        preset: String,
+        #[arg(long, default_value_t = 50)]
+        iters: usize,
+        #[arg(long, value_enum, default_value_t = DeviceKind::Cpu)]
+        device: DeviceKind,
+        #[arg(long)]
+        json: bool,
+    },
     /// Depth rendering speed: views/s and pixels/s per core, one thread and all threads.
     Render {
         #[arg(long, default_value_t = 64)]
@@ -28,6 +200,19 @@ pub enum BenchCommand {
 
 pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
+        BenchCommand::Train {
+            preset,
+            batch,
+            iters,
+            device,
+            json,
+        } => bench_train(&preset, batch, iters, device, json),
+        BenchCommand::Act {
+            preset,
+            iters,
+            device,
+            json,
+        } => bench_act(&preset, iters, device, json),
         BenchCommand::Render {
             resolution,
             seconds,
