@@ -281,6 +281,10 @@ fn train_eval_navigate_and_resume_on_the_tiny_preset() {
     assert_eq!(last["step"], 2);
     assert!(last["eval"]["success"].as_f64().is_some());
     assert!(last["loss"]["action"].as_f64().unwrap() > 0.0);
+    assert!(
+        png_size(&run.join("curves.png")).0 >= 800,
+        "curves.png is drawn"
+    );
 
     // An existing run is not overwritten; --resume continues its step counter.
     let err = fails(&as_refs(&first));

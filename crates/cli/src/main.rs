@@ -2,6 +2,7 @@
 
 mod commands;
 mod logging;
+mod plot;
 mod progress;
 
 use clap::{Parser, Subcommand};
@@ -29,6 +30,8 @@ enum Command {
     Train(commands::train::TrainArgs),
     /// Evaluate a checkpoint (or the random baseline) on a split's task file.
     Eval(commands::train::EvalArgs),
+    /// Redraw RUN/curves.png from RUN/metrics.jsonl.
+    Curves { run: std::path::PathBuf },
     /// Run one episode of a checkpoint and draw its path on the map.
     Navigate(commands::navigate::NavigateArgs),
     /// Benchmarks that print figures.
@@ -44,6 +47,9 @@ fn main() -> std::process::ExitCode {
         Command::Train(args) => commands::train::run_train(args),
         Command::Eval(args) => commands::train::run_eval(args),
         Command::Navigate(args) => commands::navigate::run_navigate(args),
+        Command::Curves { run } => plot::read_metrics(&run.join("metrics.jsonl"))
+            .and_then(|m| plot::plot_curves(&m, &run.join("curves.png")))
+            .map(|()| println!("wrote {}", run.join("curves.png").display())),
         Command::Bench(cmd) => commands::bench::run(cmd),
     };
     match result {

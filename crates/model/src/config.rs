@@ -110,6 +110,12 @@ pub struct LossConfig {
     pub reconstruction: f64,
     #[config(default = 1e-4)]
     pub kl: f64,
+    /// Stop gradients through the reconstruction target φ(x_{t+1}). The reference code
+    /// lets them flow, which on this benchmark collapses the CNN's features (the target
+    /// goes to zero within a few dozen updates and the controller loses its input);
+    /// `false` restores the reference behaviour.
+    #[config(default = true)]
+    pub detach_neo_target: bool,
 }
 
 impl LossConfig {

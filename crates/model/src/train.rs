@@ -159,6 +159,11 @@ impl Trainer {
     pub fn update(&mut self, batch: &Batch) -> UpdateStats {
         self.model.power_iteration();
         let (out, next) = forward_batch(&self.model, batch);
+        let next = if self.loss.detach_neo_target {
+            next.detach()
+        } else {
+            next
+        };
         let next = self.model.variant.generative().then_some(next);
         let (total, terms) = loss(&self.loss, &out, next, &batch.labels);
         let grads = total.backward();

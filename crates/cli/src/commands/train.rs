@@ -113,17 +113,29 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
                 collisions = m.collisions,
                 "evaluation"
             );
+            redraw_curves(&args.out);
         }
         bar.set_message(msg);
     })
     .with_context(|| format!("training into {}", args.out.display()))?;
     bar.finish_and_clear();
+    redraw_curves(&args.out);
     println!(
-        "trained {} updates; checkpoints in {}",
+        "trained {} updates; checkpoints in {}, curves in {}",
         trainer.step,
-        checkpoints_dir(&args.out).display()
+        checkpoints_dir(&args.out).display(),
+        args.out.join("curves.png").display()
     );
     Ok(())
+}
+
+/// Redraws `RUN/curves.png`; a failure to plot is logged, never fatal to training.
+fn redraw_curves(run: &Path) {
+    let result = crate::plot::read_metrics(&run.join("metrics.jsonl"))
+        .and_then(|m| crate::plot::plot_curves(&m, &run.join("curves.png")));
+    if let Err(e) = result {
+        tracing::warn!(error = %format!("{e:#}"), "could not draw curves.png");
+    }
 }
 
 #[derive(Args)]

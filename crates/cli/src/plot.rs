@@ -1,0 +1,131 @@
+//! `RUN/curves.png`: the loss terms and the test-split SR and SPL over updates, drawn from
+//! `RUN/metrics.jsonl`. The font is embedded (DejaVu Sans) so plots need no system fonts.
+
+use std::path::Path;
+use std::sync::Once;
+
+use anyhow::{Context, Result};
+use neonav_model::run::MetricsLine;
+use plotters::prelude::*;
+
+static FONT: Once = Once::new();
+
+/// A curve: its legend, how to read it from a metrics line, its colour.
+type Curve = (&'static str, fn(&MetricsLine) -> f64, RGBColor);
+
+fn register_font() {
+    FONT.call_once(|| {
+        // The font bytes are compiled in; registration cannot meet a bad file.
+        let _ = plotters::style::register_font(
+            "sans-serif",
+            FontStyle::Normal,
+            dejavu::sans::regular(),
+        );
+    });
+}
+
+pub fn read_metrics(path: &Path) -> Result<Vec<MetricsLine>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| {
+            serde_json::from_str(l)
+                .with_context(|| format!("{} line {}: not a metrics line", path.display(), i + 1))
+        })
+        .collect()
+}
+
+/// Draws the curves of `metrics` into `out`.
+pub fn plot_curves(metrics: &[MetricsLine], out: &Path) -> Result<()> {
+    register_font();
+    let root = BitMapBackend::new(out, (1000, 700)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let (top, bottom) = root.split_vertically(380);
+    let last_step = metrics.iter().map(|m| m.step).max().unwrap_or(1).max(1) as f64;
+
+    let terms: [Curve; 6] = [
+        ("total", |m| m.loss.total, BLACK),
+        ("action CE", |m| m.loss.action, BLUE),
+        ("collision BCE", |m| m.loss.collision, RED),
+        ("target check BCE", |m| m.loss.target_check, GREEN),
+        ("reconstruction", |m| m.loss.reconstruction, MAGENTA),
+        ("KL", |m| m.loss.kl, RGBColor(200, 140, 0)),
+    ];
+    let max_loss = metrics.iter().map(|m| m.loss.total).fold(0.1, f64::max) * 1.05;
+    let mut chart = ChartBuilder::on(&top)
+        .caption("training loss", ("sans-serif", 22))
+        .margin(12)
+        .x_label_area_size(30)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0f64..last_step, 0f64..max_loss)?;
+    chart
+        .configure_mesh()
+        .x_desc("update")
+        .y_desc("loss")
+        .draw()?;
+    // A running mean over 10 updates keeps the noise of 60-step batches readable.
+    for (name, get, color) in terms {
+        let values: Vec<(f64, f64)> = metrics
+            .iter()
+            .enumerate()
+            .map(|(i, m)| {
+                let lo = i.saturating_sub(9);
+                let window = &metrics[lo..=i];
+                (
+                    m.step as f64,
+                    window.iter().map(get).sum::<f64>() / window.len() as f64,
+                )
+            })
+            .collect();
+        chart
+            .draw_series(LineSeries::new(values, color.stroke_width(2)))?
+            .label(name)
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
+            });
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()?;
+
+    let evals: Vec<(f64, f64, f64)> = metrics
+        .iter()
+        .filter_map(|m| m.eval.map(|e| (m.step as f64, e.success, e.spl)))
+        .collect();
+    let mut chart = ChartBuilder::on(&bottom)
+        .caption("test split", ("sans-serif", 22))
+        .margin(12)
+        .x_label_area_size(30)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0f64..last_step, 0f64..1f64)?;
+    chart
+        .configure_mesh()
+        .x_desc("update")
+        .y_desc("SR / SPL")
+        .draw()?;
+    for (name, pick, color) in [("success rate", 0usize, BLUE), ("SPL", 1, RED)] {
+        let pts: Vec<(f64, f64)> = evals
+            .iter()
+            .map(|&(s, sr, spl)| (s, if pick == 0 { sr } else { spl }))
+            .collect();
+        chart
+            .draw_series(LineSeries::new(pts.clone(), color.stroke_width(2)))?
+            .label(name)
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
+            });
+        chart.draw_series(pts.into_iter().map(|p| Circle::new(p, 4, color.filled())))?;
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()?;
+    root.present()
+        .with_context(|| format!("writing {}", out.display()))?;
+    Ok(())
+}
