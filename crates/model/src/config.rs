@@ -111,10 +111,9 @@ pub struct LossConfig {
     #[config(default = 1e-4)]
     pub kl: f64,
     /// Stop gradients through the reconstruction target φ(x_{t+1}). The reference code
-    /// lets them flow, which on this benchmark collapses the CNN's features (the target
-    /// goes to zero within a few dozen updates and the controller loses its input);
-    /// `false` restores the reference behaviour.
-    #[config(default = true)]
+    /// lets them flow (the default); detaching keeps the reconstruction term from pulling
+    /// the CNN's features towards what the decoder finds easy to predict.
+    #[config(default = false)]
     pub detach_neo_target: bool,
 }
 
