@@ -351,26 +351,30 @@ pub fn view_image(scene: &Scene, view: u32, scale: u32) -> RgbImage {
 
 /// Pictures side by side on a white background, top-aligned, `gap` pixels apart.
 pub fn side_by_side(images: &[RgbImage], gap: u32) -> RgbImage {
-    let width = images.iter().map(|i| i.width()).sum::<u32>() + gap * (images.len() as u32 + 1);
-    let height = images.iter().map(|i| i.height()).max().unwrap_or(0) + 2 * gap;
-    let mut out = RgbImage::from_pixel(width, height, Rgb([255, 255, 255]));
-    let mut x = gap;
-    for img in images {
-        image::imageops::replace(&mut out, img, x as i64, gap as i64);
-        x += img.width() + gap;
-    }
-    out
+    arrange(images, gap, true)
 }
 
 /// Pictures stacked vertically, left-aligned.
 pub fn stacked(images: &[RgbImage], gap: u32) -> RgbImage {
-    let height = images.iter().map(|i| i.height()).sum::<u32>() + gap * (images.len() as u32 + 1);
-    let width = images.iter().map(|i| i.width()).max().unwrap_or(0) + 2 * gap;
-    let mut out = RgbImage::from_pixel(width, height, Rgb([255, 255, 255]));
-    let mut y = gap;
+    arrange(images, gap, false)
+}
+
+fn arrange(images: &[RgbImage], gap: u32, horizontal: bool) -> RgbImage {
+    let along = |i: &RgbImage| if horizontal { i.width() } else { i.height() };
+    let across = |i: &RgbImage| if horizontal { i.height() } else { i.width() };
+    let length = images.iter().map(along).sum::<u32>() + gap * (images.len() as u32 + 1);
+    let breadth = images.iter().map(across).max().unwrap_or(0) + 2 * gap;
+    let (w, h) = if horizontal {
+        (length, breadth)
+    } else {
+        (breadth, length)
+    };
+    let mut out = RgbImage::from_pixel(w, h, Rgb([255, 255, 255]));
+    let mut at = gap;
     for img in images {
-        image::imageops::replace(&mut out, img, gap as i64, y as i64);
-        y += img.height() + gap;
+        let (x, y) = if horizontal { (at, gap) } else { (gap, at) };
+        image::imageops::replace(&mut out, img, x as i64, y as i64);
+        at += along(img) + gap;
     }
     out
 }

@@ -3,10 +3,11 @@
 
 use std::collections::HashMap;
 
-use burn::tensor::{Device, Int, Tensor, TensorData};
+use burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
 use neonav_env::NUM_ACTIONS;
 use neonav_env::scene::{Modality, Scene};
 
+use crate::config::NetworkConfig;
 use crate::data::Step;
 use crate::error::{ModelError, Result};
 use crate::loss::Labels;
@@ -141,4 +142,42 @@ pub fn make_batch(
         },
         size: b,
     })
+}
+
+/// A batch of random inputs shaped like a training batch with 6 distinct images per sample
+/// (4 views, target, next view) and fixed pseudo-random labels, as the PyTorch reference
+/// benchmark builds one. For benchmarks and tests.
+pub fn random_batch(cfg: &NetworkConfig, b: usize, device: &Device) -> Batch {
+    let s = cfg.image_size;
+    let ints =
+        |v: Vec<i64>| Tensor::<1, Int>::from_data(TensorData::new(v.clone(), [v.len()]), device);
+    let labels: Vec<usize> = (0..b).map(|i| (i * 5 + 3) % NUM_ACTIONS).collect();
+    let b64 = b as i64;
+    Batch {
+        images: Tensor::random(
+            [6 * b, cfg.in_channels(), s, s],
+            Distribution::Default,
+            device,
+        ),
+        views: ints((0..4 * b64).collect()),
+        target: ints((4 * b64..5 * b64).collect()),
+        next: ints((5 * b64..6 * b64).collect()),
+        previous: one_hot((0..b).map(|i| Some((i * 3) % NUM_ACTIONS)), device),
+        label_onehot: one_hot(labels.iter().map(|&l| Some(l)), device),
+        labels: Labels {
+            action: ints(labels.iter().map(|&l| l as i64).collect()),
+            collision: Tensor::random([b, NUM_ACTIONS], Distribution::Bernoulli(0.3), device),
+            stop: Tensor::from_data(
+                TensorData::new(
+                    labels
+                        .iter()
+                        .map(|&l| (l == NUM_ACTIONS - 1) as u8 as f32)
+                        .collect::<Vec<_>>(),
+                    [b],
+                ),
+                device,
+            ),
+        },
+        size: b,
+    }
 }

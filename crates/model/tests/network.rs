@@ -3,7 +3,7 @@
 
 use burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
 use neonav_model::config::{NetworkConfig, Variant};
-use neonav_model::loss::{Labels, bce_with_logits, cross_entropy, kl_prior_posterior, mse};
+use neonav_model::loss::{bce_with_logits, cross_entropy, kl_prior_posterior, mse};
 use neonav_model::spectral_norm::SnConv2dConfig;
 
 fn device() -> Device {
@@ -173,7 +173,7 @@ fn spectral_norm_matches_a_float64_power_iteration() {
 
 #[test]
 fn a_gradient_step_lowers_the_loss_on_a_fixed_batch() {
-    use neonav_model::batch::{Batch, one_hot};
+    use neonav_model::batch::random_batch;
     use neonav_model::config::LossConfig;
     use neonav_model::train::{OptimConfig, Trainer, forward_batch};
     let dev = device();
@@ -183,33 +183,7 @@ fn a_gradient_step_lowers_the_loss_on_a_fixed_batch() {
         ..OptimConfig::default()
     };
     let mut trainer = Trainer::new(cfg, LossConfig::reference(), optim, &dev).unwrap();
-    let b = 12;
-    let ints =
-        |v: Vec<i64>| Tensor::<1, Int>::from_data(TensorData::new(v.clone(), [v.len()]), &dev);
-    let labels: Vec<usize> = (0..b).map(|i| i % 7).collect();
-    let batch = Batch {
-        images: Tensor::random([b * 2, 2, 16, 16], Distribution::Default, &dev),
-        views: ints((0..b * 4).map(|i| (i % (2 * b)) as i64).collect()),
-        target: ints((0..b).map(|i| (b + i) as i64).collect()),
-        next: ints((0..b).map(|i| ((i + 1) % (2 * b)) as i64).collect()),
-        previous: one_hot((0..b).map(|i| Some((i + 3) % 7)), &dev),
-        label_onehot: one_hot(labels.iter().map(|&l| Some(l)), &dev),
-        labels: Labels {
-            action: ints(labels.iter().map(|&l| l as i64).collect()),
-            collision: Tensor::random([b, 7], Distribution::Bernoulli(0.3), &dev),
-            stop: Tensor::from_data(
-                TensorData::new(
-                    labels
-                        .iter()
-                        .map(|&l| (l == 6) as u8 as f32)
-                        .collect::<Vec<_>>(),
-                    [b],
-                ),
-                &dev,
-            ),
-        },
-        size: b,
-    };
+    let batch = random_batch(&trainer.network, 12, &dev);
     let first = trainer.update(&batch).loss.total;
     let mut last = first;
     for _ in 0..30 {

@@ -156,53 +156,24 @@ fn evaluation_with_a_fixed_seed_is_deterministic() {
     let tasks = sampler.task_file("test", 12, 1).tasks;
     let model = NetworkConfig::preset("tiny").unwrap().init(&dev).unwrap();
     let pairs = [(&scene, &experts)];
-    let run = |seed| {
+    let run = |seed, greedy| {
+        let acting = Acting { seed, greedy };
         evaluate_model(
             &model,
             &dev,
             neonav_env::Modality::Depth,
             &pairs,
             &tasks,
-            Acting {
-                seed,
-                greedy: false,
-            },
+            acting,
             |_, _| {},
         )
         .unwrap()
     };
-    let a = run(3);
+    let a = run(3, false);
     assert_eq!(a.len(), 12);
-    assert_eq!(a, run(3));
-    let greedy = evaluate_model(
-        &model,
-        &dev,
-        neonav_env::Modality::Depth,
-        &pairs,
-        &tasks,
-        Acting {
-            seed: 3,
-            greedy: true,
-        },
-        |_, _| {},
-    )
-    .unwrap();
-    assert_eq!(
-        greedy,
-        evaluate_model(
-            &model,
-            &dev,
-            neonav_env::Modality::Depth,
-            &pairs,
-            &tasks,
-            Acting {
-                seed: 9,
-                greedy: true
-            },
-            |_, _| {}
-        )
-        .unwrap()
-    );
+    assert_eq!(a, run(3, false));
+    // Greedy acting takes the latent at its mean: no seed changes it.
+    assert_eq!(run(3, true), run(9, true));
     let s = Summary::of(&a);
     assert!((0.0..=1.0).contains(&s.overall.success));
 }

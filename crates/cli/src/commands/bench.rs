@@ -9,9 +9,8 @@ use neonav_env::render::{Frame, World};
 use rayon::prelude::*;
 use serde_json::json;
 
-use burn::tensor::{Distribution, Int, Tensor, TensorData};
-use neonav_model::batch::{Batch, one_hot};
-use neonav_model::loss::Labels;
+use burn::tensor::{Distribution, Tensor};
+use neonav_model::batch::random_batch;
 use neonav_model::train::{OptimConfig, Trainer};
 use neonav_model::{LossConfig, NetworkConfig};
 
@@ -20,38 +19,6 @@ use crate::commands::device::{DeviceKind, device};
 fn median(mut xs: Vec<f64>) -> f64 {
     xs.sort_by(f64::total_cmp);
     xs[xs.len() / 2]
-}
-
-/// A batch of random inputs shaped like the PyTorch reference's: 6 distinct images per
-/// sample (4 views, target, next view), random labels.
-fn random_batch(cfg: &NetworkConfig, b: usize, dev: &burn::tensor::Device) -> Batch {
-    let s = cfg.image_size;
-    let ints =
-        |v: Vec<i64>| Tensor::<1, Int>::from_data(TensorData::new(v.clone(), [v.len()]), dev);
-    let labels: Vec<usize> = (0..b).map(|i| (i * 5 + 3) % 7).collect();
-    Batch {
-        images: Tensor::random([6 * b, cfg.in_channels(), s, s], Distribution::Default, dev),
-        views: ints((0..4 * b as i64).collect()),
-        target: ints((4 * b as i64..5 * b as i64).collect()),
-        next: ints((5 * b as i64..6 * b as i64).collect()),
-        previous: one_hot((0..b).map(|i| Some((i * 3) % 7)), dev),
-        label_onehot: one_hot(labels.iter().map(|&l| Some(l)), dev),
-        labels: Labels {
-            action: ints(labels.iter().map(|&l| l as i64).collect()),
-            collision: Tensor::random([b, 7], Distribution::Bernoulli(0.3), dev),
-            stop: Tensor::from_data(
-                TensorData::new(
-                    labels
-                        .iter()
-                        .map(|&l| (l == 6) as u8 as f32)
-                        .collect::<Vec<_>>(),
-                    [b],
-                ),
-                dev,
-            ),
-        },
-        size: b,
-    }
 }
 
 fn bench_train(
