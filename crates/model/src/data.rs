@@ -35,7 +35,8 @@ pub struct Step {
     pub executed: Action,
 }
 
-/// Consecutive steps of one rollout stream (a new episode may begin inside it).
+/// Consecutive steps of one trajectory (a new one begins inside it when the first ends
+/// early).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Segment {
     pub steps: Vec<Step>,
@@ -143,7 +144,7 @@ pub fn relabel(
     })
 }
 
-/// Rolls out parallel episode streams on a set of scenes.
+/// Rolls out trajectories on a set of scenes.
 pub struct Collector<'a> {
     scenes: Vec<(&'a Scene, &'a SceneExperts)>,
     sampler: TaskSampler<'a>,
@@ -196,10 +197,13 @@ impl<'a> Collector<'a> {
         &self.scenes
     }
 
-    /// One segment per stream, `segment_len` steps each.
+    /// One segment per stream, `segment_len` steps each. Every segment starts a freshly
+    /// sampled task, as the reference trains on short trajectories from new starts: so the
+    /// sampler's share of near-goal starts (and with it of stop labels) reaches the batches.
     pub fn collect(&mut self, actor: &mut dyn Actor) -> Result<Vec<Segment>> {
         let mut segments = Vec::with_capacity(self.streams.len());
         for s in 0..self.streams.len() {
+            self.streams[s] = Self::fresh(&self.sampler, &mut self.rng);
             let mut steps = Vec::with_capacity(self.config.segment_len);
             for _ in 0..self.config.segment_len {
                 let st = self.streams[s].clone();

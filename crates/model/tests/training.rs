@@ -222,3 +222,61 @@ fn a_killed_run_resumes_with_its_step_and_optimiser_state() {
     assert_eq!(lines.lines().count(), 6);
     let _ = restored.model.valid();
 }
+
+/// Always moves forward.
+struct Forward;
+
+impl neonav_model::data::Actor for Forward {
+    fn act(
+        &mut self,
+        _: &neonav_env::Scene,
+        _: usize,
+        _: [u32; 4],
+        _: u32,
+        _: Option<Action>,
+    ) -> Action {
+        Action::Forward
+    }
+}
+
+#[test]
+fn every_segment_is_a_fresh_trajectory_with_the_samplers_near_starts() {
+    use neonav_model::data::{Collector, RolloutConfig};
+    let scene = corridor_with_images(12, 16);
+    let experts = SceneExperts::new(&scene, SuccessCriterion::default());
+    let config = RolloutConfig {
+        segments: 6,
+        segment_len: 5,
+        ..RolloutConfig::default()
+    };
+    let mut collector = Collector::new(
+        vec![(&scene, &experts)],
+        SamplerConfig::default(),
+        config,
+        4,
+    )
+    .unwrap();
+    let mut near = 0;
+    let mut total = 0;
+    for _ in 0..200 {
+        let segments = collector.collect(&mut Forward).unwrap();
+        assert_eq!(segments.len(), 6);
+        for seg in segments {
+            assert_eq!(seg.steps.len(), 5);
+            assert_eq!(
+                seg.steps[0].previous, None,
+                "a segment starts a new trajectory"
+            );
+            for pair in seg.steps.windows(2) {
+                assert_eq!(pair[1].previous, Some(pair[0].executed));
+            }
+            total += 1;
+            near += (seg.steps[0].distance <= 2) as usize;
+        }
+    }
+    let share = near as f64 / total as f64;
+    assert!(
+        (share - 1.0 / 7.0).abs() < 0.04,
+        "near-goal starts: {share}"
+    );
+}
