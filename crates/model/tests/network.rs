@@ -177,6 +177,8 @@ fn a_gradient_step_lowers_the_loss_on_a_fixed_batch() {
     use neonav_model::config::LossConfig;
     use neonav_model::train::{OptimConfig, Trainer, forward_batch};
     let dev = device();
+    // A fixed seed makes the initial weights and the batch the same in every run.
+    dev.seed(7);
     let cfg = NetworkConfig::preset("tiny").unwrap();
     let optim = OptimConfig {
         learning_rate: 1e-3,
