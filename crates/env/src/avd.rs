@@ -199,6 +199,9 @@ fn load_view_images(src: &Path, image_name: &str, res: Resolution) -> Result<Vie
         }
     };
     let (sw, sh) = rgb.dimensions();
+    if sw == 0 || sh == 0 || depth.width() == 0 || depth.height() == 0 {
+        return Err(image_err(&rgb_path, "an image has no pixels"));
+    }
     let depth = resize_nearest(
         depth.as_raw(),
         depth.width() as usize,
