@@ -5,7 +5,7 @@
 //! (procedural homes with an exact prism renderer), imports real AVD scenes, reads and
 //! writes them with full validation, computes the expert (all optimal actions to a target),
 //! samples training and evaluation tasks, and runs episodes of any [`episode::Policy`] with
-//! the paper's metrics. It knows nothing of tensors libraries, async runtimes or networks.
+//! the paper's metrics. It knows nothing of tensor libraries, async runtimes or networks.
 
 pub mod action;
 pub mod avd;

@@ -145,10 +145,8 @@ fn generated_homes_keep_the_graph_invariants() {
         let scene = generate_scene(&cfg, "s", seed).unwrap();
         check_graph(&scene, cfg.step_m);
         let rooms = scene.meta.rooms.len();
-        assert!(
-            (cfg.rooms_min..=cfg.rooms_max).contains(&rooms) || rooms < cfg.rooms_min,
-            "{rooms} rooms"
-        );
+        // Splitting stops early when no room is large enough, so the lower bound is 2.
+        assert!((2..=cfg.rooms_max).contains(&rooms), "{rooms} rooms");
         let (w, d) = scene.meta.rooms.iter().fold((0.0f64, 0.0f64), |(w, d), r| {
             (w.max(r.max[0]), d.max(r.max[1]))
         });
