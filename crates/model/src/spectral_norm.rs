@@ -14,6 +14,9 @@ use burn::tensor::module::conv2d;
 use burn::tensor::ops::ConvOptions;
 use burn::tensor::{Device, Distribution, Tensor};
 
+/// Power iterations run once at initialisation.
+pub const INIT_POWER_ITERATIONS: usize = 15;
+
 #[derive(Config, Debug)]
 pub struct SnConv2dConfig {
     pub channels: [usize; 2],
@@ -74,7 +77,7 @@ impl SnConv2dConfig {
             Tensor::random([cin * k * k], Distribution::Normal(0.0, 1.0), device),
             self.eps,
         );
-        SnConv2d {
+        let mut conv = SnConv2d {
             weight: Param::from_tensor(weight),
             bias: Param::from_tensor(bias),
             u: frozen(u),
@@ -82,7 +85,13 @@ impl SnConv2dConfig {
             stride: self.stride,
             padding: self.padding,
             eps: self.eps,
+        };
+        // Random u and v give a far too small σ (a fresh model's features then reach 1e5);
+        // like PyTorch's parametrised spectral norm, start from a converged estimate.
+        for _ in 0..INIT_POWER_ITERATIONS {
+            conv.power_iteration();
         }
+        conv
     }
 }
 

@@ -141,6 +141,7 @@ fn loss_terms_match_hand_computations() {
 fn spectral_norm_matches_a_float64_power_iteration() {
     let dev = Device::flex();
     let mut conv = SnConv2dConfig::new([3, 5], 3).init(&dev);
+    let at_init = values(conv.sigma())[0] as f64;
     for _ in 0..60 {
         conv.power_iteration();
     }
@@ -165,6 +166,11 @@ fn spectral_norm_matches_a_float64_power_iteration() {
         s = norm.sqrt();
     }
     assert!((sigma - s).abs() / s < 1e-3, "burn {sigma} vs f64 {s}");
+    // Initialisation already iterates: a fresh layer's estimate is close.
+    assert!(
+        (at_init - s).abs() / s < 0.05,
+        "at init {at_init} vs f64 {s}"
+    );
     // The normalised kernel has spectral norm 1: its output scales accordingly.
     let x = Tensor::<4>::random([1, 3, 8, 8], Distribution::Default, &dev);
     let y = conv.forward(x);
