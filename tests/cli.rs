@@ -344,6 +344,24 @@ fn train_eval_navigate_and_resume_on_the_tiny_preset() {
     ]);
     assert!(png_size(&picture).0 > 100);
 
+    let diag: serde_json::Value = serde_json::from_str(&ok(&[
+        "diagnose",
+        "--checkpoint",
+        r,
+        "--data",
+        d,
+        "--stride",
+        "5",
+        "--json",
+    ]))
+    .unwrap();
+    assert!(diag["views"].as_u64().unwrap() > 0);
+    assert!(
+        diag["pairs_inside"].as_u64().unwrap() > 0,
+        "target views lie in their own success region"
+    );
+    assert!((0.0..=1.0).contains(&diag["stop_probability_inside"].as_f64().unwrap()));
+
     // A damaged checkpoint is refused with the file named.
     let ckpt = run.join("checkpoints/step-0000000003/weights.safetensors");
     let bytes = std::fs::read(&ckpt).unwrap();

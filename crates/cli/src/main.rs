@@ -30,6 +30,8 @@ enum Command {
     Train(commands::train::TrainArgs),
     /// Evaluate a checkpoint (or the random baseline) on a split's task file.
     Eval(commands::train::EvalArgs),
+    /// Probe what a checkpoint has learned: feature spread, target checker, controller.
+    Diagnose(commands::train::DiagnoseArgs),
     /// Redraw RUN/curves.png from RUN/metrics.jsonl.
     Curves { run: std::path::PathBuf },
     /// Run one episode of a checkpoint and draw its path on the map.
@@ -47,6 +49,7 @@ fn main() -> std::process::ExitCode {
         Command::Train(args) => commands::train::run_train(args),
         Command::Eval(args) => commands::train::run_eval(args),
         Command::Navigate(args) => commands::navigate::run_navigate(args),
+        Command::Diagnose(args) => commands::train::run_diagnose(args),
         Command::Curves { run } => plot::read_metrics(&run.join("metrics.jsonl"))
             .and_then(|m| plot::plot_curves(&m, &run.join("curves.png")))
             .map(|()| println!("wrote {}", run.join("curves.png").display())),

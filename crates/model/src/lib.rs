@@ -18,6 +18,7 @@ pub use network::NeoNav;
 pub mod batch;
 pub mod checkpoint;
 pub mod data;
+pub mod diagnose;
 pub mod evaluate;
 pub mod policy;
 pub mod run;

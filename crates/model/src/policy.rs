@@ -110,6 +110,12 @@ impl<'m> Agent<'m> {
         self.cache_views(scene, &all)
     }
 
+    /// Cached features of views (which must have been cached), one row per view.
+    pub fn features(&self, scene: &Scene, views: &[u32]) -> Vec<Vec<f32>> {
+        let entry = &self.cache[scene.name()];
+        views.iter().map(|v| entry[v].clone()).collect()
+    }
+
     fn feature_rows(&self, scene: &Scene, views: &[u32]) -> Vec<f32> {
         let entry = &self.cache[scene.name()];
         views

@@ -284,3 +284,61 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
     }
     Ok(())
 }
+
+#[derive(Args)]
+pub struct DiagnoseArgs {
+    /// A checkpoint directory, or a run directory (its newest valid checkpoint).
+    #[arg(long)]
+    checkpoint: PathBuf,
+    #[arg(long)]
+    data: PathBuf,
+    #[arg(long, default_value = "test")]
+    split: String,
+    /// Probe every N-th view of each scene.
+    #[arg(long, default_value_t = 37)]
+    stride: usize,
+    #[arg(long)]
+    json: bool,
+    #[arg(long, value_enum, default_value_t = DeviceKind::Cpu)]
+    device: DeviceKind,
+}
+
+pub fn run_diagnose(args: DiagnoseArgs) -> Result<()> {
+    let dataset = Dataset::open(&args.data)?;
+    let scenes = dataset.load_split(&args.split)?;
+    let experts: Vec<SceneExperts> = scenes
+        .iter()
+        .map(|s| SceneExperts::new(s, dataset.meta.success))
+        .collect();
+    let pairs: Vec<(&Scene, &SceneExperts)> = scenes.iter().zip(&experts).collect();
+    let dir = resolve_checkpoint(&args.checkpoint)?;
+    let dev = device(args.device)?;
+    let (model, meta) =
+        checkpoint::load_model(&dir, &dev).with_context(|| format!("loading {}", dir.display()))?;
+    let mut agent = neonav_model::policy::Agent::new(&model, &dev, meta.network.modality, 0, true);
+    let d = neonav_model::diagnose::diagnose(&mut agent, &pairs, args.stride)?;
+    if args.json {
+        println!("{}", serde_json::to_string(&d)?);
+    } else {
+        println!(
+            "{} (step {}), {} views of split {}",
+            dir.display(),
+            meta.step,
+            d.views,
+            args.split
+        );
+        println!(
+            "features: mean |phi| {:.4}, std across views {:.4}, active {:.3}",
+            d.feature_mean_abs, d.feature_std_across_views, d.feature_active_share
+        );
+        println!(
+            "target checker p(stop): {:.4} inside the success region ({} pairs), {:.4} outside ({})",
+            d.stop_probability_inside, d.pairs_inside, d.stop_probability_outside, d.pairs_outside
+        );
+        println!(
+            "controller's most likely move is optimal for {:.3} of the pairs outside",
+            d.controller_optimal_share
+        );
+    }
+    Ok(())
+}
