@@ -150,6 +150,14 @@ impl Dataset {
         io::load_scene(&self.scene_dir(name))
     }
 
+    /// The expert of every target of `scenes`, under this dataset's success criterion.
+    pub fn experts(&self, scenes: &[Scene]) -> Vec<SceneExperts> {
+        scenes
+            .iter()
+            .map(|s| SceneExperts::new(s, self.meta.success))
+            .collect()
+    }
+
     pub fn load_split(&self, split: &str) -> Result<Vec<Scene>> {
         self.split(split)?
             .iter()

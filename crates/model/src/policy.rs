@@ -117,11 +117,7 @@ impl<'m> Agent<'m> {
     }
 
     fn feature_rows(&self, scene: &Scene, views: &[u32]) -> Vec<f32> {
-        let entry = &self.cache[scene.name()];
-        views
-            .iter()
-            .flat_map(|v| entry[v].iter().copied())
-            .collect()
+        self.features(scene, views).concat()
     }
 
     /// Controller logits and the target checker's stop probability for one decision.

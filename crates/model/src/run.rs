@@ -144,14 +144,8 @@ pub fn train(
             network.image_size
         )));
     }
-    let train_experts: Vec<SceneExperts> = train_scenes
-        .iter()
-        .map(|s| SceneExperts::new(s, dataset.meta.success))
-        .collect();
-    let test_experts: Vec<SceneExperts> = test_scenes
-        .iter()
-        .map(|s| SceneExperts::new(s, dataset.meta.success))
-        .collect();
+    let train_experts: Vec<SceneExperts> = dataset.experts(&train_scenes);
+    let test_experts: Vec<SceneExperts> = dataset.experts(&test_scenes);
     let train_pairs: Vec<(&Scene, &SceneExperts)> =
         train_scenes.iter().zip(&train_experts).collect();
     let test_pairs: Vec<(&Scene, &SceneExperts)> = test_scenes.iter().zip(&test_experts).collect();

@@ -181,7 +181,7 @@ fn spectral_norm_matches_a_float64_power_iteration() {
 fn a_gradient_step_lowers_the_loss_on_a_fixed_batch() {
     use neonav_model::batch::random_batch;
     use neonav_model::config::LossConfig;
-    use neonav_model::train::{OptimConfig, Trainer, forward_batch};
+    use neonav_model::train::{OptimConfig, Trainer};
     let dev = device();
     // A fixed seed makes the initial weights and the batch the same in every run.
     dev.seed(7);
@@ -199,5 +199,4 @@ fn a_gradient_step_lowers_the_loss_on_a_fixed_batch() {
     }
     assert!(last < first * 0.8, "loss went from {first} to {last}");
     assert_eq!(trainer.step, 31);
-    let _ = forward_batch(&trainer.model, &batch);
 }

@@ -3,7 +3,6 @@
 
 use std::path::Path;
 
-use burn::module::Module;
 use burn::tensor::Device;
 use neonav_env::Action;
 use neonav_env::dataset::{GenerateOptions, generate_dataset};
@@ -213,14 +212,33 @@ fn a_killed_run_resumes_with_its_step_and_optimiser_state() {
         .unwrap()
         .unwrap();
     assert_eq!(meta.step, 6);
-    // The optimiser state came back: the restored record holds per-parameter state.
-    let (restored, _) =
-        checkpoint::load_trainer(&checkpoints_dir(run.path()).join("step-0000000004"), &dev)
-            .unwrap();
-    assert!(restored.optim.to_record().into_bytes().unwrap().len() > 1000);
+    // The optimiser state came back whole: it serialises to as many bytes as were written,
+    // give or take alignment padding (the record's entry order is not fixed), where a fresh
+    // optimiser writes almost none.
+    let step4 = checkpoints_dir(run.path()).join("step-0000000004");
+    let (restored, _) = checkpoint::load_trainer(&step4, &dev).unwrap();
+    let written = std::fs::read(step4.join(OPTIMIZER)).unwrap();
+    assert!(
+        written.len() > 1000,
+        "per-parameter RMSprop state is stored"
+    );
+    let fresh = neonav_model::train::rmsprop(&OptimConfig::default())
+        .into_bytes()
+        .unwrap()
+        .len();
+    let restored_len = restored.optim.into_bytes().unwrap().len() as f64;
+    assert!(
+        (restored_len - written.len() as f64).abs() < 0.01 * written.len() as f64,
+        "{restored_len} vs {}",
+        written.len()
+    );
+    assert!(
+        fresh < written.len() / 10,
+        "fresh {fresh} vs restored {}",
+        written.len()
+    );
     let lines = std::fs::read_to_string(run.path().join("metrics.jsonl")).unwrap();
     assert_eq!(lines.lines().count(), 6);
-    let _ = restored.model.valid();
 }
 
 /// Always moves forward.

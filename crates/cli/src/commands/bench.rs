@@ -44,9 +44,8 @@ fn bench_train(
     let mut times = Vec::with_capacity(iters);
     for _ in 0..iters {
         let t = Instant::now();
-        let stats = trainer.update(&batch);
-        // Reading the loss back waits for the backend to finish the step.
-        let _ = stats.loss.total;
+        // The step reads its loss terms back, so it has finished when it returns.
+        trainer.update(&batch);
         times.push(t.elapsed().as_secs_f64());
     }
     let sps = b as f64 / median(times.clone());

@@ -371,10 +371,7 @@ fn baseline(dir: &Path, policy: &str, split: &str, seed: u64, as_json: bool) -> 
     let ds = Dataset::open(dir)?;
     let scenes = ds.load_split(split)?;
     let file = ds.load_tasks(split, &scenes)?;
-    let experts: Vec<SceneExperts> = scenes
-        .iter()
-        .map(|s| SceneExperts::new(s, ds.meta.success))
-        .collect();
+    let experts: Vec<SceneExperts> = ds.experts(&scenes);
     let pairs: Vec<_> = scenes.iter().zip(&experts).collect();
     let results = match policy {
         "oracle" => episode::evaluate(&pairs, &file.tasks, seed, |_, e, _| {

@@ -188,10 +188,7 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
     let scenes = dataset.load_split(&args.split)?;
     let file = dataset.load_tasks(&args.split, &scenes)?;
     let tasks = &file.tasks[..args.tasks.min(file.tasks.len())];
-    let experts: Vec<SceneExperts> = scenes
-        .iter()
-        .map(|s| SceneExperts::new(s, dataset.meta.success))
-        .collect();
+    let experts: Vec<SceneExperts> = dataset.experts(&scenes);
     let pairs: Vec<(&Scene, &SceneExperts)> = scenes.iter().zip(&experts).collect();
     let span = tracing::info_span!("job", split = %args.split, tasks = tasks.len());
     let _guard = span.enter();
@@ -306,10 +303,7 @@ pub struct DiagnoseArgs {
 pub fn run_diagnose(args: DiagnoseArgs) -> Result<()> {
     let dataset = Dataset::open(&args.data)?;
     let scenes = dataset.load_split(&args.split)?;
-    let experts: Vec<SceneExperts> = scenes
-        .iter()
-        .map(|s| SceneExperts::new(s, dataset.meta.success))
-        .collect();
+    let experts: Vec<SceneExperts> = dataset.experts(&scenes);
     let pairs: Vec<(&Scene, &SceneExperts)> = scenes.iter().zip(&experts).collect();
     let dir = resolve_checkpoint(&args.checkpoint)?;
     let dev = device(args.device)?;
