@@ -28,17 +28,41 @@ enum Command {
     Scenes(commands::scenes::ScenesCommand),
     /// Train the navigation model on a benchmark (one process).
     Train(commands::train::TrainArgs),
-    /// Evaluate a checkpoint (or the random baseline) on a split's task file.
-    Eval(commands::train::EvalArgs),
+    /// Evaluate a checkpoint (or the random baseline) on a split's task file, here; or, with
+    /// `request`, `list` and `show`, through an evaluator service.
+    Eval(EvalCommand),
     /// Probe what a checkpoint has learned: feature spread, target checker, controller.
     Diagnose(commands::train::DiagnoseArgs),
     /// Redraw RUN/curves.png from RUN/metrics.jsonl.
     Curves { run: std::path::PathBuf },
     /// Run one episode of a checkpoint and draw its path on the map.
     Navigate(commands::navigate::NavigateArgs),
+    /// Serve the learner: shard ingest, training, policy snapshots, checkpoints (gRPC).
+    Learner(commands::service::LearnerArgs),
+    /// Run an environment worker that streams trajectory shards to a learner.
+    Worker(commands::service::WorkerArgs),
+    /// Serve evaluations of the learner's checkpoints (gRPC), results kept in SQLite.
+    Evaluator(commands::evaluation::EvaluatorArgs),
+    /// The whole service on this machine: learner, workers and evaluator processes.
+    #[command(subcommand)]
+    Cluster(commands::cluster::ClusterCommand),
+    /// A learner's training status.
+    Status(commands::service::StatusArgs),
+    /// List or download a learner's checkpoints.
+    #[command(subcommand)]
+    Checkpoint(commands::service::CheckpointCommand),
     /// Benchmarks that print figures.
     #[command(subcommand)]
     Bench(commands::bench::BenchCommand),
+}
+
+#[derive(clap::Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+struct EvalCommand {
+    #[command(subcommand)]
+    remote: Option<commands::evaluation::RemoteEval>,
+    #[command(flatten)]
+    local: commands::train::EvalArgs,
 }
 
 fn main() -> std::process::ExitCode {
@@ -47,13 +71,22 @@ fn main() -> std::process::ExitCode {
     let result = match cli.command {
         Command::Scenes(cmd) => commands::scenes::run(cmd),
         Command::Train(args) => commands::train::run_train(args),
-        Command::Eval(args) => commands::train::run_eval(args),
+        Command::Eval(EvalCommand {
+            remote: Some(cmd), ..
+        }) => commands::evaluation::run_remote(cmd),
+        Command::Eval(EvalCommand { local, .. }) => commands::train::run_eval(local),
         Command::Navigate(args) => commands::navigate::run_navigate(args),
         Command::Diagnose(args) => commands::train::run_diagnose(args),
         Command::Curves { run } => plot::read_metrics(&run.join("metrics.jsonl"))
             .and_then(|m| plot::plot_curves(&m, &run.join("curves.png")))
             .map(|()| println!("wrote {}", run.join("curves.png").display())),
         Command::Bench(cmd) => commands::bench::run(cmd),
+        Command::Learner(args) => commands::service::run_learner(args),
+        Command::Worker(args) => commands::service::run_worker(args),
+        Command::Status(args) => commands::service::run_status(args),
+        Command::Cluster(cmd) => commands::cluster::run(cmd),
+        Command::Evaluator(args) => commands::evaluation::run_evaluator(args),
+        Command::Checkpoint(cmd) => commands::service::run_checkpoint(cmd),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

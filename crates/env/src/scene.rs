@@ -223,6 +223,36 @@ impl Modality {
     }
 }
 
+/// Appends one image's network input, channel-major: RGB / 255 (for `Rgb` and `RgbD`),
+/// then depth / max_depth clipped to 1 and the valid mask (for `Depth` and `RgbD`). `None`
+/// when the modality needs RGB and there is none. Scenes and trajectory shards share it,
+/// so a learner sees exactly what a local trainer sees.
+pub fn model_input_into(
+    depth: &[u16],
+    rgb: Option<&[u8]>,
+    max_depth_m: f32,
+    modality: Modality,
+    out: &mut Vec<f32>,
+) -> Option<()> {
+    if matches!(modality, Modality::Rgb | Modality::RgbD) {
+        let rgb = rgb?;
+        for channel in 0..3 {
+            out.extend(
+                rgb.iter()
+                    .skip(channel)
+                    .step_by(3)
+                    .map(|&v| v as f32 / 255.0),
+            );
+        }
+    }
+    if matches!(modality, Modality::Depth | Modality::RgbD) {
+        let scale = 1.0 / (max_depth_m * 1000.0);
+        out.extend(depth.iter().map(|&d| (d as f32 * scale).min(1.0)));
+        out.extend(depth.iter().map(|&d| if d > 0 { 1.0 } else { 0.0 }));
+    }
+    Some(())
+}
+
 /// A scene with its images.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Scene {
@@ -297,24 +327,13 @@ impl Scene {
         modality: Modality,
         out: &mut Vec<f32>,
     ) -> Option<()> {
-        if matches!(modality, Modality::Rgb | Modality::RgbD) {
-            let rgb = self.rgb(view)?;
-            for channel in 0..3 {
-                out.extend(
-                    rgb.iter()
-                        .skip(channel)
-                        .step_by(3)
-                        .map(|&v| v as f32 / 255.0),
-                );
-            }
-        }
-        if matches!(modality, Modality::Depth | Modality::RgbD) {
-            let depth = self.depth(view);
-            let scale = 1.0 / (self.meta.camera.max_depth_m as f32 * 1000.0);
-            out.extend(depth.iter().map(|&d| (d as f32 * scale).min(1.0)));
-            out.extend(depth.iter().map(|&d| if d > 0 { 1.0 } else { 0.0 }));
-        }
-        Some(())
+        model_input_into(
+            self.depth(view),
+            self.rgb(view),
+            self.meta.camera.max_depth_m as f32,
+            modality,
+            out,
+        )
     }
 
     pub fn model_input(&self, view: u32, modality: Modality) -> Option<Vec<f32>> {

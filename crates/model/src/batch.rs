@@ -5,7 +5,7 @@ use std::collections::HashMap;
 
 use burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
 use neonav_env::NUM_ACTIONS;
-use neonav_env::scene::{Modality, Scene};
+use neonav_env::scene::{Modality, Resolution, Scene};
 
 use crate::config::NetworkConfig;
 use crate::data::Step;
@@ -43,15 +43,36 @@ pub fn one_hot(actions: impl Iterator<Item = Option<usize>>, device: &Device) ->
     Tensor::from_data(TensorData::new(data, [n, NUM_ACTIONS]), device)
 }
 
+/// Where a batch's images come from: a scene's views, or the observations a trajectory
+/// shard carries. Steps name a source by index (`Step::scene`) and an image in it.
+pub trait ImageSource {
+    fn name(&self) -> &str;
+    fn resolution(&self) -> Resolution;
+    /// Appends image `index`'s network input; `None` when it lacks the modality.
+    fn model_input_into(&self, index: u32, modality: Modality, out: &mut Vec<f32>) -> Option<()>;
+}
+
+impl ImageSource for Scene {
+    fn name(&self) -> &str {
+        Scene::name(self)
+    }
+    fn resolution(&self) -> Resolution {
+        self.observations.resolution
+    }
+    fn model_input_into(&self, index: u32, modality: Modality, out: &mut Vec<f32>) -> Option<()> {
+        Scene::model_input_into(self, index, modality, out)
+    }
+}
+
 /// Collects distinct images and hands out their row numbers.
-struct ImageTable<'a> {
-    scenes: &'a [&'a Scene],
+struct ImageTable<'a, S: ImageSource> {
+    scenes: &'a [&'a S],
     modality: Modality,
     rows: HashMap<(usize, u32), i64>,
     pixels: Vec<f32>,
 }
 
-impl ImageTable<'_> {
+impl<S: ImageSource> ImageTable<'_, S> {
     fn row(&mut self, scene: usize, view: u32) -> Result<i64> {
         if let Some(&r) = self.rows.get(&(scene, view)) {
             return Ok(r);
@@ -74,23 +95,23 @@ impl ImageTable<'_> {
     }
 }
 
-pub fn make_batch(
+pub fn make_batch<S: ImageSource>(
     steps: &[&Step],
-    scenes: &[&Scene],
+    scenes: &[&S],
     modality: Modality,
     device: &Device,
 ) -> Result<Batch> {
     let first = scenes
         .first()
         .ok_or_else(|| ModelError::Data("no scenes".into()))?;
-    let res = first.observations.resolution;
+    let res = first.resolution();
     if res.width != res.height {
         return Err(ModelError::Data(format!(
             "images must be square, found {}×{}",
             res.width, res.height
         )));
     }
-    if scenes.iter().any(|s| s.observations.resolution != res) {
+    if scenes.iter().any(|s| s.resolution() != res) {
         return Err(ModelError::Data(
             "all scenes of a batch must share one resolution".into(),
         ));

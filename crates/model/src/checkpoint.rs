@@ -55,6 +55,16 @@ pub fn dir_name(step: u64) -> String {
     format!("step-{step:010}")
 }
 
+/// The step of a checkpoint id (`step-` and ten digits), or `None` for anything else, so
+/// an id from a client can never name a path outside the checkpoint directory.
+pub fn parse_dir_name(id: &str) -> Option<u64> {
+    let digits = id.strip_prefix("step-")?;
+    if digits.len() != 10 || !digits.bytes().all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    digits.parse().ok()
+}
+
 fn write_synced(path: &Path, bytes: &[u8]) -> Result<()> {
     let mut f = fs::File::create(path).map_err(|e| ModelError::io(path, e))?;
     f.write_all(bytes).map_err(|e| ModelError::io(path, e))?;
@@ -127,12 +137,35 @@ pub fn save(
     Ok(final_dir)
 }
 
+/// Loss options added after a checkpoint was written take their defaults, so older
+/// checkpoints keep loading (burn's `Config` derive has no serde defaults of its own).
+fn fill_loss_defaults(meta: &mut serde_json::Value) {
+    let Some(loss) = meta.get_mut("loss").and_then(|l| l.as_object_mut()) else {
+        return;
+    };
+    if let Ok(serde_json::Value::Object(defaults)) = serde_json::to_value(LossConfig::new()) {
+        for (key, value) in defaults {
+            loss.entry(key).or_insert(value);
+        }
+    }
+}
+
+/// Reads and parses `meta.json` (without checking the other files); also returns its bytes.
+pub fn read_meta(dir: &Path) -> Result<(CheckpointMeta, Vec<u8>)> {
+    let meta_path = dir.join(META);
+    let bytes = fs::read(&meta_path).map_err(|e| ModelError::io(&meta_path, e))?;
+    let mut value: serde_json::Value = serde_json::from_slice(&bytes)
+        .map_err(|e| ModelError::checkpoint(&meta_path, format!("invalid meta.json: {e}")))?;
+    fill_loss_defaults(&mut value);
+    let meta: CheckpointMeta = serde_json::from_value(value)
+        .map_err(|e| ModelError::checkpoint(&meta_path, format!("invalid meta.json: {e}")))?;
+    Ok((meta, bytes))
+}
+
 /// Reads `meta.json` and checks every listed file's size and sha256.
 pub fn verify(dir: &Path) -> Result<CheckpointMeta> {
     let meta_path = dir.join(META);
-    let bytes = fs::read(&meta_path).map_err(|e| ModelError::io(&meta_path, e))?;
-    let meta: CheckpointMeta = serde_json::from_slice(&bytes)
-        .map_err(|e| ModelError::checkpoint(&meta_path, format!("invalid meta.json: {e}")))?;
+    let (meta, _) = read_meta(dir)?;
     if meta.format != CHECKPOINT_FORMAT {
         return Err(ModelError::checkpoint(
             &meta_path,
@@ -182,23 +215,35 @@ pub fn verify(dir: &Path) -> Result<CheckpointMeta> {
 /// Loads the weights of a verified checkpoint into a fresh model on `device`.
 pub fn load_model(dir: &Path, device: &Device) -> Result<(NeoNav, CheckpointMeta)> {
     let meta = verify(dir)?;
-    let mut model = meta.network.init(device)?;
     let path = dir.join(WEIGHTS);
     let bytes = fs::read(&path).map_err(|e| ModelError::io(&path, e))?;
-    let mut store = SafetensorsStore::from_bytes(Some(bytes));
+    let model = model_from_weights(&meta.network, bytes, device, &path)?;
+    Ok((model, meta))
+}
+
+/// A fresh `network` on `device` holding the safetensors `weights` (from a checkpoint file
+/// or a policy snapshot; `origin` names it in errors).
+pub fn model_from_weights(
+    network: &NetworkConfig,
+    weights: Vec<u8>,
+    device: &Device,
+    origin: &Path,
+) -> Result<NeoNav> {
+    let mut model = network.init(device)?;
+    let mut store = SafetensorsStore::from_bytes(Some(weights));
     let result = model
         .load_from(&mut store)
-        .map_err(|e| ModelError::checkpoint(&path, format!("cannot load weights: {e}")))?;
+        .map_err(|e| ModelError::checkpoint(origin, format!("cannot load weights: {e}")))?;
     if !result.errors.is_empty() || !result.missing.is_empty() {
         return Err(ModelError::checkpoint(
-            &path,
+            origin,
             format!(
                 "weights do not fit the configured network: missing {:?}, errors {:?}",
                 result.missing, result.errors
             ),
         ));
     }
-    Ok((model, meta))
+    Ok(model)
 }
 
 /// Restores a trainer (weights, optimiser state, step) from a checkpoint; `device` must

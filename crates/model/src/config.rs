@@ -115,6 +115,11 @@ pub struct LossConfig {
     /// the CNN's features towards what the decoder finds easy to predict.
     #[config(default = false)]
     pub detach_neo_target: bool,
+    /// Weight of a step inside the success region in the target checker's BCE (1 in the
+    /// reference). Such steps are a few per cent of on-policy data; weighing them up
+    /// balances the two classes.
+    #[config(default = 1.0)]
+    pub stop_weight: f64,
 }
 
 impl LossConfig {
@@ -126,12 +131,22 @@ impl LossConfig {
     pub fn paper() -> Self {
         Self::new().with_reconstruction(0.01)
     }
+    /// The reference weights with the target checker's classes balanced.
+    pub fn balanced() -> Self {
+        Self::new().with_stop_weight(
+            std::env::var("NEONAV_STOPW")
+                .ok()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(10.0),
+        )
+    }
     pub fn named(name: &str) -> Result<Self> {
         match name {
             "reference" => Ok(Self::reference()),
             "paper" => Ok(Self::paper()),
+            "balanced" => Ok(Self::balanced()),
             other => Err(ModelError::Config(format!(
-                "unknown loss weights {other:?} (expected reference or paper)"
+                "unknown loss weights {other:?} (expected reference, paper or balanced)"
             ))),
         }
     }

@@ -51,6 +51,10 @@ pub struct RolloutConfig {
     /// (0: on-policy, 1: behaviour cloning).
     pub expert_mix: f64,
     pub max_episode_actions: usize,
+    /// Share of training starts near the goal, instead of the dataset's own (1/7 by
+    /// default). Near starts are where the stop label and the final approach are learnt.
+    #[serde(default)]
+    pub near_probability: Option<f64>,
 }
 
 impl Default for RolloutConfig {
@@ -60,6 +64,7 @@ impl Default for RolloutConfig {
             segment_len: 10,
             expert_mix: 0.0,
             max_episode_actions: neonav_env::episode::MAX_ACTIONS,
+            near_probability: None,
         }
     }
 }
@@ -167,6 +172,15 @@ impl<'a> Collector<'a> {
         }
         if !(0.0..=1.0).contains(&config.expert_mix) {
             return Err(ModelError::Config("expert_mix must be in [0, 1]".into()));
+        }
+        let mut sampler = sampler;
+        if let Some(p) = config.near_probability {
+            if !(0.0..=1.0).contains(&p) {
+                return Err(ModelError::Config(
+                    "near_probability must be in [0, 1]".into(),
+                ));
+            }
+            sampler.near_probability = p;
         }
         let sampler = TaskSampler::new(scenes.clone(), sampler)?;
         let mut rng = Rng::new(seed);

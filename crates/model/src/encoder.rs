@@ -4,8 +4,8 @@
 
 use burn::config::Config;
 use burn::module::Module;
+use burn::nn::Linear;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
-use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::{leaky_relu, relu};
 use burn::tensor::{Device, Tensor};
 
@@ -43,8 +43,8 @@ impl EncoderConfig {
         }
         Encoder {
             convs,
-            last: Conv2dConfig::new([channels, self.feature], [4, 4]).init(device),
-            fc: LinearConfig::new(self.feature, self.feature).init(device),
+            last: crate::init::conv2d(Conv2dConfig::new([channels, self.feature], [4, 4]), device),
+            fc: crate::init::linear(self.feature, self.feature, device),
         }
     }
 }
@@ -53,6 +53,10 @@ impl Encoder {
     /// [N, C, S, S] → [N, F].
     pub fn forward(&self, images: Tensor<4>) -> Tensor<2> {
         let mut x = images;
+        if let Ok(v) = std::env::var("NEONAV_CENTER") {
+            let c: f32 = v.parse().unwrap();
+            x = x.sub_scalar(c);
+        }
         for conv in &self.convs {
             x = leaky_relu(conv.forward(x), 0.1);
         }

@@ -43,6 +43,38 @@ pub fn evaluate_model(
     Ok(results)
 }
 
+/// Episodes per parallel chunk: the unit of work and of progress reports.
+pub const PARALLEL_CHUNK: usize = 8;
+
+/// `evaluate_model` with the tasks split into chunks that run in parallel on rayon (one
+/// agent each). Per-episode seeding makes the results those of the sequential run.
+/// `on_chunk` hears each finished chunk (to store it, or to count progress); an error from
+/// it stops the evaluation.
+pub fn evaluate_model_parallel(
+    model: &NeoNav,
+    device: &Device,
+    modality: neonav_env::Modality,
+    scenes: &[(&Scene, &SceneExperts)],
+    tasks: &[Task],
+    acting: Acting,
+    on_chunk: impl Fn(&[EpisodeResult]) -> Result<()> + Sync,
+) -> Result<Vec<EpisodeResult>> {
+    use rayon::prelude::*;
+    let parts: Vec<Result<Vec<EpisodeResult>>> = tasks
+        .par_chunks(PARALLEL_CHUNK)
+        .map(|part| {
+            let results = evaluate_model(model, device, modality, scenes, part, acting, |_, _| {})?;
+            on_chunk(&results)?;
+            Ok(results)
+        })
+        .collect();
+    let mut all = Vec::with_capacity(tasks.len());
+    for part in parts {
+        all.extend(part?);
+    }
+    Ok(all)
+}
+
 /// The `random` baseline on the same tasks.
 pub fn evaluate_random(
     scenes: &[(&Scene, &SceneExperts)],

@@ -8,6 +8,7 @@
 pub mod config;
 pub mod encoder;
 pub mod error;
+pub mod init;
 pub mod loss;
 pub mod network;
 pub mod spectral_norm;

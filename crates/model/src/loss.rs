@@ -49,6 +49,22 @@ pub fn bce_with_logits<const D: usize>(logits: Tensor<D>, targets: Tensor<D>) ->
     (pos - logits * targets + softplus_neg_abs).mean()
 }
 
+/// Binary cross-entropy per row (mean over columns), rows weighted by `row_weights` [B]
+/// and normalised by their sum: a class-balanced BCE when rare rows weigh more.
+pub fn weighted_bce_with_logits(
+    logits: Tensor<2>,
+    targets: Tensor<2>,
+    row_weights: Tensor<1>,
+) -> Tensor<1> {
+    let [b, _] = logits.dims();
+    let pos = logits.clone().clamp_min(0.0);
+    let softplus_neg_abs = (logits.clone().abs().neg().exp() + 1.0).log();
+    let per_row = (pos - logits * targets + softplus_neg_abs)
+        .mean_dim(1)
+        .reshape([b]);
+    (per_row * row_weights.clone()).sum() / row_weights.sum()
+}
+
 pub fn mse(a: Tensor<2>, b: Tensor<2>) -> Tensor<1> {
     (a - b).powf_scalar(2.0).mean()
 }
@@ -91,7 +107,12 @@ pub fn loss(
         let [b] = labels.stop.dims();
         let stop = labels.stop.clone().reshape([b, 1]);
         let target = Tensor::cat(vec![stop.clone().neg() + 1.0, stop], 1);
-        let l = bce_with_logits(t.clone(), target);
+        let l = if weights.stop_weight == 1.0 {
+            bce_with_logits(t.clone(), target)
+        } else {
+            let rows = labels.stop.clone() * (weights.stop_weight - 1.0) + 1.0;
+            weighted_bce_with_logits(t.clone(), target, rows)
+        };
         terms.target_check = scalar(&l);
         total = total + l * weights.target_check;
     }

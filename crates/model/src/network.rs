@@ -5,7 +5,7 @@
 
 use burn::config::Config;
 use burn::module::Module;
-use burn::nn::{Linear, LinearConfig};
+use burn::nn::Linear;
 use burn::tensor::activation::{relu, softplus};
 use burn::tensor::{Device, Tensor};
 use neonav_env::NUM_ACTIONS;
@@ -34,7 +34,7 @@ impl MlpConfig {
         let layers = self
             .dims
             .windows(2)
-            .map(|w| LinearConfig::new(w[0], w[1]).init(device))
+            .map(|w| crate::init::linear(w[0], w[1], device))
             .collect();
         Mlp {
             layers,
@@ -70,8 +70,8 @@ impl GaussianHead {
         let f = *dims.last().expect("dims");
         GaussianHead {
             body: MlpConfig::new(dims).with_relu_last(true).init(device),
-            mu: LinearConfig::new(f, f).init(device),
-            s: LinearConfig::new(f, f).init(device),
+            mu: crate::init::linear(f, f, device),
+            s: crate::init::linear(f, f, device),
         }
     }
 
@@ -139,20 +139,19 @@ impl NetworkConfig {
         Ok(NeoNav {
             phi: EncoderConfig::new(self.in_channels(), self.downsamplings()?, self.cnn_width, f)
                 .init(device),
-            fuse1: LinearConfig::new(2 * f, f).init(device),
-            fuse2: LinearConfig::new(f, f).init(device),
+            fuse1: crate::init::linear(2 * f, f, device),
+            fuse2: crate::init::linear(f, f, device),
             posterior: generative.then(|| GaussianHead::new(vec![4 * f, 2 * f, f], device)),
             prior: generative.then(|| GaussianHead::new(vec![2 * f, f, f], device)),
-            action_embedding: generative.then(|| LinearConfig::new(NUM_ACTIONS, f).init(device)),
+            action_embedding: generative.then(|| crate::init::linear(NUM_ACTIONS, f, device)),
             decoder: generative.then(|| {
                 MlpConfig::new(vec![f, f, f])
                     .with_relu_last(true)
                     .init(device)
             }),
-            fused_projection: (v == Variant::NoVg)
-                .then(|| LinearConfig::new(4 * f, f).init(device)),
+            fused_projection: (v == Variant::NoVg).then(|| crate::init::linear(4 * f, f, device)),
             previous_embedding: (v != Variant::TdA3cIl)
-                .then(|| LinearConfig::new(NUM_ACTIONS, f).init(device)),
+                .then(|| crate::init::linear(NUM_ACTIONS, f, device)),
             controller: MlpConfig::new(vec![controller_in, 2 * f, f, (f / 2).max(1), NUM_ACTIONS])
                 .init(device),
             collision: v

@@ -115,6 +115,23 @@ pub fn quick_eval(
     Ok(Summary::of(&results).overall)
 }
 
+/// Checks that the train split's images (its first scene's, as every scene of a batch must
+/// share one size) have the size `network` (from `preset`) takes.
+pub fn check_dataset_fits(dataset: &Dataset, preset: &str, network: &NetworkConfig) -> Result<()> {
+    let first = dataset
+        .split("train")?
+        .first()
+        .ok_or_else(|| ModelError::Data("the train split is empty".into()))?;
+    let res = neonav_env::io::load_scene_meta(&dataset.scene_dir(first))?.resolution;
+    if res.width as usize != network.image_size || res.height as usize != network.image_size {
+        return Err(ModelError::Config(format!(
+            "preset {preset} expects {}×{} images but the dataset has {}×{} (generate it with --resolution {} or pick another preset)",
+            network.image_size, network.image_size, res.width, res.height, network.image_size
+        )));
+    }
+    Ok(())
+}
+
 pub fn train(
     opts: &TrainOptions,
     device: &Device,
@@ -128,22 +145,7 @@ pub fn train(
     let test_scenes = dataset.load_split("test")?;
     let test_file = dataset.load_tasks("test", &test_scenes)?;
     let network = NetworkConfig::preset(&opts.preset)?.with_variant(opts.variant);
-    let res = train_scenes
-        .first()
-        .ok_or_else(|| ModelError::Data("the train split is empty".into()))?
-        .observations
-        .resolution;
-    if res.width as usize != network.image_size || res.height as usize != network.image_size {
-        return Err(ModelError::Config(format!(
-            "preset {} expects {}×{} images but the dataset has {}×{} (generate it with --resolution {} or pick another preset)",
-            opts.preset,
-            network.image_size,
-            network.image_size,
-            res.width,
-            res.height,
-            network.image_size
-        )));
-    }
+    check_dataset_fits(&dataset, &opts.preset, &network)?;
     let train_experts: Vec<SceneExperts> = dataset.experts(&train_scenes);
     let test_experts: Vec<SceneExperts> = dataset.experts(&test_scenes);
     let train_pairs: Vec<(&Scene, &SceneExperts)> =

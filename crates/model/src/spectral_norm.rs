@@ -68,7 +68,8 @@ impl SnConv2dConfig {
             Distribution::Uniform(-bound, bound),
             device,
         );
-        let bias = Tensor::<1>::random([cout], Distribution::Uniform(-bound, bound), device);
+        // Zero, as every bias of the network starts (see `init`).
+        let bias = Tensor::<1>::zeros([cout], device);
         let u = normalize(
             Tensor::random([cout], Distribution::Normal(0.0, 1.0), device),
             self.eps,

@@ -56,9 +56,13 @@ pub struct TrainArgs {
     segments: usize,
     #[arg(long, default_value_t = 10)]
     segment_len: usize,
+    /// Share of training starts near the goal (default: the dataset's, 1/7).
+    #[arg(long)]
+    near_probability: Option<f64>,
     #[arg(long, default_value_t = 1e-4)]
     lr: f64,
-    /// Loss weights: `reference` (reconstruction 0.1) or `paper` (0.01).
+    /// Loss weights: `reference` (reconstruction 0.1), `paper` (0.01) or `balanced`
+    /// (reference, with the target checker's classes balanced).
     #[arg(long, default_value = "reference")]
     loss: String,
     #[arg(long, default_value_t = 0)]
@@ -83,6 +87,7 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
         segments: args.segments,
         segment_len: args.segment_len,
         expert_mix: args.expert_mix,
+        near_probability: args.near_probability,
         ..RolloutConfig::default()
     };
     opts.optim = OptimConfig {
@@ -146,8 +151,9 @@ pub struct EvalArgs {
     /// Evaluate a built-in baseline instead of a checkpoint (only `random`).
     #[arg(long, conflicts_with = "checkpoint")]
     variant: Option<String>,
-    #[arg(long)]
-    data: PathBuf,
+    /// Dataset directory.
+    #[arg(long, required = true)]
+    data: Option<PathBuf>,
     #[arg(long, default_value = "test")]
     split: String,
     /// How many of the split's tasks (from the start of its task file).
@@ -184,7 +190,8 @@ pub fn resolve_checkpoint(path: &Path) -> Result<PathBuf> {
 }
 
 pub fn run_eval(args: EvalArgs) -> Result<()> {
-    let dataset = Dataset::open(&args.data)?;
+    let data = args.data.clone().context("--data is required")?;
+    let dataset = Dataset::open(&data)?;
     let scenes = dataset.load_split(&args.split)?;
     let file = dataset.load_tasks(&args.split, &scenes)?;
     let tasks = &file.tasks[..args.tasks.min(file.tasks.len())];

@@ -1,0 +1,336 @@
+//! `neonav evaluator` (the service) and its clients `neonav eval request|list|show`.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand};
+use neonav_evaluator::{EvaluatorConfig, Follow};
+use neonav_proto::v1::evaluator_client::EvaluatorClient;
+use neonav_proto::v1::{
+    Evaluation, GetEvaluationRequest, JobState, ListEvaluationsRequest, RequestEvaluationRequest,
+    WatchEvaluationRequest,
+};
+use tokio_stream::StreamExt;
+use tonic::transport::Channel;
+
+use crate::commands::device::{DeviceKind, device};
+use crate::commands::service::{runtime, shutdown_signal};
+use crate::progress;
+
+#[derive(Args)]
+pub struct EvaluatorArgs {
+    /// The learner's URL, where checkpoints come from.
+    #[arg(long)]
+    learner: String,
+    /// Dataset directory with the splits' task files.
+    #[arg(long)]
+    data: PathBuf,
+    #[arg(long, default_value = "127.0.0.1:50052")]
+    listen: String,
+    /// Directory of the results database and downloaded checkpoints.
+    #[arg(long)]
+    store: PathBuf,
+    /// Evaluate every new checkpoint of the learner as it appears.
+    #[arg(long)]
+    follow: bool,
+    #[arg(long, default_value = "test")]
+    follow_split: String,
+    #[arg(long, default_value_t = 100)]
+    follow_tasks: u32,
+    /// Seconds between looks at the learner's checkpoints.
+    #[arg(long, default_value_t = 10)]
+    follow_every: u64,
+}
+
+pub fn run_evaluator(args: EvaluatorArgs) -> Result<()> {
+    let config = EvaluatorConfig {
+        learner: args.learner,
+        data: args.data,
+        store: args.store,
+        follow: args.follow.then(|| Follow {
+            split: args.follow_split,
+            tasks: args.follow_tasks,
+            seed: 0,
+            every: Duration::from_secs(args.follow_every.max(1)),
+        }),
+    };
+    let dev = device(DeviceKind::Cpu)?;
+    let rt = runtime()?;
+    let result = rt.block_on(async move {
+        let listener = tokio::net::TcpListener::bind(&args.listen)
+            .await
+            .with_context(|| format!("cannot listen on {}", args.listen))?;
+        println!("evaluator listening on {}", listener.local_addr()?);
+        std::io::stdout().flush()?;
+        neonav_evaluator::serve(config, listener, dev, shutdown_signal())
+            .await
+            .context("evaluator")
+    });
+    // An episode chunk still running is redone after a restart; don't wait for it.
+    rt.shutdown_timeout(Duration::from_secs(1));
+    result
+}
+
+#[derive(Subcommand)]
+pub enum RemoteEval {
+    /// Ask an evaluator service to evaluate a checkpoint of its learner.
+    Request {
+        #[arg(long)]
+        evaluator: String,
+        /// A checkpoint id or `latest`.
+        #[arg(long, default_value = "latest")]
+        checkpoint: String,
+        #[arg(long, default_value = "test")]
+        split: String,
+        /// The first N tasks of the split's file (0: all).
+        #[arg(long, default_value_t = 100)]
+        tasks: u32,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        greedy: bool,
+        /// Follow the job to its end and print the results.
+        #[arg(long)]
+        wait: bool,
+        #[arg(long)]
+        json: bool,
+    },
+    /// The evaluator's jobs, newest first.
+    List {
+        #[arg(long)]
+        evaluator: String,
+        #[arg(long)]
+        json: bool,
+    },
+    /// One job's results: overall, per scene, and per episode with --csv.
+    Show {
+        #[arg(long)]
+        evaluator: String,
+        job: String,
+        #[arg(long)]
+        json: bool,
+        /// Write per-episode rows keyed by (scene, task) to this CSV file.
+        #[arg(long)]
+        csv: Option<PathBuf>,
+    },
+}
+
+pub async fn evaluator_client(url: &str) -> Result<EvaluatorClient<Channel>> {
+    let channel = tonic::transport::Endpoint::from_shared(url.to_string())?
+        .connect_timeout(Duration::from_secs(5))
+        .connect()
+        .await
+        .with_context(|| format!("cannot reach the evaluator at {url}"))?;
+    Ok(EvaluatorClient::new(channel)
+        .max_decoding_message_size(neonav_proto::MAX_MESSAGE_BYTES)
+        .max_encoding_message_size(neonav_proto::MAX_MESSAGE_BYTES))
+}
+
+fn state_name(code: i32) -> &'static str {
+    match JobState::try_from(code) {
+        Ok(JobState::Queued) => "queued",
+        Ok(JobState::Running) => "running",
+        Ok(JobState::Done) => "done",
+        Ok(JobState::Failed) => "failed",
+        _ => "unknown",
+    }
+}
+
+fn status_error(s: tonic::Status) -> anyhow::Error {
+    anyhow::anyhow!("{}: {}", s.code(), s.message())
+}
+
+pub fn evaluation_json(e: &Evaluation, with_rows: bool) -> serde_json::Value {
+    let m = |m: Option<neonav_proto::v1::Metrics>| {
+        let m = m.unwrap_or_default();
+        serde_json::json!({"success": m.success, "spl": m.spl, "collisions": m.collisions, "episodes": m.episodes})
+    };
+    let mut v = serde_json::json!({
+        "job_id": e.job_id, "checkpoint": e.checkpoint, "step": e.step, "variant": e.variant,
+        "split": e.split, "tasks": e.tasks, "seed": e.seed, "greedy": e.greedy,
+        "state": state_name(e.state), "episodes_done": e.episodes_done,
+        "episodes_total": e.episodes_total, "error": e.error, "created": e.created,
+        "overall": m(e.overall),
+        "scenes": e.scenes.iter().map(|s| (s.scene.clone(), m(s.metrics))).collect::<serde_json::Map<_, _>>(),
+    });
+    if with_rows {
+        v["episodes"] = e
+            .episodes
+            .iter()
+            .map(|r| serde_json::json!({"scene": r.scene, "task": r.task_id, "success": r.success, "spl": r.spl, "collisions": r.collisions, "actions": r.actions, "shortest": r.shortest}))
+            .collect();
+    }
+    v
+}
+
+pub fn print_evaluation(e: &Evaluation) {
+    let o = e.overall.unwrap_or_default();
+    println!(
+        "{} {} of {} (step {}, {}), split {}: {} of {} episodes",
+        e.job_id,
+        state_name(e.state),
+        e.checkpoint,
+        e.step,
+        e.variant,
+        e.split,
+        e.episodes_done,
+        e.episodes_total
+    );
+    if !e.error.is_empty() {
+        println!("error: {}", e.error);
+    }
+    println!(
+        "{:<16} {:>8} {:>8} {:>8} {:>10}",
+        "scene", "episodes", "success", "spl", "collisions"
+    );
+    for s in &e.scenes {
+        let m = s.metrics.unwrap_or_default();
+        println!(
+            "{:<16} {:>8} {:>8.3} {:>8.3} {:>10.2}",
+            s.scene, m.episodes, m.success, m.spl, m.collisions
+        );
+    }
+    println!(
+        "{:<16} {:>8} {:>8.3} {:>8.3} {:>10.2}",
+        "overall", o.episodes, o.success, o.spl, o.collisions
+    );
+}
+
+/// Follows a job with a progress bar until it ends; returns its results.
+pub async fn wait_for(client: &mut EvaluatorClient<Channel>, job: &str) -> Result<Evaluation> {
+    let mut stream = client
+        .watch_evaluation(WatchEvaluationRequest { job_id: job.into() })
+        .await
+        .map_err(status_error)?
+        .into_inner();
+    let bar = progress::bar(0, "evaluate");
+    while let Some(p) = stream.next().await {
+        let p = p.map_err(status_error)?;
+        bar.set_length(p.episodes_total as u64);
+        bar.set_position(p.episodes_done as u64);
+        bar.set_message(state_name(p.state));
+    }
+    bar.finish_and_clear();
+    client
+        .get_evaluation(GetEvaluationRequest { job_id: job.into() })
+        .await
+        .map_err(status_error)
+        .map(|r| r.into_inner())
+}
+
+pub fn run_remote(cmd: RemoteEval) -> Result<()> {
+    runtime()?.block_on(async move {
+        match cmd {
+            RemoteEval::Request {
+                evaluator,
+                checkpoint,
+                split,
+                tasks,
+                seed,
+                greedy,
+                wait,
+                json,
+            } => {
+                let mut client = evaluator_client(&evaluator).await?;
+                let r = client
+                    .request_evaluation(RequestEvaluationRequest {
+                        checkpoint,
+                        split,
+                        tasks,
+                        seed,
+                        greedy,
+                    })
+                    .await
+                    .map_err(status_error)?
+                    .into_inner();
+                if !wait {
+                    if json {
+                        println!(
+                            "{}",
+                            serde_json::json!({"job_id": r.job_id, "checkpoint": r.checkpoint})
+                        );
+                    } else {
+                        println!("{} queued for {}", r.job_id, r.checkpoint);
+                    }
+                    return Ok(());
+                }
+                let e = wait_for(&mut client, &r.job_id).await?;
+                if json {
+                    println!("{}", evaluation_json(&e, false));
+                } else {
+                    print_evaluation(&e);
+                }
+                if e.state == JobState::Failed as i32 {
+                    bail!("the evaluation failed: {}", e.error);
+                }
+                Ok(())
+            }
+            RemoteEval::List { evaluator, json } => {
+                let mut client = evaluator_client(&evaluator).await?;
+                let list = client
+                    .list_evaluations(ListEvaluationsRequest {})
+                    .await
+                    .map_err(status_error)?
+                    .into_inner();
+                for e in list.evaluations {
+                    if json {
+                        println!("{}", evaluation_json(&e, false));
+                    } else {
+                        let o = e.overall.unwrap_or_default();
+                        println!(
+                            "{}  {:<8} {}  {} {}/{}  success {:.3}  spl {:.3}",
+                            e.job_id,
+                            state_name(e.state),
+                            e.checkpoint,
+                            e.split,
+                            e.episodes_done,
+                            e.episodes_total,
+                            o.success,
+                            o.spl
+                        );
+                    }
+                }
+                Ok(())
+            }
+            RemoteEval::Show {
+                evaluator,
+                job,
+                json,
+                csv,
+            } => {
+                let mut client = evaluator_client(&evaluator).await?;
+                let e = client
+                    .get_evaluation(GetEvaluationRequest { job_id: job })
+                    .await
+                    .map_err(status_error)?
+                    .into_inner();
+                if let Some(path) = csv {
+                    let mut out =
+                        String::from("scene,task,success,spl,collisions,actions,shortest\n");
+                    for r in &e.episodes {
+                        out.push_str(&format!(
+                            "{},{},{},{},{},{},{}\n",
+                            r.scene,
+                            r.task_id,
+                            r.success as u8,
+                            r.spl,
+                            r.collisions,
+                            r.actions,
+                            r.shortest
+                        ));
+                    }
+                    std::fs::write(&path, out)
+                        .with_context(|| format!("cannot write {}", path.display()))?;
+                }
+                if json {
+                    println!("{}", evaluation_json(&e, true));
+                } else {
+                    print_evaluation(&e);
+                }
+                Ok(())
+            }
+        }
+    })
+}

@@ -1,0 +1,314 @@
+//! The distributed service from the command line: `neonav learner`, `neonav worker`,
+//! `neonav status` and `neonav checkpoint list|download`.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand};
+use neonav_learner::LearnerConfig;
+use neonav_model::Variant;
+use neonav_model::data::RolloutConfig;
+use neonav_model::train::OptimConfig;
+use neonav_proto::v1::{GetStatusRequest, ListCheckpointsRequest};
+use neonav_worker::WorkerConfig;
+
+use crate::commands::device::{DeviceKind, device};
+
+pub fn runtime() -> Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")
+}
+
+/// Resolves on Ctrl-C or SIGTERM.
+pub async fn shutdown_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{SignalKind, signal};
+        match signal(SignalKind::terminate()) {
+            Ok(mut term) => {
+                tokio::select! {
+                    _ = tokio::signal::ctrl_c() => {}
+                    _ = term.recv() => {}
+                }
+            }
+            Err(e) => {
+                tracing::warn!(error = %e, "cannot listen for SIGTERM; Ctrl-C only");
+                let _ = tokio::signal::ctrl_c().await;
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+    }
+}
+
+#[derive(Args)]
+pub struct LearnerArgs {
+    /// Address to serve on, e.g. 0.0.0.0:50051 (port 0 picks a free one).
+    #[arg(long, default_value = "127.0.0.1:50051")]
+    listen: String,
+    /// Dataset directory (its images' size must fit the preset).
+    #[arg(long)]
+    data: PathBuf,
+    /// Run directory: checkpoints. A learner restarted on it continues from its newest
+    /// valid checkpoint.
+    #[arg(long)]
+    run: PathBuf,
+    #[arg(long, default_value = "small")]
+    preset: String,
+    #[arg(long, default_value = "ours")]
+    variant: String,
+    /// Loss weights: reference, paper or balanced.
+    #[arg(long, default_value = "reference")]
+    loss: String,
+    #[arg(long, default_value_t = 1e-4)]
+    lr: f64,
+    /// Stop training after this many updates in total (the learner keeps serving).
+    #[arg(long)]
+    steps: Option<u64>,
+    /// Checkpoint every N updates (0: only on the timer and at shutdown).
+    #[arg(long, default_value_t = 0)]
+    checkpoint_every: u64,
+    /// Checkpoint at least this often, in seconds.
+    #[arg(long, default_value_t = 120)]
+    checkpoint_secs: u64,
+    #[arg(long, default_value_t = 3)]
+    keep_checkpoints: usize,
+    /// Publish a policy snapshot every N updates.
+    #[arg(long, default_value_t = 5)]
+    policy_every: u64,
+    /// Memory cap of the replay, MiB.
+    #[arg(long, default_value_t = 512)]
+    replay_mb: usize,
+    /// Steps drawn for training per step received, at most.
+    #[arg(long, default_value_t = 4.0)]
+    max_reuse: f64,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long, value_enum, default_value_t = DeviceKind::Cpu)]
+    device: DeviceKind,
+}
+
+pub fn run_learner(args: LearnerArgs) -> Result<()> {
+    let mut config = LearnerConfig::new(args.data, args.run);
+    config.preset = args.preset;
+    config.variant = Variant::parse(&args.variant)?;
+    config.loss = args.loss;
+    config.optim = OptimConfig {
+        learning_rate: args.lr,
+        ..OptimConfig::default()
+    };
+    config.trainer.max_steps = args.steps;
+    config.trainer.checkpoint_every = args.checkpoint_every;
+    config.trainer.checkpoint_interval = Duration::from_secs(args.checkpoint_secs.max(1));
+    config.trainer.keep_checkpoints = args.keep_checkpoints;
+    config.trainer.policy_every = args.policy_every;
+    config.replay.capacity_bytes = args.replay_mb << 20;
+    config.replay.max_reuse = args.max_reuse;
+    config.seed = args.seed;
+    if !args.max_reuse.is_finite() || args.max_reuse <= 0.0 {
+        bail!("--max-reuse must be positive");
+    }
+    let dev = device(args.device)?.autodiff();
+    let rt = runtime()?;
+    rt.block_on(async move {
+        let listener = tokio::net::TcpListener::bind(&args.listen)
+            .await
+            .with_context(|| format!("cannot listen on {}", args.listen))?;
+        let addr = listener.local_addr()?;
+        // One line on stdout that scripts (and `cluster local`) wait for.
+        println!("learner listening on {addr}");
+        std::io::stdout().flush()?;
+        neonav_learner::serve(config, listener, dev, shutdown_signal())
+            .await
+            .context("learner")
+    })
+}
+
+#[derive(Args)]
+pub struct WorkerArgs {
+    /// The learner's URL, e.g. http://127.0.0.1:50051.
+    #[arg(long)]
+    learner: String,
+    /// Dataset directory; rollouts use its train split.
+    #[arg(long)]
+    data: PathBuf,
+    /// This worker's name, unique in the cluster (letters, digits, '.', '_', '-').
+    #[arg(long)]
+    id: String,
+    /// Rollout threads.
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+    /// Probability of executing the expert's action (0 on-policy, 1 behaviour cloning).
+    #[arg(long, default_value_t = 0.0)]
+    expert_mix: f64,
+    /// Segments per collection round and steps per segment (one shard each).
+    #[arg(long, default_value_t = 6)]
+    segments: usize,
+    #[arg(long, default_value_t = 10)]
+    segment_len: usize,
+    /// Unacked shards in flight, at most.
+    #[arg(long, default_value_t = 32)]
+    window: usize,
+    /// Stop after this many shards.
+    #[arg(long)]
+    max_shards: Option<u64>,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+pub fn run_worker(args: WorkerArgs) -> Result<()> {
+    let mut config = WorkerConfig::new(args.learner, args.data, args.id);
+    config.threads = args.threads;
+    config.rollout = RolloutConfig {
+        segments: args.segments,
+        segment_len: args.segment_len,
+        expert_mix: args.expert_mix,
+        ..RolloutConfig::default()
+    };
+    config.uplink.window = args.window.max(1);
+    config.max_shards = args.max_shards;
+    config.seed = args.seed;
+    let dev = device(DeviceKind::Cpu)?;
+    let counters = runtime()?
+        .block_on(neonav_worker::run(config, dev, shutdown_signal()))
+        .context("worker")?;
+    println!("{}", serde_json::to_string(&counters)?);
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct StatusArgs {
+    #[arg(long)]
+    learner: String,
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run_status(args: StatusArgs) -> Result<()> {
+    runtime()?.block_on(async move {
+        let mut client = neonav_proto::learner_client(&args.learner)
+            .await
+            .with_context(|| format!("cannot reach the learner at {}", args.learner))?;
+        let s = client.get_status(GetStatusRequest {}).await?.into_inner();
+        if args.json {
+            let loss: serde_json::Map<String, serde_json::Value> = s
+                .loss
+                .iter()
+                .map(|(k, v)| (k.clone(), (*v).into()))
+                .collect();
+            println!(
+                "{}",
+                serde_json::json!({
+                    "step": s.step, "samples_per_s": s.samples_per_s,
+                    "shards_accepted": s.shards_accepted, "shards_rejected": s.shards_rejected,
+                    "shards_duplicate": s.shards_duplicate, "steps_received": s.steps_received,
+                    "replay_steps": s.replay_steps, "replay_bytes": s.replay_bytes,
+                    "replay_capacity_bytes": s.replay_capacity_bytes,
+                    "policy_version": s.policy_version, "starved_fraction": s.starved_fraction,
+                    "latest_checkpoint": s.latest_checkpoint, "variant": s.variant,
+                    "preset": s.preset, "loss": loss,
+                })
+            );
+        } else {
+            println!(
+                "step {} ({} / {}), {:.1} samples/s, starved {:.1}%",
+                s.step,
+                s.preset,
+                s.variant,
+                s.samples_per_s,
+                100.0 * s.starved_fraction
+            );
+            println!(
+                "shards: {} accepted, {} rejected, {} duplicate; {} steps received",
+                s.shards_accepted, s.shards_rejected, s.shards_duplicate, s.steps_received
+            );
+            println!(
+                "replay: {} steps, {:.1} of {:.0} MiB",
+                s.replay_steps,
+                s.replay_bytes as f64 / 1048576.0,
+                s.replay_capacity_bytes as f64 / 1048576.0
+            );
+            println!(
+                "policy version {}, latest checkpoint {}",
+                s.policy_version,
+                if s.latest_checkpoint.is_empty() {
+                    "none"
+                } else {
+                    &s.latest_checkpoint
+                }
+            );
+            let mut terms: Vec<_> = s.loss.iter().collect();
+            terms.sort_by(|a, b| a.0.cmp(b.0));
+            println!(
+                "loss: {}",
+                terms
+                    .iter()
+                    .map(|(k, v)| format!("{k} {v:.4}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+        }
+        Ok(())
+    })
+}
+
+#[derive(Subcommand)]
+pub enum CheckpointCommand {
+    /// The learner's checkpoints, oldest first.
+    List {
+        #[arg(long)]
+        learner: String,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Copy a checkpoint from the learner, verifying every file's sha256.
+    Download {
+        #[arg(long)]
+        learner: String,
+        /// A checkpoint id from `list`, or `latest`.
+        #[arg(long, default_value = "latest")]
+        id: String,
+        /// The checkpoint is written to OUT/<id>/.
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+pub fn run_checkpoint(cmd: CheckpointCommand) -> Result<()> {
+    runtime()?.block_on(async move {
+        match cmd {
+            CheckpointCommand::List { learner, json } => {
+                let mut client = neonav_proto::learner_client(&learner)
+                    .await
+                    .with_context(|| format!("cannot reach the learner at {learner}"))?;
+                let list = client
+                    .list_checkpoints(ListCheckpointsRequest {})
+                    .await?
+                    .into_inner();
+                for c in list.checkpoints {
+                    let bytes: u64 = c.files.iter().map(|f| f.bytes).sum();
+                    if json {
+                        println!(
+                            "{}",
+                            serde_json::json!({"id": c.id, "step": c.step, "variant": c.variant, "preset": c.preset, "bytes": bytes})
+                        );
+                    } else {
+                        println!("{}  step {}  {} / {}  {:.1} MiB", c.id, c.step, c.preset, c.variant, bytes as f64 / 1048576.0);
+                    }
+                }
+                Ok(())
+            }
+            CheckpointCommand::Download { learner, id, out } => {
+                let dir = neonav_evaluator::fetch::download_checkpoint(&learner, &id, &out).await?;
+                println!("{}", dir.display());
+                Ok(())
+            }
+        }
+    })
+}

@@ -1,0 +1,129 @@
+//! Copying a checkpoint from the learner: every file is checked against the SHA-256 the
+//! learner announced, then the copy is verified as a checkpoint, and only then renamed into
+//! place. The CLI's `checkpoint download` uses the same code.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use neonav_model::checkpoint;
+use neonav_proto::v1::{DownloadCheckpointRequest, checkpoint_chunk};
+use sha2::{Digest, Sha256};
+use tokio_stream::StreamExt;
+
+use crate::error::{EvaluatorError, Result};
+
+fn fail(reason: impl Into<String>) -> EvaluatorError {
+    EvaluatorError::Download(reason.into())
+}
+
+/// Downloads checkpoint `id` (or `latest`) from the learner at `learner` into
+/// `out/<id>/`; returns that directory. A checkpoint already there that verifies is kept.
+pub async fn download_checkpoint(learner: &str, id: &str, out: &Path) -> Result<PathBuf> {
+    if id != "latest" {
+        let dest = out.join(id);
+        if checkpoint::parse_dir_name(id).is_some() && checkpoint::verify(&dest).is_ok() {
+            return Ok(dest);
+        }
+    }
+    let mut client = neonav_proto::learner_client(learner)
+        .await
+        .map_err(|e| EvaluatorError::Learner(format!("cannot reach {learner}: {e}")))?;
+    let mut stream = client
+        .download_checkpoint(DownloadCheckpointRequest { id: id.into() })
+        .await
+        .map_err(|s| EvaluatorError::Learner(format!("{}: {}", s.code(), s.message())))?
+        .into_inner();
+    let Some(first) = stream.next().await else {
+        return Err(fail("the learner sent nothing"));
+    };
+    let first = first.map_err(|s| EvaluatorError::Learner(s.to_string()))?;
+    let Some(checkpoint_chunk::Chunk::Info(info)) = first.chunk else {
+        return Err(fail("the first chunk is not the checkpoint description"));
+    };
+    if checkpoint::parse_dir_name(&info.id).is_none() {
+        return Err(fail(format!(
+            "the learner named the checkpoint {:?}",
+            info.id
+        )));
+    }
+    let mut files: BTreeMap<String, Vec<u8>> = BTreeMap::new();
+    for f in &info.files {
+        if f.name.is_empty()
+            || f.name.contains('/')
+            || f.name.contains('\\')
+            || f.name.contains("..")
+        {
+            return Err(fail(format!("file name {:?} is not plain", f.name)));
+        }
+        files.insert(
+            f.name.clone(),
+            Vec::with_capacity(f.bytes.min(1 << 30) as usize),
+        );
+    }
+    while let Some(chunk) = stream.next().await {
+        let chunk = chunk.map_err(|s| EvaluatorError::Learner(s.to_string()))?;
+        let Some(checkpoint_chunk::Chunk::File(part)) = chunk.chunk else {
+            return Err(fail("a second checkpoint description"));
+        };
+        let Some(buf) = files.get_mut(&part.file) else {
+            return Err(fail(format!(
+                "a file that was not announced: {:?}",
+                part.file
+            )));
+        };
+        if part.offset != buf.len() as u64 {
+            return Err(fail(format!(
+                "{}: a chunk at offset {} after {} bytes",
+                part.file,
+                part.offset,
+                buf.len()
+            )));
+        }
+        buf.extend_from_slice(&part.data);
+    }
+    for f in &info.files {
+        let data = &files[&f.name];
+        if data.len() as u64 != f.bytes {
+            return Err(fail(format!(
+                "{}: received {} of {} bytes (truncated)",
+                f.name,
+                data.len(),
+                f.bytes
+            )));
+        }
+        let got: String = Sha256::digest(data)
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect();
+        if got != f.sha256 {
+            return Err(fail(format!(
+                "{}: sha256 {got} does not match the announced {}",
+                f.name, f.sha256
+            )));
+        }
+    }
+    let io = |path: &Path| {
+        let path = path.to_path_buf();
+        move |source| EvaluatorError::Io { path, source }
+    };
+    std::fs::create_dir_all(out).map_err(io(out))?;
+    let tmp = out.join(format!(".{}.download", info.id));
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).map_err(io(&tmp))?;
+    }
+    std::fs::create_dir_all(&tmp).map_err(io(&tmp))?;
+    for (name, data) in &files {
+        let path = tmp.join(name);
+        std::fs::write(&path, data).map_err(io(&path))?;
+    }
+    if let Err(e) = checkpoint::verify(&tmp) {
+        let _ = std::fs::remove_dir_all(&tmp);
+        return Err(fail(format!("the copy does not verify: {e}")));
+    }
+    let dest = out.join(&info.id);
+    if dest.exists() {
+        std::fs::remove_dir_all(&dest).map_err(io(&dest))?;
+    }
+    std::fs::rename(&tmp, &dest).map_err(io(&dest))?;
+    Ok(dest)
+}

@@ -1,0 +1,166 @@
+//! The evaluator service. Clients request evaluations of the learner's checkpoints
+//! (`latest` or an id); each request becomes a job in an embedded SQLite store and is run
+//! by the job runner: checkpoint copied from the learner and verified, episodes of the
+//! split's task file run in parallel on rayon, results stored chunk by chunk. A restarted
+//! evaluator keeps its history and resumes unfinished jobs. In follow mode it evaluates
+//! every new checkpoint of the learner as it appears.
+//!
+//! Pieces: `store` (the database actor), `fetch` (verified checkpoint download), `jobs`
+//! (the runner), `service` (the gRPC handlers).
+
+pub mod error;
+pub mod fetch;
+pub mod jobs;
+pub mod service;
+pub mod store;
+
+use std::collections::BTreeMap;
+use std::future::Future;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use burn::tensor::Device;
+use neonav_env::dataset::Dataset;
+use neonav_proto::MAX_MESSAGE_BYTES;
+use neonav_proto::v1::ListCheckpointsRequest;
+use neonav_proto::v1::evaluator_server::EvaluatorServer;
+use serde::{Deserialize, Serialize};
+use tokio::net::TcpListener;
+use tokio::sync::mpsc;
+use tokio_stream::wrappers::TcpListenerStream;
+
+pub use error::{EvaluatorError, Result};
+use jobs::Runner;
+use service::EvaluatorService;
+use store::{JobSpec, StoreHandle};
+
+/// Follow mode: evaluate every new checkpoint with these settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Follow {
+    pub split: String,
+    pub tasks: u32,
+    pub seed: u64,
+    pub every: Duration,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct EvaluatorConfig {
+    pub learner: String,
+    pub data: PathBuf,
+    /// Directory of the results database (`results.sqlite`) and downloaded checkpoints.
+    pub store: PathBuf,
+    pub follow: Option<Follow>,
+}
+
+async fn follow(service: EvaluatorService, follow: Follow) {
+    loop {
+        let evaluated = service.store.evaluated().await;
+        let listed = async {
+            let mut c = neonav_proto::learner_client(&service.learner).await.ok()?;
+            c.list_checkpoints(ListCheckpointsRequest {}).await.ok()
+        }
+        .await;
+        if let (Ok(evaluated), Some(listed)) = (evaluated, listed) {
+            for c in listed.into_inner().checkpoints {
+                if evaluated.contains(&c.id) {
+                    continue;
+                }
+                let spec = JobSpec {
+                    checkpoint: c.id.clone(),
+                    split: follow.split.clone(),
+                    tasks: follow.tasks,
+                    seed: follow.seed,
+                    greedy: false,
+                };
+                match service.submit(spec).await {
+                    Ok(job) => {
+                        tracing::info!(job = %job.id, checkpoint = %c.id, "following: evaluation queued")
+                    }
+                    Err(status) => tracing::warn!(%status, "following: cannot queue"),
+                }
+            }
+        }
+        tokio::time::sleep(follow.every).await;
+    }
+}
+
+/// Serves the evaluator on `listener` until `shutdown` resolves. Episodes run on `device`
+/// (an inference device).
+pub async fn serve(
+    config: EvaluatorConfig,
+    listener: TcpListener,
+    device: Device,
+    shutdown: impl Future<Output = ()> + Send,
+) -> Result<()> {
+    let dataset = Dataset::open(&config.data)?;
+    let splits: BTreeMap<String, usize> = dataset
+        .meta
+        .task_files
+        .keys()
+        .map(|split| {
+            let scenes = dataset
+                .load_split(split)?
+                .into_iter()
+                .map(|s| s.without_images())
+                .collect::<Vec<_>>();
+            Ok((
+                split.clone(),
+                dataset.load_tasks(split, &scenes)?.tasks.len(),
+            ))
+        })
+        .collect::<Result<_>>()?;
+    let store = StoreHandle::open(&config.store.join("results.sqlite"))?;
+    let (queue, queue_rx) = mpsc::channel(4096);
+    for job in store.unfinished().await? {
+        tracing::info!(job = %job.id, "resuming an unfinished evaluation");
+        let _ = queue.send(job.id).await;
+    }
+    let runner = Runner {
+        store: store.clone(),
+        learner: config.learner.clone(),
+        data: config.data.clone(),
+        checkpoints: config.store.join("checkpoints"),
+        device,
+    };
+    tokio::spawn(runner.run(queue_rx));
+    let service = EvaluatorService {
+        store,
+        queue,
+        learner: config.learner.clone(),
+        splits,
+    };
+    if let Some(f) = config.follow.clone() {
+        tokio::spawn(follow(service.clone(), f));
+    }
+    let addr = listener
+        .local_addr()
+        .map(|a| a.to_string())
+        .unwrap_or_else(|_| "?".into());
+    let (health, health_service) = tonic_health::server::health_reporter();
+    health
+        .set_serving::<EvaluatorServer<EvaluatorService>>()
+        .await;
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(neonav_proto::v1::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()
+        .map_err(|e| EvaluatorError::Serve {
+            addr: addr.clone(),
+            reason: e.to_string(),
+        })?;
+    tracing::info!(%addr, "evaluator serving");
+    tonic::transport::Server::builder()
+        .add_service(health_service)
+        .add_service(reflection)
+        .add_service(
+            EvaluatorServer::new(service)
+                .max_decoding_message_size(MAX_MESSAGE_BYTES)
+                .max_encoding_message_size(MAX_MESSAGE_BYTES),
+        )
+        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
+        .await
+        .map_err(|e| EvaluatorError::Serve {
+            addr,
+            reason: e.to_string(),
+        })
+}

@@ -1,0 +1,266 @@
+//! The `neonav.v1.Evaluator` gRPC service. Requests are checked, resolved against the
+//! learner's checkpoints, stored as jobs and queued for the runner; reads come from the
+//! results store.
+
+use std::pin::Pin;
+use std::time::Duration;
+
+use neonav_env::metrics::Summary;
+use neonav_model::checkpoint;
+use neonav_proto::v1::evaluator_server::Evaluator;
+use neonav_proto::v1::{
+    EpisodeRow, Evaluation, EvaluationProgress, GetEvaluationRequest, JobState,
+    ListCheckpointsRequest, ListEvaluationsRequest, ListEvaluationsResponse, Metrics,
+    RequestEvaluationRequest, RequestEvaluationResponse, SceneMetrics, WatchEvaluationRequest,
+};
+use tokio::sync::mpsc;
+use tokio_stream::Stream;
+use tonic::{Request, Response, Status};
+
+use crate::error::EvaluatorError;
+use crate::store::{Job, JobSpec, Row, State, StoreHandle};
+
+type ResponseStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send + 'static>>;
+
+#[derive(Clone)]
+pub struct EvaluatorService {
+    pub store: StoreHandle,
+    pub queue: mpsc::Sender<String>,
+    pub learner: String,
+    /// Split name → number of tasks in its file.
+    pub splits: std::collections::BTreeMap<String, usize>,
+}
+
+fn internal(e: EvaluatorError) -> Status {
+    Status::internal(e.to_string())
+}
+
+fn job_state(s: State) -> JobState {
+    match s {
+        State::Queued => JobState::Queued,
+        State::Running => JobState::Running,
+        State::Done => JobState::Done,
+        State::Failed => JobState::Failed,
+    }
+}
+
+fn metrics(m: &neonav_env::metrics::Metrics) -> Metrics {
+    Metrics {
+        success: m.success,
+        spl: m.spl,
+        collisions: m.collisions,
+        episodes: m.episodes as u32,
+    }
+}
+
+/// A stored job as the wire shows it; episode rows only `with_rows`.
+pub fn evaluation(job: &Job, rows: &[Row], with_rows: bool) -> Evaluation {
+    let results: Vec<_> = rows.iter().map(Row::to_result).collect();
+    let summary = Summary::of(&results);
+    Evaluation {
+        job_id: job.id.clone(),
+        checkpoint: job.spec.checkpoint.clone(),
+        step: job.step,
+        split: job.spec.split.clone(),
+        tasks: job.spec.tasks,
+        seed: job.spec.seed,
+        greedy: job.spec.greedy,
+        state: job_state(job.state) as i32,
+        episodes_done: job.episodes_done,
+        episodes_total: job.episodes_total,
+        overall: Some(metrics(&summary.overall)),
+        scenes: summary
+            .per_scene
+            .iter()
+            .map(|(scene, m)| SceneMetrics {
+                scene: scene.clone(),
+                metrics: Some(metrics(m)),
+            })
+            .collect(),
+        episodes: if with_rows {
+            rows.iter()
+                .map(|r| EpisodeRow {
+                    scene: r.scene.clone(),
+                    task_id: r.task,
+                    success: r.success,
+                    spl: r.spl,
+                    collisions: r.collisions,
+                    actions: r.actions,
+                    shortest: r.shortest,
+                })
+                .collect()
+        } else {
+            Vec::new()
+        },
+        error: job.error.clone(),
+        created: job.created,
+        variant: job.variant.clone(),
+    }
+}
+
+impl EvaluatorService {
+    /// The learner's id for `requested` ("latest" or a checkpoint id that exists there).
+    async fn resolve(&self, requested: &str) -> Result<String, Status> {
+        if requested != "latest" && checkpoint::parse_dir_name(requested).is_none() {
+            return Err(Status::invalid_argument(format!(
+                "checkpoint: {requested:?} is neither \"latest\" nor an id like step-0000000100"
+            )));
+        }
+        let mut client = neonav_proto::learner_client(&self.learner)
+            .await
+            .map_err(|e| {
+                Status::unavailable(format!(
+                    "the learner at {} is unreachable: {e}",
+                    self.learner
+                ))
+            })?;
+        let list = client
+            .list_checkpoints(ListCheckpointsRequest {})
+            .await?
+            .into_inner()
+            .checkpoints;
+        let found = if requested == "latest" {
+            list.last()
+        } else {
+            list.iter().find(|c| c.id == requested)
+        };
+        found.map(|c| c.id.clone()).ok_or_else(|| {
+            Status::not_found(format!("checkpoint: the learner has no {requested:?}"))
+        })
+    }
+
+    /// Stores and queues a job for `spec` (the checkpoint already resolved).
+    pub async fn submit(&self, spec: JobSpec) -> Result<Job, Status> {
+        let job = self.store.create(spec).await.map_err(internal)?;
+        self.queue
+            .send(job.id.clone())
+            .await
+            .map_err(|_| Status::unavailable("the evaluator is shutting down"))?;
+        Ok(job)
+    }
+}
+
+#[tonic::async_trait]
+impl Evaluator for EvaluatorService {
+    async fn request_evaluation(
+        &self,
+        request: Request<RequestEvaluationRequest>,
+    ) -> Result<Response<RequestEvaluationResponse>, Status> {
+        let r = request.into_inner();
+        let split = if r.split.is_empty() {
+            "test".to_string()
+        } else {
+            r.split
+        };
+        let Some(&available) = self.splits.get(&split) else {
+            return Err(Status::invalid_argument(format!(
+                "split: {split:?} has no task file (have: {})",
+                self.splits.keys().cloned().collect::<Vec<_>>().join(", ")
+            )));
+        };
+        if r.tasks as usize > available {
+            return Err(Status::invalid_argument(format!(
+                "tasks: {} asked, the {split} task file has {available}",
+                r.tasks
+            )));
+        }
+        let checkpoint = self
+            .resolve(if r.checkpoint.is_empty() {
+                "latest"
+            } else {
+                &r.checkpoint
+            })
+            .await?;
+        let job = self
+            .submit(JobSpec {
+                checkpoint: checkpoint.clone(),
+                split,
+                tasks: r.tasks,
+                seed: r.seed,
+                greedy: r.greedy,
+            })
+            .await?;
+        tracing::info!(job = %job.id, %checkpoint, "evaluation queued");
+        Ok(Response::new(RequestEvaluationResponse {
+            job_id: job.id,
+            checkpoint,
+        }))
+    }
+
+    type WatchEvaluationStream = ResponseStream<EvaluationProgress>;
+
+    async fn watch_evaluation(
+        &self,
+        request: Request<WatchEvaluationRequest>,
+    ) -> Result<Response<Self::WatchEvaluationStream>, Status> {
+        let id = request.into_inner().job_id;
+        if self.store.get(&id).await.map_err(internal)?.is_none() {
+            return Err(Status::not_found(format!("job_id: no job {id:?}")));
+        }
+        let (tx, rx) = mpsc::channel(16);
+        let store = self.store.clone();
+        tokio::spawn(async move {
+            let mut last = None;
+            loop {
+                let job = match store.get(&id).await {
+                    Ok(Some((job, _))) => job,
+                    Ok(None) => break,
+                    Err(e) => {
+                        let _ = tx.send(Err(internal(e))).await;
+                        break;
+                    }
+                };
+                let progress = EvaluationProgress {
+                    job_id: job.id.clone(),
+                    state: job_state(job.state) as i32,
+                    episodes_done: job.episodes_done,
+                    episodes_total: job.episodes_total,
+                    error: job.error.clone(),
+                };
+                if last.as_ref() != Some(&progress) {
+                    if tx.send(Ok(progress.clone())).await.is_err() {
+                        break;
+                    }
+                    last = Some(progress);
+                }
+                if job.state.finished() {
+                    break;
+                }
+                tokio::time::sleep(Duration::from_millis(200)).await;
+            }
+        });
+        Ok(Response::new(Box::pin(
+            tokio_stream::wrappers::ReceiverStream::new(rx),
+        )))
+    }
+
+    async fn get_evaluation(
+        &self,
+        request: Request<GetEvaluationRequest>,
+    ) -> Result<Response<Evaluation>, Status> {
+        let id = request.into_inner().job_id;
+        match self.store.get(&id).await.map_err(internal)? {
+            Some((job, rows)) => Ok(Response::new(evaluation(&job, &rows, true))),
+            None => Err(Status::not_found(format!("job_id: no job {id:?}"))),
+        }
+    }
+
+    async fn list_evaluations(
+        &self,
+        _request: Request<ListEvaluationsRequest>,
+    ) -> Result<Response<ListEvaluationsResponse>, Status> {
+        let jobs = self.store.list().await.map_err(internal)?;
+        let mut evaluations = Vec::with_capacity(jobs.len());
+        for job in jobs {
+            let rows = self
+                .store
+                .get(&job.id)
+                .await
+                .map_err(internal)?
+                .map(|(_, rows)| rows)
+                .unwrap_or_default();
+            evaluations.push(evaluation(&job, &rows, false));
+        }
+        Ok(Response::new(ListEvaluationsResponse { evaluations }))
+    }
+}

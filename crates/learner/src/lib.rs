@@ -1,0 +1,217 @@
+//! The learner service. Workers stream trajectory shards in; each is validated, de-duplicated
+//! and put into a bounded replay; a trainer thread draws batches from it, applies RMSprop
+//! updates with the model crate's step, publishes versioned policy snapshots for the
+//! workers' on-policy rollouts, and writes checkpoints on a timer and at shutdown. A
+//! learner restarted on the same run directory continues from the newest valid checkpoint,
+//! de-duplication table included, so a resent shard never trains twice.
+//!
+//! Pieces: `validate` (every field of a shard), `replay` (the actor owning the data),
+//! `trainer` (the OS thread owning the model), `service` (the gRPC handlers).
+
+pub mod error;
+pub mod replay;
+pub mod service;
+pub mod trainer;
+pub mod validate;
+
+use std::future::Future;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use burn::tensor::Device;
+use neonav_env::dataset::Dataset;
+use neonav_model::checkpoint;
+use neonav_model::config::{LossConfig, NetworkConfig, Variant};
+use neonav_model::run::{check_dataset_fits, checkpoints_dir};
+use neonav_model::train::{OptimConfig, Trainer};
+use neonav_proto::MAX_MESSAGE_BYTES;
+use neonav_proto::v1::learner_server::LearnerServer;
+use serde::{Deserialize, Serialize};
+use tokio::net::TcpListener;
+use tokio::sync::{oneshot, watch};
+use tokio_stream::wrappers::TcpListenerStream;
+
+pub use error::{LearnerError, Result};
+use replay::{DedupTable, ReplayConfig, ReplayHandle};
+use service::LearnerService;
+use trainer::{DEDUP_KEY, PolicySnapshot, TrainerSettings, TrainerStatus, TrainerThread};
+use validate::Limits;
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct LearnerConfig {
+    pub data: PathBuf,
+    pub run: PathBuf,
+    pub preset: String,
+    pub variant: Variant,
+    pub loss: String,
+    pub optim: OptimConfig,
+    pub replay: ReplayConfig,
+    pub trainer: TrainerSettings,
+    /// Largest shard payload accepted (below the gRPC message limit, so an oversized
+    /// shard is refused with INVALID_ARGUMENT instead of breaking the stream).
+    pub max_payload_bytes: usize,
+    pub max_steps_per_shard: usize,
+    pub seed: u64,
+}
+
+impl LearnerConfig {
+    pub fn new(data: PathBuf, run: PathBuf) -> Self {
+        Self {
+            data,
+            run,
+            preset: "small".into(),
+            variant: Variant::Ours,
+            loss: "reference".into(),
+            optim: OptimConfig::default(),
+            replay: ReplayConfig::default(),
+            trainer: TrainerSettings::default(),
+            max_payload_bytes: 16 << 20,
+            max_steps_per_shard: 1024,
+            seed: 0,
+        }
+    }
+}
+
+/// The trainer for `config`'s run: resumed from the newest valid checkpoint when there is
+/// one, new otherwise; with the de-duplication table that checkpoint kept.
+fn open_trainer(
+    config: &LearnerConfig,
+    network: &NetworkConfig,
+    device: &Device,
+) -> Result<(Trainer, DedupTable)> {
+    let root = checkpoints_dir(&config.run);
+    match checkpoint::latest_valid(&root)? {
+        Some((dir, meta)) => {
+            if &meta.network != network {
+                return Err(LearnerError::Config(format!(
+                    "{} was trained with another network ({} / {}); start the learner with the same --preset and --variant or another --run",
+                    dir.display(),
+                    meta.preset,
+                    meta.variant
+                )));
+            }
+            let dedup = match meta.extra.get(DEDUP_KEY) {
+                Some(v) => serde_json::from_value(v.clone()).map_err(|e| {
+                    LearnerError::Config(format!("{}: unreadable {DEDUP_KEY}: {e}", dir.display()))
+                })?,
+                None => DedupTable::new(),
+            };
+            tracing::info!(checkpoint = %dir.display(), step = meta.step, "resuming");
+            Ok((checkpoint::load_trainer(&dir, device)?.0, dedup))
+        }
+        None => Ok((
+            Trainer::new(
+                network.clone(),
+                LossConfig::named(&config.loss)?,
+                config.optim,
+                device,
+            )?,
+            DedupTable::new(),
+        )),
+    }
+}
+
+/// Serves the learner on `listener` until `shutdown` resolves (or the trainer fails), then
+/// stops the trainer, which writes a final checkpoint. `device` must have autodiff enabled.
+pub async fn serve(
+    config: LearnerConfig,
+    listener: TcpListener,
+    device: Device,
+    shutdown: impl Future<Output = ()> + Send,
+) -> Result<()> {
+    if config.variant == Variant::Random {
+        return Err(LearnerError::Config(
+            "the random variant has nothing to train".into(),
+        ));
+    }
+    let dataset = Dataset::open(&config.data)?;
+    let network = NetworkConfig::preset(&config.preset)?.with_variant(config.variant);
+    check_dataset_fits(&dataset, &config.preset, &network)?;
+    std::fs::create_dir_all(&config.run).map_err(|source| LearnerError::Io {
+        path: config.run.clone(),
+        source,
+    })?;
+    let (trainer, dedup) = open_trainer(&config, &network, &device)?;
+    let replay = ReplayHandle::spawn(config.replay, dedup, config.seed ^ trainer.step);
+    let (policy_tx, policy_rx) = watch::channel(Arc::new(PolicySnapshot::of(&trainer)?));
+    let (status_tx, status_rx) = watch::channel(TrainerStatus::default());
+    let stop = Arc::new(AtomicBool::new(false));
+    let checkpoints = checkpoints_dir(&config.run);
+    let service = LearnerService {
+        limits: Limits {
+            image_size: network.image_size as u32,
+            modality: network.modality,
+            max_payload_bytes: config.max_payload_bytes,
+            max_steps: config.max_steps_per_shard,
+            max_observations: 5 * config.max_steps_per_shard + 1,
+        },
+        replay: replay.clone(),
+        policy: policy_rx,
+        status: status_rx,
+        checkpoints: checkpoints.clone(),
+        variant: config.variant.name().into(),
+        preset: config.preset.clone(),
+    };
+    let thread = TrainerThread {
+        trainer,
+        preset: config.preset.clone(),
+        checkpoints,
+        settings: config.trainer,
+        replay,
+        policy: policy_tx,
+        status: status_tx,
+        stop: stop.clone(),
+    }
+    .spawn();
+    let (failed_tx, failed_rx) = oneshot::channel::<String>();
+    let trainer_done = tokio::task::spawn_blocking(move || {
+        let result = thread
+            .join()
+            .unwrap_or(Err(LearnerError::Stopped("trainer thread (it panicked)")));
+        if let Err(e) = &result {
+            let _ = failed_tx.send(e.to_string());
+        }
+        result
+    });
+
+    let addr: SocketAddr = listener.local_addr().map_err(|e| LearnerError::Serve {
+        addr: "?".into(),
+        reason: e.to_string(),
+    })?;
+    let (health, health_service) = tonic_health::server::health_reporter();
+    health.set_serving::<LearnerServer<LearnerService>>().await;
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(neonav_proto::v1::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()
+        .map_err(|e| LearnerError::Serve {
+            addr: addr.to_string(),
+            reason: e.to_string(),
+        })?;
+    let learner = LearnerServer::new(service)
+        .max_decoding_message_size(MAX_MESSAGE_BYTES)
+        .max_encoding_message_size(MAX_MESSAGE_BYTES);
+    tracing::info!(%addr, "learner serving");
+    let stopping = async move {
+        tokio::select! {
+            _ = shutdown => tracing::info!("shutting down: final checkpoint, closing streams"),
+            Ok(reason) = failed_rx => tracing::error!(%reason, "the trainer failed; shutting down"),
+        }
+    };
+    tonic::transport::Server::builder()
+        .add_service(health_service)
+        .add_service(reflection)
+        .add_service(learner)
+        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), stopping)
+        .await
+        .map_err(|e| LearnerError::Serve {
+            addr: addr.to_string(),
+            reason: e.to_string(),
+        })?;
+    stop.store(true, Ordering::Relaxed);
+    trainer_done
+        .await
+        .map_err(|_| LearnerError::Stopped("trainer thread"))?
+}

@@ -1,0 +1,307 @@
+//! The `neonav.v1.Learner` gRPC service: shard ingest, policy snapshots, checkpoints and
+//! status. Handlers only validate, forward to the replay actor and read watch channels;
+//! nothing here touches the model.
+
+use std::path::PathBuf;
+use std::pin::Pin;
+use std::sync::Arc;
+
+use neonav_model::checkpoint;
+use neonav_proto::CHUNK_BYTES;
+use neonav_proto::v1::learner_server::Learner;
+use neonav_proto::v1::{
+    AckStatus, CheckpointChunk, CheckpointFile, CheckpointInfo, DownloadCheckpointRequest,
+    FileChunk, GetPolicyRequest, GetStatusRequest, LearnerStatus, ListCheckpointsRequest,
+    ListCheckpointsResponse, PolicyChunk, PolicyHeader, PolicyVersion, Shard, ShardAck,
+    WatchPolicyRequest, checkpoint_chunk, policy_chunk,
+};
+use tokio::sync::{mpsc, watch};
+use tokio_stream::wrappers::{ReceiverStream, WatchStream};
+use tokio_stream::{Stream, StreamExt};
+use tonic::{Request, Response, Status, Streaming};
+
+use crate::replay::{Insertion, ReplayHandle};
+use crate::trainer::{PolicySnapshot, TrainerStatus};
+use crate::validate::{Limits, Rejection, validate};
+
+type ResponseStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send + 'static>>;
+
+#[derive(Clone)]
+pub struct LearnerService {
+    pub limits: Limits,
+    pub replay: ReplayHandle,
+    pub policy: watch::Receiver<Arc<PolicySnapshot>>,
+    pub status: watch::Receiver<TrainerStatus>,
+    pub checkpoints: PathBuf,
+    pub variant: String,
+    pub preset: String,
+}
+
+fn ack(shard: &Shard, status: AckStatus, rejection: Option<&Rejection>) -> ShardAck {
+    ShardAck {
+        worker_id: shard.worker_id.clone(),
+        sequence: shard.sequence,
+        status: status as i32,
+        code: if rejection.is_some() {
+            tonic::Code::InvalidArgument as i32
+        } else {
+            tonic::Code::Ok as i32
+        },
+        message: rejection.map(|r| r.message.clone()).unwrap_or_default(),
+        field: rejection.map(|r| r.field.clone()).unwrap_or_default(),
+    }
+}
+
+impl LearnerService {
+    /// Validates and stores one shard; the ack says what became of it. Errs only when the
+    /// replay is gone (the learner is shutting down).
+    async fn ingest(&self, shard: &Shard) -> Result<ShardAck, Status> {
+        let span =
+            tracing::debug_span!("shard", worker = %shard.worker_id, sequence = shard.sequence);
+        let _guard = span.enter();
+        match validate(shard, &self.limits) {
+            Err(rejection) => {
+                tracing::warn!(field = %rejection.field, reason = %rejection.message, "shard rejected");
+                self.replay.count_rejected().await;
+                Ok(ack(shard, AckStatus::Rejected, Some(&rejection)))
+            }
+            Ok(valid) => match self.replay.insert(valid).await {
+                Some(Insertion::Accepted) => Ok(ack(shard, AckStatus::Accepted, None)),
+                Some(Insertion::Duplicate) => Ok(ack(shard, AckStatus::Duplicate, None)),
+                None => Err(Status::unavailable("the learner is shutting down")),
+            },
+        }
+    }
+
+    fn checkpoint_info(dir: &std::path::Path) -> Result<CheckpointInfo, Status> {
+        let (meta, bytes) =
+            checkpoint::read_meta(dir).map_err(|e| Status::data_loss(e.to_string()))?;
+        let mut files: Vec<CheckpointFile> = meta
+            .files
+            .iter()
+            .map(|(name, d)| CheckpointFile {
+                name: name.clone(),
+                bytes: d.bytes,
+                sha256: d.sha256.clone(),
+            })
+            .collect();
+        files.push(CheckpointFile {
+            name: checkpoint::META.into(),
+            bytes: bytes.len() as u64,
+            sha256: checkpoint::sha256_hex(&bytes),
+        });
+        Ok(CheckpointInfo {
+            id: dir
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default(),
+            step: meta.step,
+            variant: meta.variant,
+            preset: meta.preset,
+            files,
+        })
+    }
+}
+
+#[tonic::async_trait]
+impl Learner for LearnerService {
+    type PushShardsStream = ResponseStream<ShardAck>;
+
+    async fn push_shards(
+        &self,
+        request: Request<Streaming<Shard>>,
+    ) -> Result<Response<Self::PushShardsStream>, Status> {
+        let mut incoming = request.into_inner();
+        let (tx, rx) = mpsc::channel(64);
+        let service = self.clone();
+        tokio::spawn(async move {
+            while let Some(next) = incoming.next().await {
+                let reply = match next {
+                    Ok(shard) => service.ingest(&shard).await,
+                    Err(status) => {
+                        tracing::debug!(%status, "shard stream ended");
+                        break;
+                    }
+                };
+                let stop = reply.is_err();
+                if tx.send(reply).await.is_err() || stop {
+                    break;
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
+
+    async fn push_shard(&self, request: Request<Shard>) -> Result<Response<ShardAck>, Status> {
+        let shard = request.into_inner();
+        let ack = self.ingest(&shard).await?;
+        if ack.status == AckStatus::Rejected as i32 {
+            return Err(Status::invalid_argument(format!(
+                "{}: {}",
+                ack.field, ack.message
+            )));
+        }
+        Ok(Response::new(ack))
+    }
+
+    type GetPolicyStream = ResponseStream<PolicyChunk>;
+
+    async fn get_policy(
+        &self,
+        request: Request<GetPolicyRequest>,
+    ) -> Result<Response<Self::GetPolicyStream>, Status> {
+        let newer_than = request.into_inner().newer_than;
+        let snapshot = self.policy.borrow().clone();
+        let unchanged = snapshot.version <= newer_than;
+        let header = PolicyHeader {
+            version: snapshot.version,
+            step: snapshot.step,
+            network_json: snapshot.network_json.clone(),
+            total_bytes: if unchanged {
+                0
+            } else {
+                snapshot.weights.len() as u64
+            },
+            sha256: snapshot.sha256.to_vec().into(),
+            unchanged,
+        };
+        let mut chunks = vec![Ok(PolicyChunk {
+            chunk: Some(policy_chunk::Chunk::Header(header)),
+        })];
+        if !unchanged {
+            let w = &snapshot.weights;
+            chunks.extend((0..w.len()).step_by(CHUNK_BYTES).map(|at| {
+                Ok(PolicyChunk {
+                    chunk: Some(policy_chunk::Chunk::Data(
+                        w.slice(at..(at + CHUNK_BYTES).min(w.len())),
+                    )),
+                })
+            }));
+        }
+        Ok(Response::new(Box::pin(tokio_stream::iter(chunks))))
+    }
+
+    type WatchPolicyStream = ResponseStream<PolicyVersion>;
+
+    async fn watch_policy(
+        &self,
+        _request: Request<WatchPolicyRequest>,
+    ) -> Result<Response<Self::WatchPolicyStream>, Status> {
+        let stream = WatchStream::new(self.policy.clone()).map(|s| {
+            Ok(PolicyVersion {
+                version: s.version,
+                step: s.step,
+            })
+        });
+        Ok(Response::new(Box::pin(stream)))
+    }
+
+    async fn list_checkpoints(
+        &self,
+        _request: Request<ListCheckpointsRequest>,
+    ) -> Result<Response<ListCheckpointsResponse>, Status> {
+        let root = self.checkpoints.clone();
+        let checkpoints = tokio::task::spawn_blocking(move || {
+            let dirs = checkpoint::list(&root).map_err(|e| Status::internal(e.to_string()))?;
+            dirs.iter()
+                .map(|d| Self::checkpoint_info(d))
+                .collect::<Result<Vec<_>, Status>>()
+        })
+        .await
+        .map_err(|e| Status::internal(e.to_string()))??;
+        Ok(Response::new(ListCheckpointsResponse { checkpoints }))
+    }
+
+    type DownloadCheckpointStream = ResponseStream<CheckpointChunk>;
+
+    async fn download_checkpoint(
+        &self,
+        request: Request<DownloadCheckpointRequest>,
+    ) -> Result<Response<Self::DownloadCheckpointStream>, Status> {
+        let id = request.into_inner().id;
+        let root = self.checkpoints.clone();
+        let dir = if id == "latest" {
+            checkpoint::list(&root)
+                .map_err(|e| Status::internal(e.to_string()))?
+                .pop()
+                .ok_or_else(|| Status::not_found("the learner has no checkpoint yet"))?
+        } else if checkpoint::parse_dir_name(&id).is_some() {
+            root.join(&id)
+        } else {
+            return Err(Status::invalid_argument(format!(
+                "id: {id:?} is neither \"latest\" nor a checkpoint id like step-0000000100"
+            )));
+        };
+        if !dir.is_dir() {
+            return Err(Status::not_found(format!("id: no checkpoint {id:?}")));
+        }
+        let chunks = tokio::task::spawn_blocking(move || -> Result<Vec<_>, Status> {
+            // Refuse to serve a damaged checkpoint rather than let a client find out.
+            checkpoint::verify(&dir).map_err(|e| Status::data_loss(e.to_string()))?;
+            let info = Self::checkpoint_info(&dir)?;
+            let mut chunks = Vec::new();
+            for f in &info.files {
+                let path = dir.join(&f.name);
+                let data = std::fs::read(&path)
+                    .map_err(|e| Status::internal(format!("{}: {e}", path.display())))?;
+                let data = bytes::Bytes::from(data);
+                for at in (0..data.len().max(1)).step_by(CHUNK_BYTES) {
+                    chunks.push(Ok(CheckpointChunk {
+                        chunk: Some(checkpoint_chunk::Chunk::File(FileChunk {
+                            file: f.name.clone(),
+                            offset: at as u64,
+                            data: data.slice(at..(at + CHUNK_BYTES).min(data.len())),
+                        })),
+                    }));
+                }
+            }
+            chunks.insert(
+                0,
+                Ok(CheckpointChunk {
+                    chunk: Some(checkpoint_chunk::Chunk::Info(info)),
+                }),
+            );
+            Ok(chunks)
+        })
+        .await
+        .map_err(|e| Status::internal(e.to_string()))??;
+        Ok(Response::new(Box::pin(tokio_stream::iter(chunks))))
+    }
+
+    async fn get_status(
+        &self,
+        _request: Request<GetStatusRequest>,
+    ) -> Result<Response<LearnerStatus>, Status> {
+        let t = self.status.borrow().clone();
+        let r = self.replay.counters();
+        let l = t.loss;
+        let loss = [
+            ("total", l.total),
+            ("action", l.action),
+            ("collision", l.collision),
+            ("target_check", l.target_check),
+            ("reconstruction", l.reconstruction),
+            ("kl", l.kl),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect();
+        Ok(Response::new(LearnerStatus {
+            step: t.step,
+            samples_per_s: t.samples_per_s,
+            shards_accepted: r.shards_accepted,
+            shards_rejected: r.shards_rejected,
+            shards_duplicate: r.shards_duplicate,
+            replay_steps: r.steps_held,
+            replay_bytes: r.bytes_held,
+            replay_capacity_bytes: r.capacity_bytes,
+            policy_version: self.policy.borrow().version,
+            loss,
+            starved_fraction: t.starved_fraction,
+            latest_checkpoint: t.latest_checkpoint.unwrap_or_default(),
+            steps_received: r.steps_received,
+            variant: self.variant.clone(),
+            preset: self.preset.clone(),
+        }))
+    }
+}

@@ -1,0 +1,312 @@
+//! Every field of an incoming shard is checked before anything else sees it: a bad shard is
+//! answered with INVALID_ARGUMENT naming the field (`payload.steps[3].label`), counted, and
+//! dropped, and the stream that carried it keeps going.
+
+use neonav_env::scene::{Modality, Resolution, model_input_into};
+use neonav_env::{Action, NUM_ACTIONS};
+use neonav_model::batch::ImageSource;
+use neonav_model::data::Step;
+use neonav_proto::v1::{Shard, ShardData};
+use prost::Message;
+use sha2::{Digest, Sha256};
+
+/// What the learner accepts.
+#[derive(Debug, Clone, Copy)]
+pub struct Limits {
+    pub image_size: u32,
+    pub modality: Modality,
+    pub max_payload_bytes: usize,
+    pub max_steps: usize,
+    pub max_observations: usize,
+}
+
+/// Why a shard was refused: the field's path and what is wrong with it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Rejection {
+    pub field: String,
+    pub message: String,
+}
+
+impl Rejection {
+    fn new(field: impl Into<String>, message: impl Into<String>) -> Self {
+        Self {
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+}
+
+impl std::fmt::Display for Rejection {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}: {}", self.field, self.message)
+    }
+}
+
+/// One observation as the shard carried it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StoredObservation {
+    pub depth_mm: Vec<u16>,
+    pub rgb: Option<Vec<u8>>,
+}
+
+/// A shard that passed validation, ready for the replay. Its steps name observations by
+/// index (`Step::panorama`, `target_view`, `next_view`), with `Step::scene` 0.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ValidShard {
+    pub worker_id: String,
+    pub sequence: u64,
+    pub policy_version: u64,
+    pub scene: String,
+    pub resolution: Resolution,
+    pub max_depth_m: f32,
+    pub observations: Vec<StoredObservation>,
+    pub steps: Vec<Step>,
+    /// Memory the shard holds in the replay.
+    pub bytes: usize,
+}
+
+impl ImageSource for ValidShard {
+    fn name(&self) -> &str {
+        &self.scene
+    }
+    fn resolution(&self) -> Resolution {
+        self.resolution
+    }
+    fn model_input_into(&self, index: u32, modality: Modality, out: &mut Vec<f32>) -> Option<()> {
+        let o = self.observations.get(index as usize)?;
+        model_input_into(
+            &o.depth_mm,
+            o.rgb.as_deref(),
+            self.max_depth_m,
+            modality,
+            out,
+        )
+    }
+}
+
+/// Checks the envelope (worker id, sequence, size, checksum) of a shard; cheap, so it runs
+/// before de-duplication.
+pub fn check_envelope(shard: &Shard, limits: &Limits) -> Result<(), Rejection> {
+    let id = &shard.worker_id;
+    if id.is_empty() || id.len() > 128 {
+        return Err(Rejection::new(
+            "worker_id",
+            format!("must be 1 to 128 bytes, got {}", id.len()),
+        ));
+    }
+    if !id
+        .bytes()
+        .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'.' | b'_' | b'-'))
+    {
+        return Err(Rejection::new(
+            "worker_id",
+            format!("{id:?} may hold only letters, digits, '.', '_' and '-'"),
+        ));
+    }
+    if shard.sequence == 0 {
+        return Err(Rejection::new("sequence", "must be at least 1"));
+    }
+    if shard.payload.len() > limits.max_payload_bytes {
+        return Err(Rejection::new(
+            "payload",
+            format!(
+                "is {} bytes, over the limit of {}",
+                shard.payload.len(),
+                limits.max_payload_bytes
+            ),
+        ));
+    }
+    if shard.payload_sha256.len() != 32 {
+        return Err(Rejection::new(
+            "payload_sha256",
+            format!("must be 32 bytes, got {}", shard.payload_sha256.len()),
+        ));
+    }
+    if Sha256::digest(&shard.payload).as_slice() != &shard.payload_sha256[..] {
+        return Err(Rejection::new(
+            "payload_sha256",
+            "does not match the payload (corrupted in transit?)",
+        ));
+    }
+    Ok(())
+}
+
+fn action(field: String, id: u32, allow_stop: bool) -> Result<Action, Rejection> {
+    match Action::from_id(id as usize) {
+        Some(a) if allow_stop || a.is_move() => Ok(a),
+        _ => Err(Rejection::new(
+            field,
+            format!(
+                "{id} is not a valid action id (0..={})",
+                if allow_stop { 6 } else { 5 }
+            ),
+        )),
+    }
+}
+
+fn index(field: impl FnOnce() -> String, i: u32, len: usize) -> Result<u32, Rejection> {
+    if (i as usize) < len {
+        Ok(i)
+    } else {
+        Err(Rejection::new(
+            field(),
+            format!("{i} is out of range: the shard has {len} observations"),
+        ))
+    }
+}
+
+/// Decodes and checks the payload of a shard whose envelope passed `check_envelope`.
+pub fn validate(shard: &Shard, limits: &Limits) -> Result<ValidShard, Rejection> {
+    check_envelope(shard, limits)?;
+    let data = ShardData::decode(shard.payload.clone())
+        .map_err(|e| Rejection::new("payload", format!("does not decode as ShardData: {e}")))?;
+    let side = limits.image_size;
+    if data.height != side || data.width != side {
+        return Err(Rejection::new(
+            "payload.height",
+            format!(
+                "observations are {}×{}, the learner's network takes {side}×{side}",
+                data.width, data.height
+            ),
+        ));
+    }
+    if !data.max_depth_m.is_finite() || data.max_depth_m <= 0.0 {
+        return Err(Rejection::new(
+            "payload.max_depth_m",
+            format!("must be a finite positive number, got {}", data.max_depth_m),
+        ));
+    }
+    let n = data.observations.len();
+    if n == 0 || n > limits.max_observations {
+        return Err(Rejection::new(
+            "payload.observations",
+            format!(
+                "must hold 1 to {} observations, got {n}",
+                limits.max_observations
+            ),
+        ));
+    }
+    let pixels = (side * side) as usize;
+    let needs_rgb = matches!(limits.modality, Modality::Rgb | Modality::RgbD);
+    let mut observations = Vec::with_capacity(n);
+    let mut bytes = 0;
+    for (i, o) in data.observations.iter().enumerate() {
+        if o.depth_mm.len() != 2 * pixels {
+            return Err(Rejection::new(
+                format!("payload.observations[{i}].depth_mm"),
+                format!(
+                    "must be {} bytes (u16 per pixel), got {}",
+                    2 * pixels,
+                    o.depth_mm.len()
+                ),
+            ));
+        }
+        let rgb = match o.rgb.len() {
+            0 if needs_rgb => {
+                return Err(Rejection::new(
+                    format!("payload.observations[{i}].rgb"),
+                    "is empty but the learner's network takes RGB",
+                ));
+            }
+            0 => None,
+            len if len == 3 * pixels => Some(o.rgb.to_vec()),
+            len => {
+                return Err(Rejection::new(
+                    format!("payload.observations[{i}].rgb"),
+                    format!("must be empty or {} bytes, got {len}", 3 * pixels),
+                ));
+            }
+        };
+        let depth_mm: Vec<u16> = o
+            .depth_mm
+            .chunks_exact(2)
+            .map(|c| u16::from_le_bytes([c[0], c[1]]))
+            .collect();
+        bytes += depth_mm.len() * 2 + rgb.as_ref().map_or(0, Vec::len);
+        observations.push(StoredObservation { depth_mm, rgb });
+    }
+    if data.steps.is_empty() || data.steps.len() > limits.max_steps {
+        return Err(Rejection::new(
+            "payload.steps",
+            format!(
+                "must hold 1 to {} steps, got {}",
+                limits.max_steps,
+                data.steps.len()
+            ),
+        ));
+    }
+    let mut steps = Vec::with_capacity(data.steps.len());
+    for (i, s) in data.steps.iter().enumerate() {
+        let at = |f: &str| format!("payload.steps[{i}].{f}");
+        if s.panorama.len() != 4 {
+            return Err(Rejection::new(
+                at("panorama"),
+                format!("must hold 4 observation indices, got {}", s.panorama.len()),
+            ));
+        }
+        let mut panorama = [0u32; 4];
+        for (j, &v) in s.panorama.iter().enumerate() {
+            panorama[j] = index(|| format!("payload.steps[{i}].panorama[{j}]"), v, n)?;
+        }
+        let target_view = index(|| at("target"), s.target, n)?;
+        let next_view = index(|| at("next"), s.next, n)?;
+        let label = action(at("label"), s.label, true)?;
+        let executed = action(at("executed"), s.executed, true)?;
+        let previous = s
+            .previous
+            .map(|p| action(at("previous"), p, false))
+            .transpose()?;
+        if s.collision_mask >= 1 << (NUM_ACTIONS - 1) {
+            return Err(Rejection::new(
+                at("collision_mask"),
+                format!(
+                    "{:#b} sets bits beyond the six moves (stop is never blocked)",
+                    s.collision_mask
+                ),
+            ));
+        }
+        if s.stop != (label == Action::Stop) {
+            return Err(Rejection::new(
+                at("stop"),
+                format!("is {} but the label is {label:?}", s.stop),
+            ));
+        }
+        if s.stop != (s.distance == 0) {
+            return Err(Rejection::new(
+                at("distance"),
+                format!("is {} but stop is {}", s.distance, s.stop),
+            ));
+        }
+        let mut collision = [false; NUM_ACTIONS];
+        for (a, c) in collision.iter_mut().enumerate() {
+            *c = s.collision_mask & (1 << a) != 0;
+        }
+        steps.push(Step {
+            scene: 0,
+            panorama,
+            target_view,
+            next_view,
+            label,
+            previous,
+            collision,
+            stop: s.stop,
+            distance: s.distance,
+            executed,
+        });
+    }
+    bytes += steps.len() * std::mem::size_of::<Step>();
+    Ok(ValidShard {
+        worker_id: shard.worker_id.clone(),
+        sequence: shard.sequence,
+        policy_version: data.policy_version,
+        scene: data.scene,
+        resolution: Resolution {
+            width: side,
+            height: side,
+        },
+        max_depth_m: data.max_depth_m,
+        observations,
+        steps,
+        bytes,
+    })
+}

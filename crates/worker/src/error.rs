@@ -1,0 +1,17 @@
+#[derive(Debug, thiserror::Error)]
+pub enum WorkerError {
+    #[error(transparent)]
+    Model(#[from] neonav_model::ModelError),
+    #[error(transparent)]
+    Env(#[from] neonav_env::EnvError),
+    #[error("configuration: {0}")]
+    Config(String),
+    #[error("the learner answered: {0}")]
+    Learner(String),
+    #[error("bad policy snapshot: {0}")]
+    Policy(String),
+    #[error("the {0} stopped unexpectedly")]
+    Stopped(&'static str),
+}
+
+pub type Result<T> = std::result::Result<T, WorkerError>;

@@ -1,0 +1,253 @@
+//! The environment worker. Rollout threads play the training split with the newest policy
+//! snapshot, relabel every step with the expert (the model crate's collector), cut the
+//! trajectories into shards and hand them to the uplink, which delivers them to the learner
+//! exactly once in effect. A worker may join or leave at any time: it needs only the
+//! learner's address and the dataset.
+
+pub mod error;
+pub mod policy;
+pub mod shard;
+pub mod uplink;
+
+use std::future::Future;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use burn::module::Module;
+use burn::tensor::Device;
+use neonav_env::Modality;
+use neonav_env::dataset::Dataset;
+use neonav_env::expert::SceneExperts;
+use neonav_env::rng::mix_seed;
+use neonav_env::scene::Scene;
+use neonav_env::tasks::SamplerConfig;
+use neonav_model::checkpoint::model_from_weights;
+use neonav_model::data::{Collector, RolloutConfig};
+use neonav_model::policy::Agent;
+use neonav_proto::v1::Shard;
+use serde::{Deserialize, Serialize};
+use tokio::sync::{mpsc, watch};
+
+pub use error::{Result, WorkerError};
+use policy::FetchedPolicy;
+use uplink::{Uplink, UplinkConfig, UplinkCounters};
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct WorkerConfig {
+    /// The learner's URL, e.g. `http://127.0.0.1:50051`.
+    pub learner: String,
+    pub data: PathBuf,
+    pub id: String,
+    pub threads: usize,
+    pub rollout: RolloutConfig,
+    pub uplink: UplinkConfig,
+    pub policy_poll: Duration,
+    /// Stop after producing this many shards (for tests and benchmarks).
+    pub max_shards: Option<u64>,
+    pub seed: u64,
+}
+
+impl WorkerConfig {
+    pub fn new(learner: String, data: PathBuf, id: String) -> Self {
+        Self {
+            learner,
+            data,
+            id,
+            threads: 1,
+            rollout: RolloutConfig::default(),
+            uplink: UplinkConfig::default(),
+            policy_poll: Duration::from_secs(1),
+            max_shards: None,
+            seed: 0,
+        }
+    }
+}
+
+/// The same rule the learner applies, checked early for a clear error.
+pub fn check_worker_id(id: &str) -> Result<()> {
+    let ok = !id.is_empty()
+        && id.len() <= 128
+        && id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'.' | b'_' | b'-'));
+    if ok {
+        Ok(())
+    } else {
+        Err(WorkerError::Config(format!(
+            "worker id {id:?} must be 1 to 128 characters of letters, digits, '.', '_' and '-'"
+        )))
+    }
+}
+
+/// Everything a rollout thread shares with the others.
+struct Shared {
+    scenes: Vec<Scene>,
+    experts: Vec<SceneExperts>,
+    sampler: SamplerConfig,
+    config: WorkerConfig,
+    device: Device,
+    next_sequence: AtomicU64,
+    last_sequence: Option<u64>,
+    stop: AtomicBool,
+}
+
+fn rollout_thread(
+    shared: Arc<Shared>,
+    thread: usize,
+    mut policies: watch::Receiver<Option<Arc<FetchedPolicy>>>,
+    uplink: mpsc::Sender<Shard>,
+) -> Result<()> {
+    let cfg = &shared.config;
+    let pairs: Vec<(&Scene, &SceneExperts)> = shared.scenes.iter().zip(&shared.experts).collect();
+    let seed = mix_seed(&[
+        cfg.seed,
+        thread as u64,
+        shared.next_sequence.load(Ordering::Relaxed),
+    ]);
+    let mut collector = Collector::new(pairs, shared.sampler, cfg.rollout, seed)?;
+    let mut round = 0u64;
+    while !shared.stop.load(Ordering::Relaxed) {
+        let Some(policy) = policies.borrow_and_update().clone() else {
+            std::thread::sleep(Duration::from_millis(50));
+            continue;
+        };
+        let modality = policy.network.modality;
+        let with_rgb = matches!(modality, Modality::Rgb | Modality::RgbD);
+        let model = model_from_weights(
+            &policy.network,
+            policy.weights.clone(),
+            &shared.device,
+            Path::new("policy snapshot"),
+        )?
+        .valid();
+        let mut agent = Agent::new(
+            &model,
+            &shared.device,
+            modality,
+            mix_seed(&[seed, round]),
+            false,
+        );
+        tracing::debug!(thread, version = policy.version, "acting with a new policy");
+        while !shared.stop.load(Ordering::Relaxed) {
+            round += 1;
+            let segments = collector.collect(&mut agent)?;
+            for segment in &segments {
+                for (scene, steps) in shard::split_by_scene(segment) {
+                    let sequence = shared.next_sequence.fetch_add(1, Ordering::Relaxed);
+                    if shared.last_sequence.is_some_and(|last| sequence > last) {
+                        return Ok(());
+                    }
+                    let data =
+                        shard::shard_data(&shared.scenes[scene], steps, policy.version, with_rgb);
+                    let span = tracing::debug_span!("shard", sequence);
+                    let _guard = span.enter();
+                    if uplink
+                        .blocking_send(shard::seal(&cfg.id, sequence, &data))
+                        .is_err()
+                    {
+                        return Err(WorkerError::Stopped("uplink"));
+                    }
+                }
+            }
+            if policies.has_changed().unwrap_or(false) {
+                break;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Runs a worker until `shutdown` resolves (or `max_shards` are made), then lets the uplink
+/// deliver what it holds. Returns the uplink's counters.
+pub async fn run(
+    config: WorkerConfig,
+    device: Device,
+    shutdown: impl Future<Output = ()> + Send,
+) -> Result<UplinkCounters> {
+    check_worker_id(&config.id)?;
+    if config.threads == 0 {
+        return Err(WorkerError::Config("--threads must be at least 1".into()));
+    }
+    let dataset = Dataset::open(&config.data)?;
+    let scenes = dataset.load_split("train")?;
+    if scenes.is_empty() {
+        return Err(WorkerError::Config("the train split is empty".into()));
+    }
+    let experts = dataset.experts(&scenes);
+    // A restarted worker must not reuse the numbers of its earlier life (the learner would
+    // take its new shards for resends), so numbering starts from the clock.
+    let first_sequence = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_millis() as u64 * 1000)
+        .unwrap_or(1)
+        .max(1);
+    let shared = Arc::new(Shared {
+        scenes,
+        experts,
+        sampler: dataset.meta.sampler,
+        last_sequence: config
+            .max_shards
+            .map(|m| first_sequence + m.saturating_sub(1)),
+        next_sequence: AtomicU64::new(first_sequence),
+        stop: AtomicBool::new(false),
+        device,
+        config: config.clone(),
+    });
+    tracing::info!(id = %config.id, learner = %config.learner, threads = config.threads, "worker starting");
+
+    let (policy_tx, policy_rx) = watch::channel(None);
+    let follower = tokio::spawn(policy::follow(
+        config.learner.clone(),
+        config.policy_poll,
+        policy_tx,
+    ));
+    let (shard_tx, shard_rx) = mpsc::channel(config.uplink.window.max(1));
+    let (counters_tx, counters_rx) = watch::channel(UplinkCounters::default());
+    let uplink = tokio::spawn(
+        Uplink {
+            url: config.learner.clone(),
+            config: config.uplink,
+            inbox: shard_rx,
+            counters: counters_tx,
+            seed: mix_seed(&[config.seed, first_sequence]),
+        }
+        .run(),
+    );
+    let threads: Vec<_> = (0..config.threads)
+        .map(|t| {
+            let (shared, rx, tx) = (shared.clone(), policy_rx.clone(), shard_tx.clone());
+            tokio::task::spawn_blocking(move || rollout_thread(shared, t, rx, tx))
+        })
+        .collect();
+    drop((shard_tx, policy_rx));
+    let all_done = futures_join(threads);
+    tokio::pin!(all_done);
+    let results = tokio::select! {
+        _ = shutdown => {
+            tracing::info!("shutting down: delivering what is pending");
+            shared.stop.store(true, Ordering::Relaxed);
+            all_done.await
+        }
+        results = &mut all_done => results,
+    };
+    follower.abort();
+    uplink.await.map_err(|_| WorkerError::Stopped("uplink"))?;
+    for r in results {
+        r.map_err(|_| WorkerError::Stopped("rollout thread"))??;
+    }
+    let counters = *counters_rx.borrow();
+    tracing::info!(?counters, "worker stopped");
+    Ok(counters)
+}
+
+async fn futures_join<T>(
+    handles: Vec<tokio::task::JoinHandle<T>>,
+) -> Vec<std::result::Result<T, tokio::task::JoinError>> {
+    let mut out = Vec::with_capacity(handles.len());
+    for h in handles {
+        out.push(h.await);
+    }
+    out
+}

@@ -1,0 +1,87 @@
+//! Segments of labelled steps into wire shards. Each distinct view a segment uses (panorama
+//! views, targets, NEO targets) is carried once; steps refer to it by index. A segment that
+//! moves to another scene (its task ended and a new one began) becomes one shard per scene,
+//! since a shard has one camera.
+
+use std::collections::HashMap;
+
+use neonav_env::scene::Scene;
+use neonav_model::data::{Segment, Step};
+use neonav_proto::v1::{Observation, Shard, ShardData, ShardStep};
+use prost::Message;
+use sha2::{Digest, Sha256};
+
+/// Wraps an encoded payload with its checksum.
+pub fn seal(worker_id: &str, sequence: u64, data: &ShardData) -> Shard {
+    let payload = data.encode_to_vec();
+    Shard {
+        worker_id: worker_id.into(),
+        sequence,
+        payload_sha256: Sha256::digest(&payload).to_vec().into(),
+        payload: payload.into(),
+    }
+}
+
+/// The payload for consecutive `steps` that all come from `scene`; RGB only `with_rgb`.
+pub fn shard_data(scene: &Scene, steps: &[Step], policy_version: u64, with_rgb: bool) -> ShardData {
+    let mut index: HashMap<u32, u32> = HashMap::new();
+    let mut observations = Vec::new();
+    let mut slot = |view: u32| -> u32 {
+        *index.entry(view).or_insert_with(|| {
+            observations.push(Observation {
+                depth_mm: scene
+                    .depth(view)
+                    .iter()
+                    .flat_map(|d| d.to_le_bytes())
+                    .collect::<Vec<u8>>()
+                    .into(),
+                rgb: scene
+                    .rgb(view)
+                    .filter(|_| with_rgb)
+                    .map(|r| r.to_vec())
+                    .unwrap_or_default()
+                    .into(),
+            });
+            observations.len() as u32 - 1
+        })
+    };
+    let steps = steps
+        .iter()
+        .map(|s| ShardStep {
+            panorama: s.panorama.iter().map(|&v| slot(v)).collect(),
+            target: slot(s.target_view),
+            next: slot(s.next_view),
+            label: s.label.id() as u32,
+            previous: s.previous.map(|a| a.id() as u32),
+            collision_mask: s
+                .collision
+                .iter()
+                .enumerate()
+                .filter(|(_, c)| **c)
+                .map(|(a, _)| 1u32 << a)
+                .sum(),
+            stop: s.stop,
+            distance: s.distance,
+            executed: s.executed.id() as u32,
+        })
+        .collect();
+    let res = scene.observations.resolution;
+    ShardData {
+        policy_version,
+        scene: scene.name().into(),
+        height: res.height,
+        width: res.width,
+        max_depth_m: scene.meta.camera.max_depth_m as f32,
+        observations,
+        steps,
+    }
+}
+
+/// Splits `segment` where its scene changes; each part with the scene it comes from.
+pub fn split_by_scene(segment: &Segment) -> Vec<(usize, &[Step])> {
+    segment
+        .steps
+        .chunk_by(|a, b| a.scene == b.scene)
+        .map(|run| (run[0].scene, run))
+        .collect()
+}

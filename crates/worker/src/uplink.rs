@@ -1,0 +1,211 @@
+//! The uplink: an actor that owns the connection to the learner. Rollout threads hand it
+//! shards through a bounded channel; it keeps every shard until the learner acks it, and
+//! when the stream breaks it reconnects with exponential backoff and jitter and resends
+//! what was not acked (the learner drops any duplicate by worker id and sequence). At most
+//! `window` shards are unacked at once, so a slow learner slows the rollouts instead of
+//! growing memory.
+
+use std::collections::VecDeque;
+use std::time::Duration;
+
+use neonav_env::rng::Rng;
+use neonav_proto::v1::learner_client::LearnerClient;
+use neonav_proto::v1::{AckStatus, Shard, ShardAck};
+use serde::{Deserialize, Serialize};
+use tokio::sync::{mpsc, watch};
+use tokio_stream::wrappers::ReceiverStream;
+use tonic::transport::Channel;
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct UplinkConfig {
+    /// Unacked shards in flight, at most.
+    pub window: usize,
+    pub backoff_initial: Duration,
+    pub backoff_max: Duration,
+}
+
+impl Default for UplinkConfig {
+    fn default() -> Self {
+        Self {
+            window: 32,
+            backoff_initial: Duration::from_millis(100),
+            backoff_max: Duration::from_secs(5),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct UplinkCounters {
+    /// Shards handed to the uplink.
+    pub queued: u64,
+    pub accepted: u64,
+    pub duplicate: u64,
+    pub rejected: u64,
+    /// Shards sent again after a reconnect.
+    pub resent: u64,
+    pub connects: u64,
+    /// Unacked shards held now.
+    pub pending: u64,
+}
+
+/// Exponential backoff with full jitter.
+struct Backoff {
+    next: Duration,
+    config: UplinkConfig,
+    rng: Rng,
+}
+
+impl Backoff {
+    fn reset(&mut self) {
+        self.next = self.config.backoff_initial;
+    }
+    fn delay(&mut self) -> Duration {
+        let d = self.next.mul_f64(0.5 + 0.5 * self.rng.unit());
+        self.next = (self.next * 2).min(self.config.backoff_max);
+        d
+    }
+}
+
+pub struct Uplink {
+    pub url: String,
+    pub config: UplinkConfig,
+    pub inbox: mpsc::Receiver<Shard>,
+    pub counters: watch::Sender<UplinkCounters>,
+    pub seed: u64,
+}
+
+enum StreamEnd {
+    /// The inbox closed and every shard was acked.
+    Drained,
+    /// The connection broke; reconnect and resend.
+    Broken(String),
+}
+
+impl Uplink {
+    /// Runs until the inbox closes and every shard it gave was acked (or rejected).
+    pub async fn run(mut self) {
+        let mut pending: VecDeque<Shard> = VecDeque::new();
+        let mut counters = UplinkCounters::default();
+        let mut inbox_open = true;
+        let mut backoff = Backoff {
+            next: self.config.backoff_initial,
+            config: self.config,
+            rng: Rng::new(self.seed),
+        };
+        let mut first_connect = true;
+        loop {
+            if !inbox_open && pending.is_empty() {
+                return;
+            }
+            let end = match neonav_proto::learner_client(&self.url).await {
+                Ok(client) => {
+                    counters.connects += 1;
+                    if !first_connect {
+                        counters.resent += pending.len() as u64;
+                    }
+                    first_connect = false;
+                    self.counters.send_replace(counters);
+                    self.stream(
+                        client,
+                        &mut pending,
+                        &mut counters,
+                        &mut inbox_open,
+                        &mut backoff,
+                    )
+                    .await
+                }
+                Err(e) => StreamEnd::Broken(format!("cannot connect: {e}")),
+            };
+            match end {
+                StreamEnd::Drained => return,
+                StreamEnd::Broken(reason) => {
+                    let delay = backoff.delay();
+                    tracing::warn!(%reason, pending = pending.len(), retry_in_ms = delay.as_millis() as u64, "learner unreachable");
+                    // Keep taking shards while waiting, up to the window.
+                    let deadline = tokio::time::sleep(delay);
+                    tokio::pin!(deadline);
+                    loop {
+                        tokio::select! {
+                            _ = &mut deadline => break,
+                            shard = self.inbox.recv(), if inbox_open && pending.len() < self.config.window => {
+                                match shard {
+                                    Some(s) => { counters.queued += 1; pending.push_back(s); }
+                                    None => inbox_open = false,
+                                }
+                                counters.pending = pending.len() as u64;
+                                self.counters.send_replace(counters);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    fn acked(pending: &mut VecDeque<Shard>, ack: &ShardAck, counters: &mut UplinkCounters) {
+        if let Some(i) = pending
+            .iter()
+            .position(|s| s.sequence == ack.sequence && s.worker_id == ack.worker_id)
+        {
+            pending.remove(i);
+        }
+        match AckStatus::try_from(ack.status) {
+            Ok(AckStatus::Accepted) => counters.accepted += 1,
+            Ok(AckStatus::Duplicate) => counters.duplicate += 1,
+            _ => {
+                counters.rejected += 1;
+                tracing::error!(sequence = ack.sequence, field = %ack.field, reason = %ack.message, "the learner rejected a shard");
+            }
+        }
+        counters.pending = pending.len() as u64;
+    }
+
+    async fn stream(
+        &mut self,
+        mut client: LearnerClient<Channel>,
+        pending: &mut VecDeque<Shard>,
+        counters: &mut UplinkCounters,
+        inbox_open: &mut bool,
+        backoff: &mut Backoff,
+    ) -> StreamEnd {
+        let (out, out_rx) = mpsc::channel(self.config.window.max(1) + 1);
+        for shard in pending.iter() {
+            if out.try_send(shard.clone()).is_err() {
+                return StreamEnd::Broken("resend queue full".into());
+            }
+        }
+        let mut acks = match client.push_shards(ReceiverStream::new(out_rx)).await {
+            Ok(r) => r.into_inner(),
+            Err(status) => return StreamEnd::Broken(status.to_string()),
+        };
+        loop {
+            if !*inbox_open && pending.is_empty() {
+                return StreamEnd::Drained;
+            }
+            tokio::select! {
+                shard = self.inbox.recv(), if *inbox_open && pending.len() < self.config.window => {
+                    match shard {
+                        Some(s) => {
+                            counters.queued += 1;
+                            pending.push_back(s.clone());
+                            counters.pending = pending.len() as u64;
+                            if out.send(s).await.is_err() {
+                                return StreamEnd::Broken("the request stream closed".into());
+                            }
+                        }
+                        None => *inbox_open = false,
+                    }
+                }
+                ack = acks.message() => match ack {
+                    Ok(Some(ack)) => {
+                        backoff.reset();
+                        Self::acked(pending, &ack, counters);
+                    }
+                    Ok(None) => return StreamEnd::Broken("the learner closed the stream".into()),
+                    Err(status) => return StreamEnd::Broken(status.to_string()),
+                }
+            }
+            self.counters.send_replace(*counters);
+        }
+    }
+}

@@ -1,0 +1,87 @@
+//! What a worker encodes is what the learner decodes: steps, observations and model input.
+
+use neonav_env::Modality;
+use neonav_env::expert::{SceneExperts, SuccessCriterion};
+use neonav_env::tasks::SamplerConfig;
+use neonav_env::testing::corridor_with_images;
+use neonav_learner::validate::{Limits, validate};
+use neonav_model::batch::ImageSource;
+use neonav_model::data::{Collector, RolloutConfig};
+use neonav_worker::shard::{seal, shard_data, split_by_scene};
+
+#[test]
+fn a_segment_survives_the_wire() {
+    let scene = corridor_with_images(12, 16);
+    let experts = SceneExperts::new(&scene, SuccessCriterion::default());
+    let config = RolloutConfig {
+        segments: 3,
+        segment_len: 8,
+        expert_mix: 1.0,
+        ..RolloutConfig::default()
+    };
+    let mut collector = Collector::new(
+        vec![(&scene, &experts)],
+        SamplerConfig::default(),
+        config,
+        7,
+    )
+    .unwrap();
+    struct Never;
+    impl neonav_model::data::Actor for Never {
+        fn act(
+            &mut self,
+            _: &neonav_env::Scene,
+            _: usize,
+            _: [u32; 4],
+            _: u32,
+            _: Option<neonav_env::Action>,
+        ) -> neonav_env::Action {
+            unreachable!("expert rollouts never ask the policy")
+        }
+    }
+    let segments = collector.collect(&mut Never).unwrap();
+    let limits = Limits {
+        image_size: 16,
+        modality: Modality::Depth,
+        max_payload_bytes: 1 << 20,
+        max_steps: 64,
+        max_observations: 400,
+    };
+    for (i, segment) in segments.iter().enumerate() {
+        for (_, steps) in split_by_scene(segment) {
+            let data = shard_data(&scene, steps, 4, false);
+            let distinct: std::collections::BTreeSet<u32> = steps
+                .iter()
+                .flat_map(|s| s.panorama.into_iter().chain([s.target_view, s.next_view]))
+                .collect();
+            assert_eq!(data.observations.len(), distinct.len(), "each view once");
+            let shard = seal("w-1", i as u64 + 1, &data);
+            let valid = validate(&shard, &limits).unwrap();
+            assert_eq!(valid.policy_version, 4);
+            assert_eq!(valid.steps.len(), steps.len());
+            for (got, want) in valid.steps.iter().zip(steps) {
+                assert_eq!(got.label, want.label);
+                assert_eq!(got.previous, want.previous);
+                assert_eq!(got.collision, want.collision);
+                assert_eq!(got.stop, want.stop);
+                assert_eq!(got.distance, want.distance);
+                assert_eq!(got.executed, want.executed);
+                // Indices differ, images must not.
+                for (g, w) in got.panorama.iter().zip(want.panorama) {
+                    let mut a = Vec::new();
+                    valid.model_input_into(*g, Modality::Depth, &mut a).unwrap();
+                    let b = scene.model_input(w, Modality::Depth).unwrap();
+                    assert_eq!(a, b);
+                }
+                let mut a = Vec::new();
+                valid
+                    .model_input_into(got.next_view, Modality::Depth, &mut a)
+                    .unwrap();
+                assert_eq!(
+                    a,
+                    scene.model_input(want.next_view, Modality::Depth).unwrap()
+                );
+            }
+        }
+    }
+}

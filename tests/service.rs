@@ -1,0 +1,530 @@
+//! The distributed service with real processes on loopback, tiny preset: a learner, workers,
+//! restarts, malformed shards and damaged checkpoints.
+
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use neonav_proto::v1::{
+    AckStatus, GetStatusRequest, LearnerStatus, Observation, Shard, ShardData, ShardStep,
+};
+use prost::Message;
+use sha2::{Digest, Sha256};
+
+const BIN: &str = env!("CARGO_BIN_EXE_neonav");
+
+/// A child process that is killed when the test lets go of it.
+struct Proc(Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn tiny_dataset(dir: &Path) {
+    let out = Command::new(BIN)
+        .args([
+            "scenes", "generate", "--preset", "tiny", "--train", "2", "--test", "1",
+        ])
+        .args(["--tasks", "40", "--out"])
+        .arg(dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// Starts a learner on a free port and returns it with its URL.
+fn learner(data: &Path, run: &Path, extra: &[&str]) -> (Proc, String) {
+    learner_on("127.0.0.1:0", data, run, extra)
+}
+
+fn learner_on(listen: &str, data: &Path, run: &Path, extra: &[&str]) -> (Proc, String) {
+    let mut child = Command::new(BIN)
+        .args(["learner", "--listen", listen, "--preset", "tiny"])
+        .arg("--data")
+        .arg(data)
+        .arg("--run")
+        .arg(run)
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let addr = line
+        .trim()
+        .strip_prefix("learner listening on ")
+        .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
+        .to_string();
+    (Proc(child), format!("http://{addr}"))
+}
+
+fn worker(url: &str, data: &Path, id: &str, extra: &[&str]) -> Proc {
+    Proc(
+        Command::new(BIN)
+            .args(["worker", "--learner", url, "--id", id])
+            .arg("--data")
+            .arg(data)
+            .args(extra)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .unwrap(),
+    )
+}
+
+/// Starts an evaluator on a free port for the learner at `learner`.
+fn evaluator(learner: &str, data: &Path, store: &Path) -> (Proc, String) {
+    let mut child = Command::new(BIN)
+        .args(["evaluator", "--listen", "127.0.0.1:0", "--learner", learner])
+        .arg("--data")
+        .arg(data)
+        .arg("--store")
+        .arg(store)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let addr = line
+        .trim()
+        .strip_prefix("evaluator listening on ")
+        .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
+        .to_string();
+    (Proc(child), format!("http://{addr}"))
+}
+
+fn rt() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap()
+}
+
+fn status(url: &str) -> LearnerStatus {
+    rt().block_on(async {
+        let mut c = neonav_proto::learner_client(url).await.unwrap();
+        c.get_status(GetStatusRequest {})
+            .await
+            .unwrap()
+            .into_inner()
+    })
+}
+
+fn wait_for(what: &str, timeout: Duration, mut done: impl FnMut() -> bool) {
+    let start = Instant::now();
+    while !done() {
+        assert!(start.elapsed() < timeout, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// The counters a worker prints when it ends.
+fn worker_counters(p: Proc) -> serde_json::Value {
+    let mut p = p;
+    let out = p.0.stdout.take().unwrap();
+    let status = p.0.wait().unwrap();
+    assert!(status.success(), "worker failed");
+    let line = BufReader::new(out).lines().last().unwrap().unwrap();
+    serde_json::from_str(&line).unwrap()
+}
+
+fn checkpoint_ids(run: &Path) -> Vec<String> {
+    let mut ids: Vec<String> = std::fs::read_dir(run.join("checkpoints"))
+        .map(|d| {
+            d.filter_map(|e| e.ok())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.starts_with("step-"))
+                .collect()
+        })
+        .unwrap_or_default();
+    ids.sort();
+    ids
+}
+
+#[test]
+fn two_workers_train_a_learner_and_a_checkpoint_downloads_verified() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (data, run) = (tmp.path().join("data"), tmp.path().join("run"));
+    tiny_dataset(&data);
+    let (_learner, url) = learner(&data, &run, &["--checkpoint-every", "5", "--steps", "15"]);
+    let w1 = worker(&url, &data, "w1", &["--max-shards", "80"]);
+    let w2 = worker(&url, &data, "w2", &["--max-shards", "80", "--seed", "1"]);
+    let (c1, c2) = (worker_counters(w1), worker_counters(w2));
+    for c in [&c1, &c2] {
+        assert_eq!(c["queued"], 80, "{c}");
+        assert_eq!(c["accepted"], 80, "every shard acked as new: {c}");
+        assert_eq!(c["pending"], 0);
+    }
+    wait_for("15 updates", Duration::from_secs(120), || {
+        status(&url).step >= 15
+    });
+    let s = status(&url);
+    assert_eq!(s.shards_accepted, 160);
+    assert_eq!(s.shards_duplicate, 0);
+    assert_eq!(s.shards_rejected, 0);
+    assert!(s.loss["total"].is_finite() && s.loss["total"] > 0.0);
+    assert!(s.policy_version > 1, "policies were published: {s:?}");
+    wait_for("the final checkpoint", Duration::from_secs(30), || {
+        checkpoint_ids(&run).last().map(String::as_str) == Some("step-0000000015")
+    });
+
+    let list = Command::new(BIN)
+        .args(["checkpoint", "list", "--json", "--learner", &url])
+        .output()
+        .unwrap();
+    assert!(list.status.success());
+    let listed = String::from_utf8_lossy(&list.stdout);
+    assert!(listed.contains("\"step-0000000015\""), "{listed}");
+
+    let out = tmp.path().join("downloaded");
+    let dl = Command::new(BIN)
+        .args(["checkpoint", "download", "--learner", &url, "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        dl.status.success(),
+        "{}",
+        String::from_utf8_lossy(&dl.stderr)
+    );
+    let copy = out.join("step-0000000015");
+    for f in ["meta.json", "weights.safetensors", "optimizer.bpk"] {
+        assert_eq!(
+            std::fs::read(copy.join(f)).unwrap(),
+            std::fs::read(run.join("checkpoints/step-0000000015").join(f)).unwrap(),
+            "{f} differs"
+        );
+    }
+    // The copy is a checkpoint `neonav eval` takes.
+    let eval = Command::new(BIN)
+        .args(["eval", "--json", "--tasks", "5", "--checkpoint"])
+        .arg(&copy)
+        .arg("--data")
+        .arg(&data)
+        .output()
+        .unwrap();
+    assert!(
+        eval.status.success(),
+        "{}",
+        String::from_utf8_lossy(&eval.stderr)
+    );
+
+    // The evaluator service evaluates the newest checkpoint on every test scene.
+    let (_evaluator, eval_url) = evaluator(&url, &data, &tmp.path().join("store"));
+    let req = Command::new(BIN)
+        .args([
+            "eval",
+            "request",
+            "--wait",
+            "--json",
+            "--tasks",
+            "12",
+            "--evaluator",
+            &eval_url,
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        req.status.success(),
+        "{}",
+        String::from_utf8_lossy(&req.stderr)
+    );
+    let e: serde_json::Value = serde_json::from_slice(&req.stdout).unwrap();
+    assert_eq!(e["state"], "done", "{e}");
+    assert_eq!(e["checkpoint"], "step-0000000015");
+    assert_eq!(e["overall"]["episodes"], 12);
+    let scenes = e["scenes"].as_object().unwrap();
+    assert!(scenes.contains_key("test_000"), "{e}");
+    for (name, m) in scenes {
+        for key in ["success", "spl"] {
+            let v = m[key].as_f64().unwrap();
+            assert!((0.0..=1.0).contains(&v), "{name} {key} {v}");
+        }
+    }
+    let list = Command::new(BIN)
+        .args(["eval", "list", "--json", "--evaluator", &eval_url])
+        .output()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&list.stdout).contains(e["job_id"].as_str().unwrap()));
+    let csv = tmp.path().join("episodes.csv");
+    let show = Command::new(BIN)
+        .args([
+            "eval",
+            "show",
+            "--evaluator",
+            &eval_url,
+            e["job_id"].as_str().unwrap(),
+            "--csv",
+        ])
+        .arg(&csv)
+        .output()
+        .unwrap();
+    assert!(show.status.success());
+    assert_eq!(std::fs::read_to_string(&csv).unwrap().lines().count(), 13);
+    // A bad request names its field.
+    let bad = Command::new(BIN)
+        .args([
+            "eval",
+            "request",
+            "--split",
+            "nope",
+            "--evaluator",
+            &eval_url,
+        ])
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("split"));
+
+    // Ids from clients never name paths.
+    for bad in ["../run", "step-12", "/etc/passwd"] {
+        let r = Command::new(BIN)
+            .args([
+                "checkpoint",
+                "download",
+                "--learner",
+                &url,
+                "--id",
+                bad,
+                "--out",
+            ])
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(!r.status.success());
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert!(
+            err.contains("InvalidArgument")
+                || err.contains("invalid argument")
+                || err.contains("id:"),
+            "{bad}: {err}"
+        );
+    }
+}
+
+#[test]
+fn a_damaged_checkpoint_is_refused_on_download() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (data, run) = (tmp.path().join("data"), tmp.path().join("run"));
+    tiny_dataset(&data);
+    let (_learner, url) = learner(&data, &run, &["--checkpoint-every", "3", "--steps", "3"]);
+    let w = worker(&url, &data, "w", &["--max-shards", "40"]);
+    worker_counters(w);
+    wait_for("a checkpoint", Duration::from_secs(60), || {
+        checkpoint_ids(&run).contains(&"step-0000000003".to_string())
+    });
+    let weights = run.join("checkpoints/step-0000000003/weights.safetensors");
+    let mut bytes = std::fs::read(&weights).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0xff;
+    std::fs::write(&weights, &bytes).unwrap();
+    let out = tmp.path().join("dl");
+    let r = Command::new(BIN)
+        .args([
+            "checkpoint",
+            "download",
+            "--learner",
+            &url,
+            "--id",
+            "step-0000000003",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(!r.status.success());
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(
+        err.contains("weights.safetensors") && err.contains("sha256"),
+        "{err}"
+    );
+    assert!(
+        !out.join("step-0000000003").exists(),
+        "nothing half-written is left"
+    );
+}
+
+#[test]
+fn a_learner_killed_and_restarted_resumes_and_workers_reconnect() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (data, run) = (tmp.path().join("data"), tmp.path().join("run"));
+    tiny_dataset(&data);
+    let (mut first, url) = learner(&data, &run, &["--checkpoint-every", "4"]);
+    let port = url.rsplit(':').next().unwrap().to_string();
+    let w = worker(&url, &data, "w", &["--window", "8"]);
+    wait_for("a checkpoint", Duration::from_secs(60), || {
+        !checkpoint_ids(&run).is_empty()
+    });
+    // SIGKILL: no chance to write anything more.
+    first.0.kill().unwrap();
+    first.0.wait().unwrap();
+    let before = checkpoint_ids(&run);
+    let newest: u64 = before.last().unwrap()["step-".len()..].parse().unwrap();
+    // Same run, same port: the worker finds it again by itself.
+    let (_second, url2) = learner_on(
+        &format!("127.0.0.1:{port}"),
+        &data,
+        &run,
+        &["--checkpoint-every", "4"],
+    );
+    assert_eq!(url, url2);
+    wait_for("training to continue", Duration::from_secs(60), || {
+        status(&url).step > newest
+    });
+    // A gracefully stopped worker delivers what it holds before it exits.
+    let term = Command::new("kill")
+        .args(["-TERM", &w.0.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(term.success());
+    let c = worker_counters(w);
+    assert_eq!(c["pending"], 0, "{c}");
+    assert!(
+        c["connects"].as_u64().unwrap() >= 2,
+        "the worker reconnected: {c}"
+    );
+    assert_eq!(
+        c["accepted"].as_u64().unwrap() + c["duplicate"].as_u64().unwrap(),
+        c["queued"].as_u64().unwrap(),
+        "every shard was acked: {c}"
+    );
+    let s = status(&url);
+    assert!(
+        s.step > newest,
+        "the step counter continued from {newest}: {}",
+        s.step
+    );
+    assert_eq!(s.shards_rejected, 0);
+}
+
+/// A valid one-step shard of a 16×16 depth observation.
+fn shard_data() -> ShardData {
+    ShardData {
+        policy_version: 1,
+        scene: "hand-made".into(),
+        height: 16,
+        width: 16,
+        max_depth_m: 10.0,
+        observations: vec![Observation {
+            depth_mm: (0..256u16)
+                .flat_map(|d| (d * 10).to_le_bytes())
+                .collect::<Vec<u8>>()
+                .into(),
+            rgb: Default::default(),
+        }],
+        steps: vec![ShardStep {
+            panorama: vec![0; 4],
+            target: 0,
+            next: 0,
+            label: 0,
+            previous: Some(4),
+            collision_mask: 0b10,
+            stop: false,
+            distance: 3,
+            executed: 0,
+        }],
+    }
+}
+
+fn seal(sequence: u64, data: &ShardData) -> Shard {
+    let payload = data.encode_to_vec();
+    Shard {
+        worker_id: "probe".into(),
+        sequence,
+        payload_sha256: Sha256::digest(&payload).to_vec().into(),
+        payload: payload.into(),
+    }
+}
+
+#[test]
+fn malformed_shards_get_invalid_argument_naming_the_field_and_training_goes_on() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (data, run) = (tmp.path().join("data"), tmp.path().join("run"));
+    tiny_dataset(&data);
+    let (_learner, url) = learner(&data, &run, &[]);
+    let mut cases: Vec<(&str, Shard)> = Vec::new();
+    let mut d = shard_data();
+    d.observations[0].depth_mm = vec![0u8; 100].into();
+    cases.push(("payload.observations[0].depth_mm", seal(1, &d)));
+    let mut d = shard_data();
+    d.steps[0].label = 9;
+    cases.push(("payload.steps[0].label", seal(2, &d)));
+    let mut d = shard_data();
+    d.max_depth_m = f32::NAN;
+    cases.push(("payload.max_depth_m", seal(3, &d)));
+    let mut d = shard_data();
+    d.steps[0].panorama = vec![0, 0, 7, 0];
+    cases.push(("payload.steps[0].panorama[2]", seal(4, &d)));
+    let mut s = seal(5, &shard_data());
+    let mut sum = s.payload_sha256.to_vec();
+    sum[0] ^= 1;
+    s.payload_sha256 = sum.into();
+    cases.push(("payload_sha256", s));
+    let mut d = shard_data();
+    d.observations = vec![d.observations[0].clone(); 8];
+    d.scene = "x".repeat(17 << 20);
+    cases.push(("payload", seal(6, &d)));
+
+    rt().block_on(async {
+        let mut client = neonav_proto::learner_client(&url).await.unwrap();
+        for (field, shard) in &cases {
+            let err = client.push_shard(shard.clone()).await.unwrap_err();
+            assert_eq!(err.code(), tonic::Code::InvalidArgument, "{field}: {err}");
+            assert!(
+                err.message().starts_with(field),
+                "{field}: {}",
+                err.message()
+            );
+        }
+        // The same over the stream: acks say REJECTED, the stream stays open and a good
+        // shard after them is accepted.
+        let mut shards: Vec<Shard> = cases.iter().map(|(_, s)| s.clone()).collect();
+        shards.push(seal(100, &shard_data()));
+        let mut acks = client
+            .push_shards(tokio_stream::iter(shards))
+            .await
+            .unwrap()
+            .into_inner();
+        for (field, _) in &cases {
+            let ack = acks.message().await.unwrap().unwrap();
+            assert_eq!(ack.status, AckStatus::Rejected as i32);
+            assert_eq!(ack.code, tonic::Code::InvalidArgument as i32);
+            assert_eq!(&ack.field, field);
+        }
+        let ack = acks.message().await.unwrap().unwrap();
+        assert_eq!(ack.status, AckStatus::Accepted as i32, "{ack:?}");
+        // A resend is recognised.
+        let again = client
+            .push_shard(seal(100, &shard_data()))
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(again.status, AckStatus::Duplicate as i32);
+        for seq in 101..120 {
+            client.push_shard(seal(seq, &shard_data())).await.unwrap();
+        }
+    });
+    wait_for(
+        "training on the good shards",
+        Duration::from_secs(60),
+        || status(&url).step > 0,
+    );
+    let s = status(&url);
+    assert_eq!(s.shards_rejected, 2 * cases.len() as u64);
+    assert_eq!(s.shards_accepted, 20);
+    assert_eq!(s.shards_duplicate, 1);
+}
