@@ -116,7 +116,10 @@ fn rt() -> tokio::runtime::Runtime {
 
 fn status(url: &str) -> LearnerStatus {
     rt().block_on(async {
-        let mut c = neonav_proto::learner_client(url).await.unwrap();
+        let mut c = neonav_proto::Remote::new(url, None)
+            .learner()
+            .await
+            .unwrap();
         c.get_status(GetStatusRequest {})
             .await
             .unwrap()
@@ -480,7 +483,10 @@ fn malformed_shards_get_invalid_argument_naming_the_field_and_training_goes_on()
     cases.push(("payload", seal(6, &d)));
 
     rt().block_on(async {
-        let mut client = neonav_proto::learner_client(&url).await.unwrap();
+        let mut client = neonav_proto::Remote::new(&url, None)
+            .learner()
+            .await
+            .unwrap();
         for (field, shard) in &cases {
             let err = client.push_shard(shard.clone()).await.unwrap_err();
             assert_eq!(err.code(), tonic::Code::InvalidArgument, "{field}: {err}");
@@ -527,4 +533,54 @@ fn malformed_shards_get_invalid_argument_naming_the_field_and_training_goes_on()
     assert_eq!(s.shards_rejected, 2 * cases.len() as u64);
     assert_eq!(s.shards_accepted, 20);
     assert_eq!(s.shards_duplicate, 1);
+}
+
+#[test]
+fn with_a_token_a_call_without_it_or_with_another_is_unauthenticated() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (data, run) = (tmp.path().join("data"), tmp.path().join("run"));
+    tiny_dataset(&data);
+    let (_learner, url) = learner(&data, &run, &["--token", "s3cret"]);
+    rt().block_on(async {
+        for token in [None, Some("guess".to_string())] {
+            let mut c = neonav_proto::Remote::new(&url, token.clone())
+                .learner()
+                .await
+                .unwrap();
+            let err = c.get_status(GetStatusRequest {}).await.unwrap_err();
+            assert_eq!(err.code(), tonic::Code::Unauthenticated, "{token:?}: {err}");
+            let err = c.push_shard(seal(1, &shard_data())).await.unwrap_err();
+            assert_eq!(err.code(), tonic::Code::Unauthenticated);
+        }
+        let mut c = neonav_proto::Remote::new(&url, Some("s3cret".into()))
+            .learner()
+            .await
+            .unwrap();
+        let ack = c
+            .push_shard(seal(1, &shard_data()))
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(ack.status, AckStatus::Accepted as i32);
+    });
+    // The CLI takes the token from the environment too.
+    let denied = Command::new(BIN)
+        .args(["status", "--learner", &url])
+        .env_remove("NEONAV_TOKEN")
+        .output()
+        .unwrap();
+    assert!(!denied.status.success());
+    assert!(String::from_utf8_lossy(&denied.stderr).contains("bearer token"));
+    let allowed = Command::new(BIN)
+        .args(["status", "--json", "--learner", &url])
+        .env("NEONAV_TOKEN", "s3cret")
+        .output()
+        .unwrap();
+    assert!(
+        allowed.status.success(),
+        "{}",
+        String::from_utf8_lossy(&allowed.stderr)
+    );
+    let s: serde_json::Value = serde_json::from_slice(&allowed.stdout).unwrap();
+    assert_eq!(s["shards_accepted"], 1);
 }

@@ -18,16 +18,21 @@ fn fail(reason: impl Into<String>) -> EvaluatorError {
 
 /// Downloads checkpoint `id` (or `latest`) from the learner at `learner` into
 /// `out/<id>/`; returns that directory. A checkpoint already there that verifies is kept.
-pub async fn download_checkpoint(learner: &str, id: &str, out: &Path) -> Result<PathBuf> {
+pub async fn download_checkpoint(
+    learner: &neonav_proto::Remote,
+    id: &str,
+    out: &Path,
+) -> Result<PathBuf> {
     if id != "latest" {
         let dest = out.join(id);
         if checkpoint::parse_dir_name(id).is_some() && checkpoint::verify(&dest).is_ok() {
             return Ok(dest);
         }
     }
-    let mut client = neonav_proto::learner_client(learner)
+    let mut client = learner
+        .learner()
         .await
-        .map_err(|e| EvaluatorError::Learner(format!("cannot reach {learner}: {e}")))?;
+        .map_err(|e| EvaluatorError::Learner(e.to_string()))?;
     let mut stream = client
         .download_checkpoint(DownloadCheckpointRequest { id: id.into() })
         .await

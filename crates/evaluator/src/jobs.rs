@@ -21,7 +21,7 @@ use crate::store::{Row, State, StoreHandle};
 
 pub struct Runner {
     pub store: StoreHandle,
-    pub learner: String,
+    pub learner: neonav_proto::Remote,
     pub data: PathBuf,
     /// Where downloaded checkpoints are kept.
     pub checkpoints: PathBuf,

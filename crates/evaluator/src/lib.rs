@@ -22,12 +22,14 @@ use std::time::Duration;
 use burn::tensor::Device;
 use neonav_env::dataset::Dataset;
 use neonav_proto::MAX_MESSAGE_BYTES;
+use neonav_proto::auth::RequireToken;
 use neonav_proto::v1::ListCheckpointsRequest;
 use neonav_proto::v1::evaluator_server::EvaluatorServer;
 use serde::{Deserialize, Serialize};
 use tokio::net::TcpListener;
 use tokio::sync::mpsc;
 use tokio_stream::wrappers::TcpListenerStream;
+use tonic::service::interceptor::InterceptedService;
 
 pub use error::{EvaluatorError, Result};
 use jobs::Runner;
@@ -46,6 +48,8 @@ pub struct Follow {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct EvaluatorConfig {
     pub learner: String,
+    /// Bearer token required of clients and sent to the learner.
+    pub token: Option<String>,
     pub data: PathBuf,
     /// Directory of the results database (`results.sqlite`) and downloaded checkpoints.
     pub store: PathBuf,
@@ -56,7 +60,7 @@ async fn follow(service: EvaluatorService, follow: Follow) {
     loop {
         let evaluated = service.store.evaluated().await;
         let listed = async {
-            let mut c = neonav_proto::learner_client(&service.learner).await.ok()?;
+            let mut c = service.learner.learner().await.ok()?;
             c.list_checkpoints(ListCheckpointsRequest {}).await.ok()
         }
         .await;
@@ -117,7 +121,7 @@ pub async fn serve(
     }
     let runner = Runner {
         store: store.clone(),
-        learner: config.learner.clone(),
+        learner: neonav_proto::Remote::new(config.learner.clone(), config.token.clone()),
         data: config.data.clone(),
         checkpoints: config.store.join("checkpoints"),
         device,
@@ -126,7 +130,7 @@ pub async fn serve(
     let service = EvaluatorService {
         store,
         queue,
-        learner: config.learner.clone(),
+        learner: neonav_proto::Remote::new(config.learner.clone(), config.token.clone()),
         splits,
     };
     if let Some(f) = config.follow.clone() {
@@ -152,11 +156,12 @@ pub async fn serve(
     tonic::transport::Server::builder()
         .add_service(health_service)
         .add_service(reflection)
-        .add_service(
+        .add_service(InterceptedService::new(
             EvaluatorServer::new(service)
                 .max_decoding_message_size(MAX_MESSAGE_BYTES)
                 .max_encoding_message_size(MAX_MESSAGE_BYTES),
-        )
+            RequireToken::new(config.token.clone()),
+        ))
         .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
         .await
         .map_err(|e| EvaluatorError::Serve {

@@ -26,7 +26,7 @@ type ResponseStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send + '
 pub struct EvaluatorService {
     pub store: StoreHandle,
     pub queue: mpsc::Sender<String>,
-    pub learner: String,
+    pub learner: neonav_proto::Remote,
     /// Split name → number of tasks in its file.
     pub splits: std::collections::BTreeMap<String, usize>,
 }
@@ -106,14 +106,11 @@ impl EvaluatorService {
                 "checkpoint: {requested:?} is neither \"latest\" nor an id like step-0000000100"
             )));
         }
-        let mut client = neonav_proto::learner_client(&self.learner)
+        let mut client = self
+            .learner
+            .learner()
             .await
-            .map_err(|e| {
-                Status::unavailable(format!(
-                    "the learner at {} is unreachable: {e}",
-                    self.learner
-                ))
-            })?;
+            .map_err(|e| Status::unavailable(format!("the learner: {e}")))?;
         let list = client
             .list_checkpoints(ListCheckpointsRequest {})
             .await?

@@ -84,6 +84,7 @@ async fn an_interrupted_job_resumes_with_its_stored_episodes() {
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let config = EvaluatorConfig {
         learner: "http://127.0.0.1:9".into(),
+        token: None,
         data: data.path().to_path_buf(),
         store: store_dir.path().to_path_buf(),
         follow: None,

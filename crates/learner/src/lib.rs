@@ -27,11 +27,13 @@ use neonav_model::config::{LossConfig, NetworkConfig, Variant};
 use neonav_model::run::{check_dataset_fits, checkpoints_dir};
 use neonav_model::train::{OptimConfig, Trainer};
 use neonav_proto::MAX_MESSAGE_BYTES;
+use neonav_proto::auth::RequireToken;
 use neonav_proto::v1::learner_server::LearnerServer;
 use serde::{Deserialize, Serialize};
 use tokio::net::TcpListener;
 use tokio::sync::{oneshot, watch};
 use tokio_stream::wrappers::TcpListenerStream;
+use tonic::service::interceptor::InterceptedService;
 
 pub use error::{LearnerError, Result};
 use replay::{DedupTable, ReplayConfig, ReplayHandle};
@@ -54,6 +56,8 @@ pub struct LearnerConfig {
     pub max_payload_bytes: usize,
     pub max_steps_per_shard: usize,
     pub seed: u64,
+    /// Bearer token required of clients (none: open).
+    pub token: Option<String>,
 }
 
 impl LearnerConfig {
@@ -70,6 +74,7 @@ impl LearnerConfig {
             max_payload_bytes: 16 << 20,
             max_steps_per_shard: 1024,
             seed: 0,
+            token: None,
         }
     }
 }
@@ -203,7 +208,10 @@ pub async fn serve(
     tonic::transport::Server::builder()
         .add_service(health_service)
         .add_service(reflection)
-        .add_service(learner)
+        .add_service(InterceptedService::new(
+            learner,
+            RequireToken::new(config.token.clone()),
+        ))
         .serve_with_incoming_shutdown(TcpListenerStream::new(listener), stopping)
         .await
         .map_err(|e| LearnerError::Serve {

@@ -38,6 +38,8 @@ use uplink::{Uplink, UplinkConfig, UplinkCounters};
 pub struct WorkerConfig {
     /// The learner's URL, e.g. `http://127.0.0.1:50051`.
     pub learner: String,
+    /// Bearer token for the learner, when it requires one.
+    pub token: Option<String>,
     pub data: PathBuf,
     pub id: String,
     pub threads: usize,
@@ -53,6 +55,7 @@ impl WorkerConfig {
     pub fn new(learner: String, data: PathBuf, id: String) -> Self {
         Self {
             learner,
+            token: None,
             data,
             id,
             threads: 1,
@@ -198,8 +201,9 @@ pub async fn run(
     tracing::info!(id = %config.id, learner = %config.learner, threads = config.threads, "worker starting");
 
     let (policy_tx, policy_rx) = watch::channel(None);
+    let remote = neonav_proto::Remote::new(config.learner.clone(), config.token.clone());
     let follower = tokio::spawn(policy::follow(
-        config.learner.clone(),
+        remote.clone(),
         config.policy_poll,
         policy_tx,
     ));
@@ -207,7 +211,7 @@ pub async fn run(
     let (counters_tx, counters_rx) = watch::channel(UplinkCounters::default());
     let uplink = tokio::spawn(
         Uplink {
-            url: config.learner.clone(),
+            learner: remote,
             config: config.uplink,
             inbox: shard_rx,
             counters: counters_tx,

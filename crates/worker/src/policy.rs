@@ -5,12 +5,10 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use neonav_model::config::NetworkConfig;
-use neonav_proto::v1::learner_client::LearnerClient;
 use neonav_proto::v1::{GetPolicyRequest, policy_chunk};
 use sha2::{Digest, Sha256};
 use tokio::sync::watch;
 use tokio_stream::StreamExt;
-use tonic::transport::Channel;
 
 use crate::error::{Result, WorkerError};
 
@@ -24,7 +22,7 @@ pub struct FetchedPolicy {
 
 /// The newest snapshot if it is above `newer_than`, `None` when the learner has nothing newer.
 pub async fn fetch(
-    client: &mut LearnerClient<Channel>,
+    client: &mut neonav_proto::auth::Learner,
     newer_than: u64,
 ) -> Result<Option<FetchedPolicy>> {
     let mut stream = client
@@ -77,7 +75,7 @@ pub async fn fetch(
 
 /// Polls the learner for newer snapshots until every receiver is gone.
 pub async fn follow(
-    url: String,
+    learner: neonav_proto::Remote,
     every: Duration,
     updates: watch::Sender<Option<Arc<FetchedPolicy>>>,
 ) {
@@ -85,7 +83,7 @@ pub async fn follow(
     let mut version = 0;
     while !updates.is_closed() {
         if client.is_none() {
-            client = neonav_proto::learner_client(&url).await.ok();
+            client = learner.learner().await.ok();
         }
         if let Some(c) = client.as_mut() {
             match fetch(c, version).await {

@@ -9,12 +9,10 @@ use std::collections::VecDeque;
 use std::time::Duration;
 
 use neonav_env::rng::Rng;
-use neonav_proto::v1::learner_client::LearnerClient;
 use neonav_proto::v1::{AckStatus, Shard, ShardAck};
 use serde::{Deserialize, Serialize};
 use tokio::sync::{mpsc, watch};
 use tokio_stream::wrappers::ReceiverStream;
-use tonic::transport::Channel;
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct UplinkConfig {
@@ -67,7 +65,7 @@ impl Backoff {
 }
 
 pub struct Uplink {
-    pub url: String,
+    pub learner: neonav_proto::Remote,
     pub config: UplinkConfig,
     pub inbox: mpsc::Receiver<Shard>,
     pub counters: watch::Sender<UplinkCounters>,
@@ -97,7 +95,7 @@ impl Uplink {
             if !inbox_open && pending.is_empty() {
                 return;
             }
-            let end = match neonav_proto::learner_client(&self.url).await {
+            let end = match self.learner.learner().await {
                 Ok(client) => {
                     counters.connects += 1;
                     if !first_connect {
@@ -162,7 +160,7 @@ impl Uplink {
 
     async fn stream(
         &mut self,
-        mut client: LearnerClient<Channel>,
+        mut client: neonav_proto::auth::Learner,
         pending: &mut VecDeque<Shard>,
         counters: &mut UplinkCounters,
         inbox_open: &mut bool,

@@ -14,7 +14,7 @@ use clap::{Args, Subcommand};
 use neonav_proto::v1::{GetStatusRequest, RequestEvaluationRequest};
 
 use crate::commands::evaluation::{evaluator_client, print_evaluation, wait_for};
-use crate::commands::service::runtime;
+use crate::commands::service::{Auth, runtime};
 use crate::progress;
 
 #[derive(Subcommand)]
@@ -49,6 +49,9 @@ pub struct LocalArgs {
     /// Test tasks in the final evaluation.
     #[arg(long, default_value_t = 100)]
     eval_tasks: u32,
+    /// Every process requires (and sends) this token.
+    #[command(flatten)]
+    auth: Auth,
 }
 
 /// A child process, stopped when dropped.
@@ -84,11 +87,13 @@ fn start(
     args: &[String],
     log: &Path,
     announces: bool,
+    token: Option<&str>,
 ) -> Result<(Service, Option<String>)> {
     let exe = std::env::current_exe().context("cannot find the neonav binary")?;
     let log_file = File::create(log).with_context(|| format!("cannot create {}", log.display()))?;
     let mut child = Command::new(exe)
         .args(args)
+        .envs(token.map(|t| ("NEONAV_TOKEN", t)))
         .stdout(if announces {
             Stdio::piped()
         } else {
@@ -168,6 +173,7 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
         ],
         &logs.join("learner.log"),
         true,
+        args.auth.token.as_deref(),
     )?;
     let learner_url = format!("http://{}", addr.unwrap_or_default());
     println!(
@@ -189,6 +195,7 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
         ],
         &logs.join("evaluator.log"),
         true,
+        args.auth.token.as_deref(),
     )?;
     let evaluator_url = format!("http://{}", addr.unwrap_or_default());
     println!(
@@ -215,6 +222,7 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
             ],
             &log,
             false,
+            args.auth.token.as_deref(),
         )?;
         println!("worker {i}   (log {})", log.display());
         workers.push(w);
@@ -222,7 +230,9 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
 
     let rt = runtime()?;
     let result = rt.block_on(async {
-        let mut learner_client = neonav_proto::learner_client(&learner_url).await?;
+        let mut learner_client = neonav_proto::Remote::new(&learner_url, args.auth.token.clone())
+            .learner()
+            .await?;
         let bar = progress::bar(args.steps, "train");
         let final_id = neonav_model::checkpoint::dir_name(args.steps);
         loop {
@@ -261,7 +271,7 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
             st.samples_per_s,
             100.0 * st.starved_fraction
         );
-        let mut client = evaluator_client(&evaluator_url).await?;
+        let mut client = evaluator_client(&evaluator_url, &args.auth).await?;
         let job = client
             .request_evaluation(RequestEvaluationRequest {
                 checkpoint: "latest".into(),

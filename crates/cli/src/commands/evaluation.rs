@@ -7,16 +7,16 @@ use std::time::Duration;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use neonav_evaluator::{EvaluatorConfig, Follow};
-use neonav_proto::v1::evaluator_client::EvaluatorClient;
+use neonav_proto::Remote;
+use neonav_proto::auth::Evaluator;
 use neonav_proto::v1::{
     Evaluation, GetEvaluationRequest, JobState, ListEvaluationsRequest, RequestEvaluationRequest,
     WatchEvaluationRequest,
 };
 use tokio_stream::StreamExt;
-use tonic::transport::Channel;
 
 use crate::commands::device::{DeviceKind, device};
-use crate::commands::service::{runtime, shutdown_signal};
+use crate::commands::service::{Auth, runtime, shutdown_signal};
 use crate::progress;
 
 #[derive(Args)]
@@ -42,11 +42,14 @@ pub struct EvaluatorArgs {
     /// Seconds between looks at the learner's checkpoints.
     #[arg(long, default_value_t = 10)]
     follow_every: u64,
+    #[command(flatten)]
+    auth: Auth,
 }
 
 pub fn run_evaluator(args: EvaluatorArgs) -> Result<()> {
     let config = EvaluatorConfig {
         learner: args.learner,
+        token: args.auth.token,
         data: args.data,
         store: args.store,
         follow: args.follow.then(|| Follow {
@@ -96,6 +99,8 @@ pub enum RemoteEval {
         wait: bool,
         #[arg(long)]
         json: bool,
+        #[command(flatten)]
+        auth: Auth,
     },
     /// The evaluator's jobs, newest first.
     List {
@@ -103,6 +108,8 @@ pub enum RemoteEval {
         evaluator: String,
         #[arg(long)]
         json: bool,
+        #[command(flatten)]
+        auth: Auth,
     },
     /// One job's results: overall, per scene, and per episode with --csv.
     Show {
@@ -114,18 +121,13 @@ pub enum RemoteEval {
         /// Write per-episode rows keyed by (scene, task) to this CSV file.
         #[arg(long)]
         csv: Option<PathBuf>,
+        #[command(flatten)]
+        auth: Auth,
     },
 }
 
-pub async fn evaluator_client(url: &str) -> Result<EvaluatorClient<Channel>> {
-    let channel = tonic::transport::Endpoint::from_shared(url.to_string())?
-        .connect_timeout(Duration::from_secs(5))
-        .connect()
-        .await
-        .with_context(|| format!("cannot reach the evaluator at {url}"))?;
-    Ok(EvaluatorClient::new(channel)
-        .max_decoding_message_size(neonav_proto::MAX_MESSAGE_BYTES)
-        .max_encoding_message_size(neonav_proto::MAX_MESSAGE_BYTES))
+pub async fn evaluator_client(url: &str, auth: &Auth) -> Result<Evaluator> {
+    Ok(Remote::new(url, auth.token.clone()).evaluator().await?)
 }
 
 fn state_name(code: i32) -> &'static str {
@@ -199,7 +201,7 @@ pub fn print_evaluation(e: &Evaluation) {
 }
 
 /// Follows a job with a progress bar until it ends; returns its results.
-pub async fn wait_for(client: &mut EvaluatorClient<Channel>, job: &str) -> Result<Evaluation> {
+pub async fn wait_for(client: &mut Evaluator, job: &str) -> Result<Evaluation> {
     let mut stream = client
         .watch_evaluation(WatchEvaluationRequest { job_id: job.into() })
         .await
@@ -232,8 +234,9 @@ pub fn run_remote(cmd: RemoteEval) -> Result<()> {
                 greedy,
                 wait,
                 json,
+                auth,
             } => {
-                let mut client = evaluator_client(&evaluator).await?;
+                let mut client = evaluator_client(&evaluator, &auth).await?;
                 let r = client
                     .request_evaluation(RequestEvaluationRequest {
                         checkpoint,
@@ -267,8 +270,12 @@ pub fn run_remote(cmd: RemoteEval) -> Result<()> {
                 }
                 Ok(())
             }
-            RemoteEval::List { evaluator, json } => {
-                let mut client = evaluator_client(&evaluator).await?;
+            RemoteEval::List {
+                evaluator,
+                json,
+                auth,
+            } => {
+                let mut client = evaluator_client(&evaluator, &auth).await?;
                 let list = client
                     .list_evaluations(ListEvaluationsRequest {})
                     .await
@@ -299,8 +306,9 @@ pub fn run_remote(cmd: RemoteEval) -> Result<()> {
                 job,
                 json,
                 csv,
+                auth,
             } => {
-                let mut client = evaluator_client(&evaluator).await?;
+                let mut client = evaluator_client(&evaluator, &auth).await?;
                 let e = client
                     .get_evaluation(GetEvaluationRequest { job_id: job })
                     .await

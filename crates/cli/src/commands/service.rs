@@ -47,6 +47,14 @@ pub async fn shutdown_signal() {
     }
 }
 
+/// `--token`, or `NEONAV_TOKEN` in the environment.
+#[derive(Args, Clone, Debug, Default)]
+pub struct Auth {
+    /// Bearer token: servers require it of callers, clients send it.
+    #[arg(long, env = "NEONAV_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
+}
+
 #[derive(Args)]
 pub struct LearnerArgs {
     /// Address to serve on, e.g. 0.0.0.0:50051 (port 0 picks a free one).
@@ -92,6 +100,8 @@ pub struct LearnerArgs {
     seed: u64,
     #[arg(long, value_enum, default_value_t = DeviceKind::Cpu)]
     device: DeviceKind,
+    #[command(flatten)]
+    auth: Auth,
 }
 
 pub fn run_learner(args: LearnerArgs) -> Result<()> {
@@ -111,6 +121,7 @@ pub fn run_learner(args: LearnerArgs) -> Result<()> {
     config.replay.capacity_bytes = args.replay_mb << 20;
     config.replay.max_reuse = args.max_reuse;
     config.seed = args.seed;
+    config.token = args.auth.token;
     if !args.max_reuse.is_finite() || args.max_reuse <= 0.0 {
         bail!("--max-reuse must be positive");
     }
@@ -160,6 +171,8 @@ pub struct WorkerArgs {
     max_shards: Option<u64>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    #[command(flatten)]
+    auth: Auth,
 }
 
 pub fn run_worker(args: WorkerArgs) -> Result<()> {
@@ -174,6 +187,7 @@ pub fn run_worker(args: WorkerArgs) -> Result<()> {
     config.uplink.window = args.window.max(1);
     config.max_shards = args.max_shards;
     config.seed = args.seed;
+    config.token = args.auth.token;
     let dev = device(DeviceKind::Cpu)?;
     let counters = runtime()?
         .block_on(neonav_worker::run(config, dev, shutdown_signal()))
@@ -188,13 +202,15 @@ pub struct StatusArgs {
     learner: String,
     #[arg(long)]
     json: bool,
+    #[command(flatten)]
+    auth: Auth,
 }
 
 pub fn run_status(args: StatusArgs) -> Result<()> {
     runtime()?.block_on(async move {
-        let mut client = neonav_proto::learner_client(&args.learner)
-            .await
-            .with_context(|| format!("cannot reach the learner at {}", args.learner))?;
+        let mut client = neonav_proto::Remote::new(&args.learner, args.auth.token)
+            .learner()
+            .await?;
         let s = client.get_status(GetStatusRequest {}).await?.into_inner();
         if args.json {
             let loss: serde_json::Map<String, serde_json::Value> = s
@@ -266,6 +282,8 @@ pub enum CheckpointCommand {
         learner: String,
         #[arg(long)]
         json: bool,
+        #[command(flatten)]
+        auth: Auth,
     },
     /// Copy a checkpoint from the learner, verifying every file's sha256.
     Download {
@@ -277,16 +295,20 @@ pub enum CheckpointCommand {
         /// The checkpoint is written to OUT/<id>/.
         #[arg(long)]
         out: PathBuf,
+        #[command(flatten)]
+        auth: Auth,
     },
 }
 
 pub fn run_checkpoint(cmd: CheckpointCommand) -> Result<()> {
     runtime()?.block_on(async move {
         match cmd {
-            CheckpointCommand::List { learner, json } => {
-                let mut client = neonav_proto::learner_client(&learner)
-                    .await
-                    .with_context(|| format!("cannot reach the learner at {learner}"))?;
+            CheckpointCommand::List {
+                learner,
+                json,
+                auth,
+            } => {
+                let mut client = neonav_proto::Remote::new(learner, auth.token).learner().await?;
                 let list = client
                     .list_checkpoints(ListCheckpointsRequest {})
                     .await?
@@ -304,8 +326,14 @@ pub fn run_checkpoint(cmd: CheckpointCommand) -> Result<()> {
                 }
                 Ok(())
             }
-            CheckpointCommand::Download { learner, id, out } => {
-                let dir = neonav_evaluator::fetch::download_checkpoint(&learner, &id, &out).await?;
+            CheckpointCommand::Download {
+                learner,
+                id,
+                out,
+                auth,
+            } => {
+                let remote = neonav_proto::Remote::new(learner, auth.token);
+                let dir = neonav_evaluator::fetch::download_checkpoint(&remote, &id, &out).await?;
                 println!("{}", dir.display());
                 Ok(())
             }
