@@ -1,0 +1,47 @@
+# Environment workers: scale with `kubectl -n neonav scale deployment/worker --replicas=N`.
+# Each pod's name is its worker id; a worker may join or leave at any time.
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: worker
+  labels: {app: neonav, component: worker}
+spec:
+  replicas: 4
+  selector:
+    matchLabels: {app: neonav, component: worker}
+  template:
+    metadata:
+      labels: {app: neonav, component: worker}
+    spec:
+      # SIGTERM: stop rolling out, deliver what is unacked.
+      terminationGracePeriodSeconds: 30
+      initContainers:
+        - name: benchmark
+          image: neonav
+          args: ["scenes", "generate", "--out", "/data/benchmark", "--seed", "$(DATA_SEED)", "--no-rgb", "--force"]
+          envFrom: [{configMapRef: {name: neonav-config}}]
+          volumeMounts: [{name: data, mountPath: /data}]
+      containers:
+        - name: worker
+          image: neonav
+          args:
+            - worker
+            - --learner=http://learner:50051
+            - --data=/data/benchmark
+            - --id=$(POD_NAME)
+            - --threads=$(WORKER_THREADS)
+            - --expert-mix=$(EXPERT_MIX)
+            - --log-format=json
+          envFrom: [{configMapRef: {name: neonav-config}}]
+          env:
+            - name: POD_NAME
+              valueFrom: {fieldRef: {fieldPath: metadata.name}}
+            - name: NEONAV_TOKEN
+              valueFrom: {secretKeyRef: {name: neonav-token, key: token}}
+          resources:
+            requests: {cpu: "2", memory: 2Gi}
+            limits: {memory: 4Gi}
+          volumeMounts: [{name: data, mountPath: /data}]
+      volumes:
+        - name: data
+          emptyDir: {}
