@@ -458,7 +458,13 @@ fn malformed_shards_get_invalid_argument_naming_the_field_and_training_goes_on()
     let tmp = tempfile::tempdir().unwrap();
     let (data, run) = (tmp.path().join("data"), tmp.path().join("run"));
     tiny_dataset(&data);
-    let (_learner, url) = learner(&data, &run, &[]);
+    let metrics_port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let metrics_addr = format!("127.0.0.1:{metrics_port}");
+    let (_learner, url) = learner(&data, &run, &["--metrics-listen", &metrics_addr]);
     let mut cases: Vec<(&str, Shard)> = Vec::new();
     let mut d = shard_data();
     d.observations[0].depth_mm = vec![0u8; 100].into();
@@ -533,6 +539,30 @@ fn malformed_shards_get_invalid_argument_naming_the_field_and_training_goes_on()
     assert_eq!(s.shards_rejected, 2 * cases.len() as u64);
     assert_eq!(s.shards_accepted, 20);
     assert_eq!(s.shards_duplicate, 1);
+    // The same counts for Prometheus.
+    let want = format!(
+        "neonav_learner_shards_total{{outcome=\"rejected\"}} {}",
+        2 * cases.len()
+    );
+    wait_for("the metrics", Duration::from_secs(10), || {
+        scrape(&metrics_addr).contains(&want)
+    });
+    assert!(scrape(&metrics_addr).contains("neonav_learner_updates_total"));
+}
+
+/// GET /metrics over a plain socket.
+fn scrape(addr: &str) -> String {
+    use std::io::{Read, Write};
+    let Ok(mut s) = std::net::TcpStream::connect(addr) else {
+        return String::new();
+    };
+    let _ = write!(
+        s,
+        "GET /metrics HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    );
+    let mut body = String::new();
+    let _ = s.read_to_string(&mut body);
+    body
 }
 
 #[test]

@@ -35,8 +35,14 @@ impl Runner {
             let _guard = span.enter();
             tracing::info!("evaluation started");
             match self.run_job(&id).await {
-                Ok(()) => tracing::info!("evaluation done"),
+                Ok(()) => {
+                    metrics::counter!("neonav_evaluator_jobs_total", "outcome" => "done")
+                        .increment(1);
+                    tracing::info!("evaluation done")
+                }
                 Err(e) => {
+                    metrics::counter!("neonav_evaluator_jobs_total", "outcome" => "failed")
+                        .increment(1);
                     tracing::error!(error = %e, "evaluation failed");
                     if let Err(e) = self.store.finish(&id, State::Failed, &e.to_string()).await {
                         tracing::error!(error = %e, "cannot record the failure");
@@ -100,6 +106,8 @@ impl Runner {
                     greedy: job.spec.greedy,
                 },
                 |results| {
+                    metrics::counter!("neonav_evaluator_episodes_total")
+                        .increment(results.len() as u64);
                     store
                         .add_rows_blocking(&id, results.iter().map(Row::from).collect())
                         .map_err(|e| neonav_model::ModelError::Data(e.to_string()))

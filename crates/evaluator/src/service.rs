@@ -177,6 +177,7 @@ impl Evaluator for EvaluatorService {
                 greedy: r.greedy,
             })
             .await?;
+        metrics::counter!("neonav_evaluator_requests_total").increment(1);
         tracing::info!(job = %job.id, %checkpoint, "evaluation queued");
         Ok(Response::new(RequestEvaluationResponse {
             job_id: job.id,

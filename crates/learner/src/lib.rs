@@ -9,6 +9,7 @@
 //! `trainer` (the OS thread owning the model), `service` (the gRPC handlers).
 
 pub mod error;
+pub mod metrics;
 pub mod replay;
 pub mod service;
 pub mod trainer;
@@ -159,6 +160,11 @@ pub async fn serve(
         variant: config.variant.name().into(),
         preset: config.preset.clone(),
     };
+    tokio::spawn(metrics::sample_forever(
+        replay.clone(),
+        service.status.clone(),
+        service.policy.clone(),
+    ));
     let thread = TrainerThread {
         trainer,
         preset: config.preset.clone(),

@@ -16,7 +16,7 @@ use neonav_proto::v1::{
 use tokio_stream::StreamExt;
 
 use crate::commands::device::{DeviceKind, device};
-use crate::commands::service::{Auth, runtime, shutdown_signal};
+use crate::commands::service::{Auth, MetricsArgs, runtime, shutdown_signal};
 use crate::progress;
 
 #[derive(Args)]
@@ -44,6 +44,8 @@ pub struct EvaluatorArgs {
     follow_every: u64,
     #[command(flatten)]
     auth: Auth,
+    #[command(flatten)]
+    metrics: MetricsArgs,
 }
 
 pub fn run_evaluator(args: EvaluatorArgs) -> Result<()> {
@@ -65,6 +67,7 @@ pub fn run_evaluator(args: EvaluatorArgs) -> Result<()> {
         let listener = tokio::net::TcpListener::bind(&args.listen)
             .await
             .with_context(|| format!("cannot listen on {}", args.listen))?;
+        args.metrics.install()?;
         println!("evaluator listening on {}", listener.local_addr()?);
         std::io::stdout().flush()?;
         neonav_evaluator::serve(config, listener, dev, shutdown_signal())

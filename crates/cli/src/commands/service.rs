@@ -23,6 +23,28 @@ pub fn runtime() -> Result<tokio::runtime::Runtime> {
         .context("cannot start the async runtime")
 }
 
+/// `--metrics-listen`: where Prometheus scrapes `/metrics`.
+#[derive(Args, Clone, Debug, Default)]
+pub struct MetricsArgs {
+    /// Serve Prometheus metrics over HTTP on this address (e.g. 0.0.0.0:9100).
+    #[arg(long)]
+    pub metrics_listen: Option<std::net::SocketAddr>,
+}
+
+impl MetricsArgs {
+    /// Installs the exporter; call from inside the runtime.
+    pub fn install(&self) -> Result<()> {
+        if let Some(addr) = self.metrics_listen {
+            metrics_exporter_prometheus::PrometheusBuilder::new()
+                .with_http_listener(addr)
+                .install()
+                .with_context(|| format!("cannot serve metrics on {addr}"))?;
+            tracing::info!(%addr, "Prometheus metrics at /metrics");
+        }
+        Ok(())
+    }
+}
+
 /// Resolves on Ctrl-C or SIGTERM.
 pub async fn shutdown_signal() {
     #[cfg(unix)]
@@ -102,6 +124,8 @@ pub struct LearnerArgs {
     device: DeviceKind,
     #[command(flatten)]
     auth: Auth,
+    #[command(flatten)]
+    metrics: MetricsArgs,
 }
 
 pub fn run_learner(args: LearnerArgs) -> Result<()> {
@@ -132,6 +156,7 @@ pub fn run_learner(args: LearnerArgs) -> Result<()> {
             .await
             .with_context(|| format!("cannot listen on {}", args.listen))?;
         let addr = listener.local_addr()?;
+        args.metrics.install()?;
         // One line on stdout that scripts (and `cluster local`) wait for.
         println!("learner listening on {addr}");
         std::io::stdout().flush()?;
