@@ -154,6 +154,9 @@ pub async fn serve(
         })?;
     tracing::info!(%addr, "evaluator serving");
     tonic::transport::Server::builder()
+        .tcp_nodelay(true)
+        .initial_stream_window_size(neonav_proto::STREAM_WINDOW_BYTES)
+        .initial_connection_window_size(neonav_proto::CONNECTION_WINDOW_BYTES)
         .add_service(health_service)
         .add_service(reflection)
         .add_service(InterceptedService::new(

@@ -95,6 +95,8 @@ impl Remote {
             })?
             .connect_timeout(Duration::from_secs(5))
             .tcp_nodelay(true)
+            .initial_stream_window_size(crate::STREAM_WINDOW_BYTES)
+            .initial_connection_window_size(crate::CONNECTION_WINDOW_BYTES)
             .connect()
             .await
             .map_err(|e| RemoteError::Connect {

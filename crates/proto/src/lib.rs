@@ -18,5 +18,10 @@ pub use auth::{Remote, RemoteError};
 /// chunks; set on every server and client instead of tonic's 4 MiB default.
 pub const MAX_MESSAGE_BYTES: usize = 64 * 1024 * 1024;
 
+/// HTTP/2 flow-control windows for every server and client. hyper's 64 KiB default lets a
+/// stream of 250 KB shards move only a window per round trip; these let many shards fly.
+pub const STREAM_WINDOW_BYTES: u32 = 8 * 1024 * 1024;
+pub const CONNECTION_WINDOW_BYTES: u32 = 32 * 1024 * 1024;
+
 /// Size of the data chunks of policy snapshots and checkpoint downloads.
 pub const CHUNK_BYTES: usize = 1024 * 1024;

@@ -123,6 +123,10 @@ fn bench_act(preset: &str, iters: usize, kind: DeviceKind, as_json: bool) -> Res
 
 #[derive(Subcommand)]
 pub enum BenchCommand {
+    /// Shard ingest of a learner on loopback (validated, de-duplicated, in the replay)
+    /// against the same bytes over a bare loopback TCP socket; JSON keys
+    /// `ingest_mb_per_s`, `raw_tcp_mb_per_s`.
+    Ingest(crate::commands::ingest_bench::IngestArgs),
     /// Training speed: samples/s of forward + backward + RMSprop over a batch of random
     /// inputs (each sample: 4 views, a target and a next view), as the PyTorch reference.
     Train {
@@ -166,6 +170,7 @@ pub enum BenchCommand {
 
 pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
+        BenchCommand::Ingest(args) => crate::commands::ingest_bench::bench_ingest(args),
         BenchCommand::Train {
             preset,
             batch,

@@ -2,6 +2,7 @@ pub mod bench;
 pub mod cluster;
 pub mod device;
 pub mod evaluation;
+pub mod ingest_bench;
 pub mod navigate;
 pub mod scenes;
 pub mod service;

@@ -1,0 +1,255 @@
+//! `neonav bench ingest`: how fast a learner on loopback takes shards in (validated,
+//! de-duplicated, in the replay, acked), against the same bytes through a bare loopback TCP
+//! socket in the same run. The learner does not train here (`--steps 0`), so the figure is
+//! the ingest path alone.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use burn::tensor::Device;
+use clap::Args;
+use neonav_env::dataset::Dataset;
+use neonav_env::expert::SceneExperts;
+use neonav_env::scene::Scene;
+use neonav_learner::LearnerConfig;
+use neonav_model::data::{Actor, Collector, RolloutConfig};
+use neonav_proto::v1::{AckStatus, GetStatusRequest, Shard};
+use neonav_worker::shard::{seal, shard_data, split_by_scene};
+use prost::Message;
+use serde_json::json;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio_stream::StreamExt;
+
+use crate::commands::service::runtime;
+
+#[derive(Args)]
+pub struct IngestArgs {
+    /// Dataset whose train split the shards come from (64×64 for the default preset).
+    #[arg(long, default_value = "data/benchmark")]
+    data: PathBuf,
+    /// Concurrent shard streams.
+    #[arg(long, default_value_t = 2)]
+    workers: usize,
+    /// Shards per stream.
+    #[arg(long, default_value_t = 400)]
+    shards: usize,
+    #[arg(long, default_value = "small")]
+    preset: String,
+    #[arg(long)]
+    json: bool,
+}
+
+/// Expert rollouts: realistic shards without a policy.
+struct NoPolicy;
+impl Actor for NoPolicy {
+    fn act(
+        &mut self,
+        _: &Scene,
+        _: usize,
+        _: [u32; 4],
+        _: u32,
+        _: Option<neonav_env::Action>,
+    ) -> neonav_env::Action {
+        neonav_env::Action::Stop
+    }
+}
+
+fn make_shards(data: &PathBuf, count: usize) -> Result<Vec<neonav_proto::v1::ShardData>> {
+    let dataset = Dataset::open(data)?;
+    let scenes = dataset.load_split("train")?;
+    let experts: Vec<SceneExperts> = dataset.experts(&scenes);
+    let pairs: Vec<(&Scene, &SceneExperts)> = scenes.iter().zip(&experts).collect();
+    let config = RolloutConfig {
+        expert_mix: 1.0,
+        ..RolloutConfig::default()
+    };
+    let mut collector = Collector::new(pairs, dataset.meta.sampler, config, 5)?;
+    let mut out = Vec::with_capacity(count);
+    while out.len() < count {
+        for segment in collector.collect(&mut NoPolicy)? {
+            for (scene, steps) in split_by_scene(&segment) {
+                out.push(shard_data(&scenes[scene], steps, 1, false));
+            }
+        }
+    }
+    out.truncate(count);
+    Ok(out)
+}
+
+pub fn bench_ingest(args: IngestArgs) -> Result<()> {
+    if args.workers == 0 || args.shards == 0 {
+        bail!("--workers and --shards must be positive");
+    }
+    let payloads = make_shards(&args.data, args.shards)?;
+    let streams: Vec<Vec<Shard>> = (0..args.workers)
+        .map(|w| {
+            payloads
+                .iter()
+                .enumerate()
+                .map(|(i, d)| seal(&format!("bench-{w}"), i as u64 + 1, d))
+                .collect()
+        })
+        .collect();
+    let total_bytes: usize = streams.iter().flatten().map(|s| s.encoded_len()).sum();
+    let total_shards = args.workers * args.shards;
+    let run = tempfile_dir()?;
+    let mut config = LearnerConfig::new(args.data.clone(), run.clone());
+    config.preset = args.preset.clone();
+    config.trainer.max_steps = Some(0);
+    config.replay.capacity_bytes = 1 << 30;
+
+    let rt = runtime()?;
+    let (ingest_s, raw_s) = rt.block_on(async move {
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+        let url = format!("http://{}", listener.local_addr()?);
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let server = tokio::spawn(neonav_learner::serve(
+            config,
+            listener,
+            Device::flex().autodiff(),
+            async {
+                let _ = stopped.await;
+            },
+        ));
+        let remote = neonav_proto::Remote::new(&url, None);
+        // Wait until it serves.
+        let mut client = loop {
+            if let Ok(mut c) = remote.learner().await {
+                if c.get_status(GetStatusRequest {}).await.is_ok() {
+                    break c;
+                }
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        };
+        let started = Instant::now();
+        let mut tasks = Vec::new();
+        for shards in streams.clone() {
+            let remote = remote.clone();
+            tasks.push(tokio::spawn(async move {
+                let mut c = remote.learner().await?;
+                let n = shards.len();
+                let mut acks = c
+                    .push_shards(tokio_stream::iter(shards))
+                    .await?
+                    .into_inner();
+                let mut accepted = 0;
+                while let Some(ack) = acks.next().await {
+                    if ack?.status == AckStatus::Accepted as i32 {
+                        accepted += 1;
+                    }
+                    if accepted == n {
+                        break;
+                    }
+                }
+                anyhow::ensure!(accepted == n, "only {accepted} of {n} shards accepted");
+                anyhow::Ok(())
+            }));
+        }
+        for t in tasks {
+            t.await??;
+        }
+        let ingest_s = started.elapsed().as_secs_f64();
+        let status = client.get_status(GetStatusRequest {}).await?.into_inner();
+        anyhow::ensure!(
+            status.shards_accepted as usize == total_shards,
+            "the learner counted {} accepted shards of {total_shards}",
+            status.shards_accepted
+        );
+        let _ = stop.send(());
+        server.await??;
+
+        // The same bytes over bare loopback TCP, length-prefixed, read and discarded.
+        let raw = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+        let raw_addr = raw.local_addr()?;
+        let workers = streams.len();
+        let sink = tokio::spawn(async move {
+            let mut readers = Vec::new();
+            for _ in 0..workers {
+                let (mut sock, _) = raw.accept().await?;
+                readers.push(tokio::spawn(async move {
+                    let mut buf = vec![0u8; 1 << 20];
+                    let mut n = 0usize;
+                    loop {
+                        let k = sock.read(&mut buf).await?;
+                        if k == 0 {
+                            break;
+                        }
+                        n += k;
+                    }
+                    std::io::Result::Ok(n)
+                }));
+            }
+            let mut total = 0;
+            for r in readers {
+                total += r.await??;
+            }
+            anyhow::Ok(total)
+        });
+        let started = Instant::now();
+        let mut senders = Vec::new();
+        for shards in streams {
+            senders.push(tokio::spawn(async move {
+                let mut sock = tokio::net::TcpStream::connect(raw_addr).await?;
+                sock.set_nodelay(true)?;
+                for s in shards {
+                    let bytes = s.encode_to_vec();
+                    sock.write_all(&(bytes.len() as u32).to_le_bytes()).await?;
+                    sock.write_all(&bytes).await?;
+                }
+                sock.shutdown().await?;
+                anyhow::Ok(())
+            }));
+        }
+        for s in senders {
+            s.await??;
+        }
+        let received = sink.await??;
+        let raw_s = started.elapsed().as_secs_f64();
+        anyhow::ensure!(
+            received >= total_bytes,
+            "raw TCP moved {received} of {total_bytes} bytes"
+        );
+        anyhow::Ok((ingest_s, raw_s))
+    })?;
+    let _ = std::fs::remove_dir_all(&run);
+    let mb = total_bytes as f64 / 1e6;
+    let ingest = mb / ingest_s;
+    let raw = mb / raw_s;
+    if !args.json {
+        println!(
+            "{} streams × {} shards, {:.1} MB ({:.0} KB per shard)",
+            args.workers,
+            args.shards,
+            mb,
+            total_bytes as f64 / total_shards as f64 / 1e3
+        );
+        println!(
+            "learner ingest: {:.0} shards/s, {:.0} MB/s; raw loopback TCP: {:.0} MB/s; ratio {:.2}",
+            total_shards as f64 / ingest_s,
+            ingest,
+            raw,
+            ingest / raw
+        );
+    }
+    println!(
+        "{}",
+        json!({
+            "workers": args.workers,
+            "shards": total_shards,
+            "bytes": total_bytes,
+            "ingest_shards_per_s": total_shards as f64 / ingest_s,
+            "ingest_mb_per_s": ingest,
+            "raw_tcp_mb_per_s": raw,
+            "ratio": ingest / raw,
+        })
+    );
+    Ok(())
+}
+
+fn tempfile_dir() -> Result<PathBuf> {
+    let dir = std::env::temp_dir().join(format!("neonav-bench-ingest-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    Ok(dir)
+}
