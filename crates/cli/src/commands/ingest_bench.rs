@@ -3,7 +3,7 @@
 //! socket in the same run. The learner does not train here (`--steps 0`), so the figure is
 //! the ingest path alone.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
@@ -55,7 +55,7 @@ impl Actor for NoPolicy {
     }
 }
 
-fn make_shards(data: &PathBuf, count: usize) -> Result<Vec<neonav_proto::v1::ShardData>> {
+fn make_shards(data: &Path, count: usize) -> Result<Vec<neonav_proto::v1::ShardData>> {
     let dataset = Dataset::open(data)?;
     let scenes = dataset.load_split("train")?;
     let experts: Vec<SceneExperts> = dataset.experts(&scenes);
@@ -115,10 +115,10 @@ pub fn bench_ingest(args: IngestArgs) -> Result<()> {
         let remote = neonav_proto::Remote::new(&url, None);
         // Wait until it serves.
         let mut client = loop {
-            if let Ok(mut c) = remote.learner().await {
-                if c.get_status(GetStatusRequest {}).await.is_ok() {
-                    break c;
-                }
+            if let Ok(mut c) = remote.learner().await
+                && c.get_status(GetStatusRequest {}).await.is_ok()
+            {
+                break c;
             }
             tokio::time::sleep(Duration::from_millis(50)).await;
         };
