@@ -414,6 +414,38 @@ fn a_learner_killed_and_restarted_resumes_and_workers_reconnect() {
     assert_eq!(s.shards_rejected, 0);
 }
 
+#[test]
+fn a_worker_killed_mid_stream_and_restarted_loses_nothing_acked_and_trains_nothing_twice() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (data, run) = (tmp.path().join("data"), tmp.path().join("run"));
+    tiny_dataset(&data);
+    let (_learner, url) = learner(&data, &run, &[]);
+    let mut w = worker(&url, &data, "w", &["--window", "4"]);
+    wait_for("shards to flow", Duration::from_secs(60), || {
+        status(&url).shards_accepted >= 20
+    });
+    w.0.kill().unwrap();
+    w.0.wait().unwrap();
+    // Whatever the killed worker had in flight is settled once the connection is gone.
+    std::thread::sleep(Duration::from_millis(500));
+    let before = status(&url);
+    std::thread::sleep(Duration::from_millis(500));
+    assert_eq!(
+        status(&url).shards_accepted,
+        before.shards_accepted,
+        "nothing arrives from a dead worker"
+    );
+    // The same worker id again: its numbering starts above the old one.
+    let again = worker(&url, &data, "w", &["--max-shards", "30"]);
+    let c = worker_counters(again);
+    assert_eq!(c["accepted"], 30, "{c}");
+    assert_eq!(c["duplicate"], 0, "{c}");
+    let after = status(&url);
+    assert_eq!(after.shards_accepted, before.shards_accepted + 30);
+    assert_eq!(after.shards_duplicate, 0);
+    assert_eq!(after.shards_rejected, 0);
+}
+
 /// A valid one-step shard of a 16×16 depth observation.
 fn shard_data() -> ShardData {
     ShardData {
