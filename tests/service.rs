@@ -646,3 +646,87 @@ fn with_a_token_a_call_without_it_or_with_another_is_unauthenticated() {
     let s: serde_json::Value = serde_json::from_slice(&allowed.stdout).unwrap();
     assert_eq!(s["shards_accepted"], 1);
 }
+
+/// A certificate authority and a `localhost` certificate it signed: (ca, cert, key) PEM.
+fn tls_files(dir: &Path) -> (std::path::PathBuf, std::path::PathBuf, std::path::PathBuf) {
+    use rcgen::{BasicConstraints, CertificateParams, CertifiedIssuer, IsCa, KeyPair};
+    let mut ca_params = CertificateParams::new(Vec::<String>::new()).unwrap();
+    ca_params.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
+    let ca = CertifiedIssuer::self_signed(ca_params, KeyPair::generate().unwrap()).unwrap();
+    let key = KeyPair::generate().unwrap();
+    let cert = CertificateParams::new(vec!["localhost".to_string()])
+        .unwrap()
+        .signed_by(&key, &ca)
+        .unwrap();
+    let paths = (
+        dir.join("ca.pem"),
+        dir.join("cert.pem"),
+        dir.join("key.pem"),
+    );
+    std::fs::write(&paths.0, ca.pem()).unwrap();
+    std::fs::write(&paths.1, cert.pem()).unwrap();
+    std::fs::write(&paths.2, key.serialize_pem()).unwrap();
+    paths
+}
+
+#[test]
+fn a_learner_serves_tls_to_clients_that_trust_its_authority() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (data, run) = (tmp.path().join("data"), tmp.path().join("run"));
+    tiny_dataset(&data);
+    let (ca, cert, key) = tls_files(tmp.path());
+    let (_learner, url) = learner(
+        &data,
+        &run,
+        &[
+            "--tls-cert",
+            cert.to_str().unwrap(),
+            "--tls-key",
+            key.to_str().unwrap(),
+        ],
+    );
+    let https = url.replace("http://127.0.0.1", "https://localhost");
+    let trusted = Command::new(BIN)
+        .args([
+            "status",
+            "--json",
+            "--learner",
+            &https,
+            "--tls-ca",
+            ca.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        trusted.status.success(),
+        "{}",
+        String::from_utf8_lossy(&trusted.stderr)
+    );
+    let untrusted = Command::new(BIN)
+        .args(["status", "--learner", &https])
+        .output()
+        .unwrap();
+    assert!(
+        !untrusted.status.success(),
+        "plaintext to a TLS server must fail"
+    );
+    // A worker reaches it with the same authority.
+    let w = Proc(
+        Command::new(BIN)
+            .args([
+                "worker",
+                "--learner",
+                &https,
+                "--id",
+                "tls",
+                "--max-shards",
+                "10",
+            ])
+            .args(["--tls-ca", ca.to_str().unwrap(), "--data"])
+            .arg(&data)
+            .stdout(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    assert_eq!(worker_counters(w)["accepted"], 10);
+}

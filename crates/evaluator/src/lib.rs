@@ -50,6 +50,12 @@ pub struct EvaluatorConfig {
     pub learner: String,
     /// Bearer token required of clients and sent to the learner.
     pub token: Option<String>,
+    /// Serve TLS with this certificate and key (none: plaintext).
+    #[serde(skip)]
+    pub tls: Option<neonav_proto::auth::ServerTls>,
+    /// PEM of the authority that signed the learner's TLS certificate.
+    #[serde(skip)]
+    pub learner_tls_ca: Option<Vec<u8>>,
     pub data: PathBuf,
     /// Directory of the results database (`results.sqlite`) and downloaded checkpoints.
     pub store: PathBuf,
@@ -121,7 +127,8 @@ pub async fn serve(
     }
     let runner = Runner {
         store: store.clone(),
-        learner: neonav_proto::Remote::new(config.learner.clone(), config.token.clone()),
+        learner: neonav_proto::Remote::new(config.learner.clone(), config.token.clone())
+            .with_tls_ca(config.learner_tls_ca.clone()),
         data: config.data.clone(),
         checkpoints: config.store.join("checkpoints"),
         device,
@@ -130,7 +137,8 @@ pub async fn serve(
     let service = EvaluatorService {
         store,
         queue,
-        learner: neonav_proto::Remote::new(config.learner.clone(), config.token.clone()),
+        learner: neonav_proto::Remote::new(config.learner.clone(), config.token.clone())
+            .with_tls_ca(config.learner_tls_ca.clone()),
         splits,
     };
     if let Some(f) = config.follow.clone() {
@@ -153,7 +161,16 @@ pub async fn serve(
             reason: e.to_string(),
         })?;
     tracing::info!(%addr, "evaluator serving");
-    tonic::transport::Server::builder()
+    let mut server = tonic::transport::Server::builder();
+    if let Some(tls) = &config.tls {
+        server = server
+            .tls_config(tls.config())
+            .map_err(|e| EvaluatorError::Serve {
+                addr: addr.clone(),
+                reason: format!("TLS: {e}"),
+            })?;
+    }
+    server
         .tcp_nodelay(true)
         .initial_stream_window_size(neonav_proto::STREAM_WINDOW_BYTES)
         .initial_connection_window_size(neonav_proto::CONNECTION_WINDOW_BYTES)

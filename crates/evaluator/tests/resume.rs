@@ -85,6 +85,8 @@ async fn an_interrupted_job_resumes_with_its_stored_episodes() {
     let config = EvaluatorConfig {
         learner: "http://127.0.0.1:9".into(),
         token: None,
+        tls: None,
+        learner_tls_ca: None,
         data: data.path().to_path_buf(),
         store: store_dir.path().to_path_buf(),
         follow: None,

@@ -59,6 +59,9 @@ pub struct LearnerConfig {
     pub seed: u64,
     /// Bearer token required of clients (none: open).
     pub token: Option<String>,
+    /// Serve TLS with this certificate and key (none: plaintext).
+    #[serde(skip)]
+    pub tls: Option<neonav_proto::auth::ServerTls>,
 }
 
 impl LearnerConfig {
@@ -76,6 +79,7 @@ impl LearnerConfig {
             max_steps_per_shard: 1024,
             seed: 0,
             token: None,
+            tls: None,
         }
     }
 }
@@ -211,7 +215,16 @@ pub async fn serve(
             Ok(reason) = failed_rx => tracing::error!(%reason, "the trainer failed; shutting down"),
         }
     };
-    tonic::transport::Server::builder()
+    let mut server = tonic::transport::Server::builder();
+    if let Some(tls) = &config.tls {
+        server = server
+            .tls_config(tls.config())
+            .map_err(|e| LearnerError::Serve {
+                addr: addr.to_string(),
+                reason: format!("TLS: {e}"),
+            })?;
+    }
+    server
         .tcp_nodelay(true)
         .initial_stream_window_size(neonav_proto::STREAM_WINDOW_BYTES)
         .initial_connection_window_size(neonav_proto::CONNECTION_WINDOW_BYTES)

@@ -8,7 +8,7 @@ use std::time::Duration;
 use tonic::metadata::{Ascii, MetadataValue};
 use tonic::service::Interceptor;
 use tonic::service::interceptor::InterceptedService;
-use tonic::transport::{Channel, Endpoint};
+use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint};
 use tonic::{Request, Status};
 
 use crate::MAX_MESSAGE_BYTES;
@@ -64,14 +64,32 @@ impl Interceptor for RequireToken {
     }
 }
 
+/// A server's TLS certificate chain and key (PEM); read by the binaries from files.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ServerTls {
+    pub cert_pem: Vec<u8>,
+    pub key_pem: Vec<u8>,
+}
+
+impl ServerTls {
+    pub fn config(&self) -> tonic::transport::ServerTlsConfig {
+        tonic::transport::ServerTlsConfig::new().identity(tonic::transport::Identity::from_pem(
+            &self.cert_pem,
+            &self.key_pem,
+        ))
+    }
+}
+
 pub type Learner = LearnerClient<InterceptedService<Channel, AttachToken>>;
 pub type Evaluator = EvaluatorClient<InterceptedService<Channel, AttachToken>>;
 
-/// Where a service listens (`http://host:port`) and the token to call it with.
+/// Where a service listens (`http://host:port`, or `https://` with TLS), the token to call
+/// it with, and the PEM certificate of the authority that signed its TLS certificate.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Remote {
     pub url: String,
     pub token: Option<String>,
+    pub tls_ca: Option<Vec<u8>>,
 }
 
 impl Remote {
@@ -79,7 +97,14 @@ impl Remote {
         Self {
             url: url.into(),
             token,
+            tls_ca: None,
         }
+    }
+
+    /// Trusts the TLS certificates signed by `ca_pem` (for `https://` URLs).
+    pub fn with_tls_ca(mut self, ca_pem: Option<Vec<u8>>) -> Self {
+        self.tls_ca = ca_pem;
+        self
     }
 
     async fn channel(&self) -> Result<(Channel, AttachToken), RemoteError> {
@@ -88,11 +113,20 @@ impl Remote {
             .as_ref()
             .map(|t| MetadataValue::try_from(format!("Bearer {t}")).map_err(|_| RemoteError::Token))
             .transpose()?;
-        let channel = Endpoint::from_shared(self.url.clone())
-            .map_err(|e| RemoteError::Url {
+        let mut endpoint =
+            Endpoint::from_shared(self.url.clone()).map_err(|e| RemoteError::Url {
                 url: self.url.clone(),
                 reason: e.to_string(),
-            })?
+            })?;
+        if let Some(ca) = &self.tls_ca {
+            endpoint = endpoint
+                .tls_config(ClientTlsConfig::new().ca_certificate(Certificate::from_pem(ca)))
+                .map_err(|e| RemoteError::Url {
+                    url: self.url.clone(),
+                    reason: format!("TLS: {e}"),
+                })?;
+        }
+        let channel = endpoint
             .connect_timeout(Duration::from_secs(5))
             .tcp_nodelay(true)
             .initial_stream_window_size(crate::STREAM_WINDOW_BYTES)

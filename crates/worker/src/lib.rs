@@ -40,6 +40,9 @@ pub struct WorkerConfig {
     pub learner: String,
     /// Bearer token for the learner, when it requires one.
     pub token: Option<String>,
+    /// PEM of the authority that signed the learner's TLS certificate.
+    #[serde(skip)]
+    pub tls_ca: Option<Vec<u8>>,
     pub data: PathBuf,
     pub id: String,
     pub threads: usize,
@@ -56,6 +59,7 @@ impl WorkerConfig {
         Self {
             learner,
             token: None,
+            tls_ca: None,
             data,
             id,
             threads: 1,
@@ -201,7 +205,8 @@ pub async fn run(
     tracing::info!(id = %config.id, learner = %config.learner, threads = config.threads, "worker starting");
 
     let (policy_tx, policy_rx) = watch::channel(None);
-    let remote = neonav_proto::Remote::new(config.learner.clone(), config.token.clone());
+    let remote = neonav_proto::Remote::new(config.learner.clone(), config.token.clone())
+        .with_tls_ca(config.tls_ca.clone());
     let follower = tokio::spawn(policy::follow(
         remote.clone(),
         config.policy_poll,

@@ -230,9 +230,7 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
 
     let rt = runtime()?;
     let result = rt.block_on(async {
-        let mut learner_client = neonav_proto::Remote::new(&learner_url, args.auth.token.clone())
-            .learner()
-            .await?;
+        let mut learner_client = args.auth.remote(&learner_url)?.learner().await?;
         let bar = progress::bar(args.steps, "train");
         let final_id = neonav_model::checkpoint::dir_name(args.steps);
         loop {

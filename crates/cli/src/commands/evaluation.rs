@@ -7,7 +7,6 @@ use std::time::Duration;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use neonav_evaluator::{EvaluatorConfig, Follow};
-use neonav_proto::Remote;
 use neonav_proto::auth::Evaluator;
 use neonav_proto::v1::{
     Evaluation, GetEvaluationRequest, JobState, ListEvaluationsRequest, RequestEvaluationRequest,
@@ -16,7 +15,7 @@ use neonav_proto::v1::{
 use tokio_stream::StreamExt;
 
 use crate::commands::device::{DeviceKind, device};
-use crate::commands::service::{Auth, MetricsArgs, runtime, shutdown_signal};
+use crate::commands::service::{Auth, MetricsArgs, ServerTlsArgs, runtime, shutdown_signal};
 use crate::progress;
 
 #[derive(Args)]
@@ -46,12 +45,16 @@ pub struct EvaluatorArgs {
     auth: Auth,
     #[command(flatten)]
     metrics: MetricsArgs,
+    #[command(flatten)]
+    tls: ServerTlsArgs,
 }
 
 pub fn run_evaluator(args: EvaluatorArgs) -> Result<()> {
     let config = EvaluatorConfig {
         learner: args.learner,
-        token: args.auth.token,
+        token: args.auth.token.clone(),
+        tls: args.tls.load()?,
+        learner_tls_ca: args.auth.ca_pem()?,
         data: args.data,
         store: args.store,
         follow: args.follow.then(|| Follow {
@@ -130,7 +133,7 @@ pub enum RemoteEval {
 }
 
 pub async fn evaluator_client(url: &str, auth: &Auth) -> Result<Evaluator> {
-    Ok(Remote::new(url, auth.token.clone()).evaluator().await?)
+    Ok(auth.remote(url)?.evaluator().await?)
 }
 
 fn state_name(code: i32) -> &'static str {

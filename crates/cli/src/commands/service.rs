@@ -69,12 +69,56 @@ pub async fn shutdown_signal() {
     }
 }
 
-/// `--token`, or `NEONAV_TOKEN` in the environment.
+/// `--token` (or `NEONAV_TOKEN`) and `--tls-ca` (or `NEONAV_TLS_CA`).
 #[derive(Args, Clone, Debug, Default)]
 pub struct Auth {
     /// Bearer token: servers require it of callers, clients send it.
     #[arg(long, env = "NEONAV_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
+    /// PEM file of the certificate authority to trust for `https://` services.
+    #[arg(long, env = "NEONAV_TLS_CA")]
+    pub tls_ca: Option<PathBuf>,
+}
+
+impl Auth {
+    pub fn ca_pem(&self) -> Result<Option<Vec<u8>>> {
+        self.tls_ca
+            .as_ref()
+            .map(|p| {
+                std::fs::read(p).with_context(|| format!("cannot read --tls-ca {}", p.display()))
+            })
+            .transpose()
+    }
+
+    /// How to reach the service at `url` as this caller.
+    pub fn remote(&self, url: &str) -> Result<neonav_proto::Remote> {
+        Ok(neonav_proto::Remote::new(url, self.token.clone()).with_tls_ca(self.ca_pem()?))
+    }
+}
+
+/// `--tls-cert` and `--tls-key` of a server (both, or neither for plaintext).
+#[derive(Args, Clone, Debug, Default)]
+pub struct ServerTlsArgs {
+    /// PEM certificate chain to serve TLS with.
+    #[arg(long, env = "NEONAV_TLS_CERT", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key of --tls-cert.
+    #[arg(long, env = "NEONAV_TLS_KEY", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+}
+
+impl ServerTlsArgs {
+    pub fn load(&self) -> Result<Option<neonav_proto::auth::ServerTls>> {
+        let (Some(cert), Some(key)) = (&self.tls_cert, &self.tls_key) else {
+            return Ok(None);
+        };
+        Ok(Some(neonav_proto::auth::ServerTls {
+            cert_pem: std::fs::read(cert)
+                .with_context(|| format!("cannot read --tls-cert {}", cert.display()))?,
+            key_pem: std::fs::read(key)
+                .with_context(|| format!("cannot read --tls-key {}", key.display()))?,
+        }))
+    }
 }
 
 #[derive(Args)]
@@ -126,6 +170,8 @@ pub struct LearnerArgs {
     auth: Auth,
     #[command(flatten)]
     metrics: MetricsArgs,
+    #[command(flatten)]
+    tls: ServerTlsArgs,
 }
 
 pub fn run_learner(args: LearnerArgs) -> Result<()> {
@@ -145,7 +191,8 @@ pub fn run_learner(args: LearnerArgs) -> Result<()> {
     config.replay.capacity_bytes = args.replay_mb << 20;
     config.replay.max_reuse = args.max_reuse;
     config.seed = args.seed;
-    config.token = args.auth.token;
+    config.token = args.auth.token.clone();
+    config.tls = args.tls.load()?;
     if !args.max_reuse.is_finite() || args.max_reuse <= 0.0 {
         bail!("--max-reuse must be positive");
     }
@@ -212,7 +259,8 @@ pub fn run_worker(args: WorkerArgs) -> Result<()> {
     config.uplink.window = args.window.max(1);
     config.max_shards = args.max_shards;
     config.seed = args.seed;
-    config.token = args.auth.token;
+    config.token = args.auth.token.clone();
+    config.tls_ca = args.auth.ca_pem()?;
     let dev = device(DeviceKind::Cpu)?;
     let counters = runtime()?
         .block_on(neonav_worker::run(config, dev, shutdown_signal()))
@@ -233,9 +281,7 @@ pub struct StatusArgs {
 
 pub fn run_status(args: StatusArgs) -> Result<()> {
     runtime()?.block_on(async move {
-        let mut client = neonav_proto::Remote::new(&args.learner, args.auth.token)
-            .learner()
-            .await?;
+        let mut client = args.auth.remote(&args.learner)?.learner().await?;
         let s = client.get_status(GetStatusRequest {}).await?.into_inner();
         if args.json {
             let loss: serde_json::Map<String, serde_json::Value> = s
@@ -333,7 +379,7 @@ pub fn run_checkpoint(cmd: CheckpointCommand) -> Result<()> {
                 json,
                 auth,
             } => {
-                let mut client = neonav_proto::Remote::new(learner, auth.token).learner().await?;
+                let mut client = auth.remote(&learner)?.learner().await?;
                 let list = client
                     .list_checkpoints(ListCheckpointsRequest {})
                     .await?
@@ -357,7 +403,7 @@ pub fn run_checkpoint(cmd: CheckpointCommand) -> Result<()> {
                 out,
                 auth,
             } => {
-                let remote = neonav_proto::Remote::new(learner, auth.token);
+                let remote = auth.remote(&learner)?;
                 let dir = neonav_evaluator::fetch::download_checkpoint(&remote, &id, &out).await?;
                 println!("{}", dir.display());
                 Ok(())
