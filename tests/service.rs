@@ -24,19 +24,22 @@ impl Drop for Proc {
     }
 }
 
+/// A temporary directory with a tiny benchmark in `data/` and room for a run in `run/`.
+fn fixture() -> (tempfile::TempDir, std::path::PathBuf, std::path::PathBuf) {
+    let tmp = tempfile::tempdir().unwrap();
+    let (data, run) = (tmp.path().join("data"), tmp.path().join("run"));
+    tiny_dataset(&data);
+    (tmp, data, run)
+}
+
 fn tiny_dataset(dir: &Path) {
-    let out = Command::new(BIN)
-        .args([
-            "scenes", "generate", "--preset", "tiny", "--train", "2", "--test", "1",
-        ])
-        .args(["--tasks", "40", "--out"])
-        .arg(dir)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    succeeds(
+        Command::new(BIN)
+            .args([
+                "scenes", "generate", "--preset", "tiny", "--train", "2", "--test", "1",
+            ])
+            .args(["--tasks", "40", "--out"])
+            .arg(dir),
     );
 }
 
@@ -46,13 +49,18 @@ fn learner(data: &Path, run: &Path, extra: &[&str]) -> (Proc, String) {
 }
 
 fn learner_on(listen: &str, data: &Path, run: &Path, extra: &[&str]) -> (Proc, String) {
-    let mut child = Command::new(BIN)
-        .args(["learner", "--listen", listen, "--preset", "tiny"])
-        .arg("--data")
+    let mut cmd = Command::new(BIN);
+    cmd.args(["learner", "--listen", listen, "--preset", "tiny", "--data"])
         .arg(data)
         .arg("--run")
         .arg(run)
-        .args(extra)
+        .args(extra);
+    announced(cmd, "learner")
+}
+
+/// Starts a service and waits for its "NAME listening on ADDR" line.
+fn announced(mut cmd: Command, name: &str) -> (Proc, String) {
+    let mut child = cmd
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
         .spawn()
@@ -63,7 +71,7 @@ fn learner_on(listen: &str, data: &Path, run: &Path, extra: &[&str]) -> (Proc, S
         .unwrap();
     let addr = line
         .trim()
-        .strip_prefix("learner listening on ")
+        .strip_prefix(&format!("{name} listening on "))
         .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
         .to_string();
     (Proc(child), format!("http://{addr}"))
@@ -85,26 +93,30 @@ fn worker(url: &str, data: &Path, id: &str, extra: &[&str]) -> Proc {
 
 /// Starts an evaluator on a free port for the learner at `learner`.
 fn evaluator(learner: &str, data: &Path, store: &Path) -> (Proc, String) {
-    let mut child = Command::new(BIN)
-        .args(["evaluator", "--listen", "127.0.0.1:0", "--learner", learner])
-        .arg("--data")
-        .arg(data)
-        .arg("--store")
-        .arg(store)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let addr = line
-        .trim()
-        .strip_prefix("evaluator listening on ")
-        .unwrap_or_else(|| panic!("unexpected first line {line:?}"))
-        .to_string();
-    (Proc(child), format!("http://{addr}"))
+    let mut cmd = Command::new(BIN);
+    cmd.args([
+        "evaluator",
+        "--listen",
+        "127.0.0.1:0",
+        "--learner",
+        learner,
+        "--data",
+    ])
+    .arg(data)
+    .arg("--store")
+    .arg(store);
+    announced(cmd, "evaluator")
+}
+
+/// Runs a finished command line and checks that it succeeded.
+fn succeeds(cmd: &mut Command) -> std::process::Output {
+    let out = cmd.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
 }
 
 fn rt() -> tokio::runtime::Runtime {
@@ -160,9 +172,7 @@ fn checkpoint_ids(run: &Path) -> Vec<String> {
 
 #[test]
 fn two_workers_train_a_learner_and_a_checkpoint_downloads_verified() {
-    let tmp = tempfile::tempdir().unwrap();
-    let (data, run) = (tmp.path().join("data"), tmp.path().join("run"));
-    tiny_dataset(&data);
+    let (tmp, data, run) = fixture();
     let (_learner, url) = learner(&data, &run, &["--checkpoint-every", "5", "--steps", "15"]);
     let w1 = worker(&url, &data, "w1", &["--max-shards", "80"]);
     let w2 = worker(&url, &data, "w2", &["--max-shards", "80", "--seed", "1"]);
@@ -194,15 +204,10 @@ fn two_workers_train_a_learner_and_a_checkpoint_downloads_verified() {
     assert!(listed.contains("\"step-0000000015\""), "{listed}");
 
     let out = tmp.path().join("downloaded");
-    let dl = Command::new(BIN)
-        .args(["checkpoint", "download", "--learner", &url, "--out"])
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(
-        dl.status.success(),
-        "{}",
-        String::from_utf8_lossy(&dl.stderr)
+    succeeds(
+        Command::new(BIN)
+            .args(["checkpoint", "download", "--learner", &url, "--out"])
+            .arg(&out),
     );
     let copy = out.join("step-0000000015");
     for f in ["meta.json", "weights.safetensors", "optimizer.bpk"] {
@@ -213,39 +218,26 @@ fn two_workers_train_a_learner_and_a_checkpoint_downloads_verified() {
         );
     }
     // The copy is a checkpoint `neonav eval` takes.
-    let eval = Command::new(BIN)
-        .args(["eval", "--json", "--tasks", "5", "--checkpoint"])
-        .arg(&copy)
-        .arg("--data")
-        .arg(&data)
-        .output()
-        .unwrap();
-    assert!(
-        eval.status.success(),
-        "{}",
-        String::from_utf8_lossy(&eval.stderr)
+    succeeds(
+        Command::new(BIN)
+            .args(["eval", "--json", "--tasks", "5", "--checkpoint"])
+            .arg(&copy)
+            .arg("--data")
+            .arg(&data),
     );
 
     // The evaluator service evaluates the newest checkpoint on every test scene.
     let (_evaluator, eval_url) = evaluator(&url, &data, &tmp.path().join("store"));
-    let req = Command::new(BIN)
-        .args([
-            "eval",
-            "request",
-            "--wait",
-            "--json",
-            "--tasks",
-            "12",
-            "--evaluator",
-            &eval_url,
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        req.status.success(),
-        "{}",
-        String::from_utf8_lossy(&req.stderr)
-    );
+    let req = succeeds(Command::new(BIN).args([
+        "eval",
+        "request",
+        "--wait",
+        "--json",
+        "--tasks",
+        "12",
+        "--evaluator",
+        &eval_url,
+    ]));
     let e: serde_json::Value = serde_json::from_slice(&req.stdout).unwrap();
     assert_eq!(e["state"], "done", "{e}");
     assert_eq!(e["checkpoint"], "step-0000000015");
@@ -321,9 +313,7 @@ fn two_workers_train_a_learner_and_a_checkpoint_downloads_verified() {
 
 #[test]
 fn a_damaged_checkpoint_is_refused_on_download() {
-    let tmp = tempfile::tempdir().unwrap();
-    let (data, run) = (tmp.path().join("data"), tmp.path().join("run"));
-    tiny_dataset(&data);
+    let (tmp, data, run) = fixture();
     let (_learner, url) = learner(&data, &run, &["--checkpoint-every", "3", "--steps", "3"]);
     let w = worker(&url, &data, "w", &["--max-shards", "40"]);
     worker_counters(w);
@@ -363,9 +353,7 @@ fn a_damaged_checkpoint_is_refused_on_download() {
 
 #[test]
 fn a_learner_killed_and_restarted_resumes_and_workers_reconnect() {
-    let tmp = tempfile::tempdir().unwrap();
-    let (data, run) = (tmp.path().join("data"), tmp.path().join("run"));
-    tiny_dataset(&data);
+    let (_tmp, data, run) = fixture();
     let (mut first, url) = learner(&data, &run, &["--checkpoint-every", "4"]);
     let port = url.rsplit(':').next().unwrap().to_string();
     let w = worker(&url, &data, "w", &["--window", "8"]);
@@ -416,9 +404,7 @@ fn a_learner_killed_and_restarted_resumes_and_workers_reconnect() {
 
 #[test]
 fn a_worker_killed_mid_stream_and_restarted_loses_nothing_acked_and_trains_nothing_twice() {
-    let tmp = tempfile::tempdir().unwrap();
-    let (data, run) = (tmp.path().join("data"), tmp.path().join("run"));
-    tiny_dataset(&data);
+    let (_tmp, data, run) = fixture();
     let (_learner, url) = learner(&data, &run, &[]);
     let mut w = worker(&url, &data, "w", &["--window", "4"]);
     wait_for("shards to flow", Duration::from_secs(60), || {
@@ -487,9 +473,7 @@ fn seal(sequence: u64, data: &ShardData) -> Shard {
 
 #[test]
 fn malformed_shards_get_invalid_argument_naming_the_field_and_training_goes_on() {
-    let tmp = tempfile::tempdir().unwrap();
-    let (data, run) = (tmp.path().join("data"), tmp.path().join("run"));
-    tiny_dataset(&data);
+    let (_tmp, data, run) = fixture();
     let metrics_port = std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()
         .local_addr()
@@ -599,9 +583,7 @@ fn scrape(addr: &str) -> String {
 
 #[test]
 fn with_a_token_a_call_without_it_or_with_another_is_unauthenticated() {
-    let tmp = tempfile::tempdir().unwrap();
-    let (data, run) = (tmp.path().join("data"), tmp.path().join("run"));
-    tiny_dataset(&data);
+    let (_tmp, data, run) = fixture();
     let (_learner, url) = learner(&data, &run, &["--token", "s3cret"]);
     rt().block_on(async {
         for token in [None, Some("guess".to_string())] {
@@ -633,15 +615,10 @@ fn with_a_token_a_call_without_it_or_with_another_is_unauthenticated() {
         .unwrap();
     assert!(!denied.status.success());
     assert!(String::from_utf8_lossy(&denied.stderr).contains("bearer token"));
-    let allowed = Command::new(BIN)
-        .args(["status", "--json", "--learner", &url])
-        .env("NEONAV_TOKEN", "s3cret")
-        .output()
-        .unwrap();
-    assert!(
-        allowed.status.success(),
-        "{}",
-        String::from_utf8_lossy(&allowed.stderr)
+    let allowed = succeeds(
+        Command::new(BIN)
+            .args(["status", "--json", "--learner", &url])
+            .env("NEONAV_TOKEN", "s3cret"),
     );
     let s: serde_json::Value = serde_json::from_slice(&allowed.stdout).unwrap();
     assert_eq!(s["shards_accepted"], 1);
@@ -671,9 +648,7 @@ fn tls_files(dir: &Path) -> (std::path::PathBuf, std::path::PathBuf, std::path::
 
 #[test]
 fn a_learner_serves_tls_to_clients_that_trust_its_authority() {
-    let tmp = tempfile::tempdir().unwrap();
-    let (data, run) = (tmp.path().join("data"), tmp.path().join("run"));
-    tiny_dataset(&data);
+    let (tmp, data, run) = fixture();
     let (ca, cert, key) = tls_files(tmp.path());
     let (_learner, url) = learner(
         &data,
@@ -686,22 +661,14 @@ fn a_learner_serves_tls_to_clients_that_trust_its_authority() {
         ],
     );
     let https = url.replace("http://127.0.0.1", "https://localhost");
-    let trusted = Command::new(BIN)
-        .args([
-            "status",
-            "--json",
-            "--learner",
-            &https,
-            "--tls-ca",
-            ca.to_str().unwrap(),
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        trusted.status.success(),
-        "{}",
-        String::from_utf8_lossy(&trusted.stderr)
-    );
+    succeeds(Command::new(BIN).args([
+        "status",
+        "--json",
+        "--learner",
+        &https,
+        "--tls-ca",
+        ca.to_str().unwrap(),
+    ]));
     let untrusted = Command::new(BIN)
         .args(["status", "--learner", &https])
         .output()

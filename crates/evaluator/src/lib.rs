@@ -22,14 +22,11 @@ use std::time::Duration;
 use burn::tensor::Device;
 use neonav_env::dataset::Dataset;
 use neonav_proto::MAX_MESSAGE_BYTES;
-use neonav_proto::auth::RequireToken;
 use neonav_proto::v1::ListCheckpointsRequest;
 use neonav_proto::v1::evaluator_server::EvaluatorServer;
 use serde::{Deserialize, Serialize};
 use tokio::net::TcpListener;
 use tokio::sync::mpsc;
-use tokio_stream::wrappers::TcpListenerStream;
-use tonic::service::interceptor::InterceptedService;
 
 pub use error::{EvaluatorError, Result};
 use jobs::Runner;
@@ -144,48 +141,18 @@ pub async fn serve(
     if let Some(f) = config.follow.clone() {
         tokio::spawn(follow(service.clone(), f));
     }
-    let addr = listener
-        .local_addr()
-        .map(|a| a.to_string())
-        .unwrap_or_else(|_| "?".into());
-    let (health, health_service) = tonic_health::server::health_reporter();
-    health
-        .set_serving::<EvaluatorServer<EvaluatorService>>()
-        .await;
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(neonav_proto::v1::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1()
-        .map_err(|e| EvaluatorError::Serve {
-            addr: addr.clone(),
-            reason: e.to_string(),
-        })?;
-    tracing::info!(%addr, "evaluator serving");
-    let mut server = tonic::transport::Server::builder();
-    if let Some(tls) = &config.tls {
-        server = server
-            .tls_config(tls.config())
-            .map_err(|e| EvaluatorError::Serve {
-                addr: addr.clone(),
-                reason: format!("TLS: {e}"),
-            })?;
-    }
-    server
-        .tcp_nodelay(true)
-        .initial_stream_window_size(neonav_proto::STREAM_WINDOW_BYTES)
-        .initial_connection_window_size(neonav_proto::CONNECTION_WINDOW_BYTES)
-        .add_service(health_service)
-        .add_service(reflection)
-        .add_service(InterceptedService::new(
-            EvaluatorServer::new(service)
-                .max_decoding_message_size(MAX_MESSAGE_BYTES)
-                .max_encoding_message_size(MAX_MESSAGE_BYTES),
-            RequireToken::new(config.token.clone()),
-        ))
-        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
-        .await
-        .map_err(|e| EvaluatorError::Serve {
-            addr,
-            reason: e.to_string(),
-        })
+    neonav_proto::serving::serve(
+        EvaluatorServer::new(service)
+            .max_decoding_message_size(MAX_MESSAGE_BYTES)
+            .max_encoding_message_size(MAX_MESSAGE_BYTES),
+        config.tls.as_ref(),
+        config.token.clone(),
+        listener,
+        shutdown,
+    )
+    .await
+    .map_err(|e| EvaluatorError::Serve {
+        addr: e.addr,
+        reason: e.reason,
+    })
 }

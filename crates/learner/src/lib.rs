@@ -16,7 +16,6 @@ pub mod trainer;
 pub mod validate;
 
 use std::future::Future;
-use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -28,13 +27,10 @@ use neonav_model::config::{LossConfig, NetworkConfig, Variant};
 use neonav_model::run::{check_dataset_fits, checkpoints_dir};
 use neonav_model::train::{OptimConfig, Trainer};
 use neonav_proto::MAX_MESSAGE_BYTES;
-use neonav_proto::auth::RequireToken;
 use neonav_proto::v1::learner_server::LearnerServer;
 use serde::{Deserialize, Serialize};
 use tokio::net::TcpListener;
 use tokio::sync::{oneshot, watch};
-use tokio_stream::wrappers::TcpListenerStream;
-use tonic::service::interceptor::InterceptedService;
 
 pub use error::{LearnerError, Result};
 use replay::{DedupTable, ReplayConfig, ReplayHandle};
@@ -191,55 +187,27 @@ pub async fn serve(
         result
     });
 
-    let addr: SocketAddr = listener.local_addr().map_err(|e| LearnerError::Serve {
-        addr: "?".into(),
-        reason: e.to_string(),
-    })?;
-    let (health, health_service) = tonic_health::server::health_reporter();
-    health.set_serving::<LearnerServer<LearnerService>>().await;
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(neonav_proto::v1::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1()
-        .map_err(|e| LearnerError::Serve {
-            addr: addr.to_string(),
-            reason: e.to_string(),
-        })?;
     let learner = LearnerServer::new(service)
         .max_decoding_message_size(MAX_MESSAGE_BYTES)
         .max_encoding_message_size(MAX_MESSAGE_BYTES);
-    tracing::info!(%addr, "learner serving");
     let stopping = async move {
         tokio::select! {
             _ = shutdown => tracing::info!("shutting down: final checkpoint, closing streams"),
             Ok(reason) = failed_rx => tracing::error!(%reason, "the trainer failed; shutting down"),
         }
     };
-    let mut server = tonic::transport::Server::builder();
-    if let Some(tls) = &config.tls {
-        server = server
-            .tls_config(tls.config())
-            .map_err(|e| LearnerError::Serve {
-                addr: addr.to_string(),
-                reason: format!("TLS: {e}"),
-            })?;
-    }
-    server
-        .tcp_nodelay(true)
-        .initial_stream_window_size(neonav_proto::STREAM_WINDOW_BYTES)
-        .initial_connection_window_size(neonav_proto::CONNECTION_WINDOW_BYTES)
-        .add_service(health_service)
-        .add_service(reflection)
-        .add_service(InterceptedService::new(
-            learner,
-            RequireToken::new(config.token.clone()),
-        ))
-        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), stopping)
-        .await
-        .map_err(|e| LearnerError::Serve {
-            addr: addr.to_string(),
-            reason: e.to_string(),
-        })?;
+    neonav_proto::serving::serve(
+        learner,
+        config.tls.as_ref(),
+        config.token.clone(),
+        listener,
+        stopping,
+    )
+    .await
+    .map_err(|e| LearnerError::Serve {
+        addr: e.addr,
+        reason: e.reason,
+    })?;
     stop.store(true, Ordering::Relaxed);
     trainer_done
         .await

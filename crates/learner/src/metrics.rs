@@ -34,15 +34,7 @@ pub async fn sample_forever(
         metrics::counter!("neonav_learner_updates_total").absolute(t.step);
         metrics::gauge!("neonav_learner_samples_per_second").set(t.samples_per_s);
         metrics::gauge!("neonav_learner_starved_fraction").set(t.starved_fraction);
-        let l = t.loss;
-        for (term, v) in [
-            ("total", l.total),
-            ("action", l.action),
-            ("collision", l.collision),
-            ("target_check", l.target_check),
-            ("reconstruction", l.reconstruction),
-            ("kl", l.kl),
-        ] {
+        for (term, v) in t.loss.named() {
             metrics::gauge!("neonav_learner_loss", "term" => term).set(v);
         }
         metrics::gauge!("neonav_learner_policy_version").set(policy.borrow().version as f64);

@@ -274,18 +274,12 @@ impl Learner for LearnerService {
     ) -> Result<Response<LearnerStatus>, Status> {
         let t = self.status.borrow().clone();
         let r = self.replay.counters();
-        let l = t.loss;
-        let loss = [
-            ("total", l.total),
-            ("action", l.action),
-            ("collision", l.collision),
-            ("target_check", l.target_check),
-            ("reconstruction", l.reconstruction),
-            ("kl", l.kl),
-        ]
-        .into_iter()
-        .map(|(k, v)| (k.to_string(), v))
-        .collect();
+        let loss = t
+            .loss
+            .named()
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), v))
+            .collect();
         Ok(Response::new(LearnerStatus {
             step: t.step,
             samples_per_s: t.samples_per_s,

@@ -23,6 +23,20 @@ pub struct LossTerms {
     pub kl: f64,
 }
 
+impl LossTerms {
+    /// Every term with its name, for status reports and metrics.
+    pub fn named(&self) -> [(&'static str, f64); 6] {
+        [
+            ("total", self.total),
+            ("action", self.action),
+            ("collision", self.collision),
+            ("target_check", self.target_check),
+            ("reconstruction", self.reconstruction),
+            ("kl", self.kl),
+        ]
+    }
+}
+
 /// Labels of a batch.
 #[derive(Debug, Clone)]
 pub struct Labels {

@@ -3,6 +3,7 @@
 //! servers check who calls (`auth`).
 
 pub mod auth;
+pub mod serving;
 
 #[allow(clippy::all, missing_docs)]
 pub mod v1 {
