@@ -17,6 +17,8 @@ cargo build --release -p neonav-cli
 [ -f "$DATA/dataset.json" ] || "$BIN" scenes generate --out "$DATA"
 mkdir -p "$OUT"
 
+# RENDER_ONLY=1 rewrites docs/results.md from the runs already in $OUT.
+if [ -z "${RENDER_ONLY:-}" ]; then
 for variant in ours no-vg no-cp no-tc neonav td-a3c-il; do
   rm -rf "${OUT:?}/$variant"
   start=$(date +%s)
@@ -28,6 +30,7 @@ for variant in ours no-vg no-cp no-tc neonav td-a3c-il; do
 done
 "$BIN" eval --variant random --data "$DATA" --split test --tasks "$TASKS" --seed "$SEED" \
   --json > "$OUT/random.json"
+fi
 
 python3 - "$OUT" "$STEPS" "$TASKS" "$SEED" "$(git rev-parse --short HEAD)" "$(nproc)" > docs/results.md <<'PY'
 import json, sys
@@ -51,5 +54,9 @@ print("|---|---|---|---|---|---|")
 for v, s, spl, c, n, secs in rows:
     print(f"| `{v}` | {s:.3f} | {spl:.3f} | {c:.2f} | {n} | {secs} |")
 print()
+print("Training time is wall-clock for the whole run (rollouts, updates, checkpoints) and depends")
+print("on what else the machine was doing; the budget that is the same for every variant is the")
+print("number of updates. `random` collides rarely because it stops (ends the episode) with")
+print("probability 1/7 at every step.")
 PY
 echo "wrote docs/results.md"

@@ -697,3 +697,76 @@ fn a_learner_serves_tls_to_clients_that_trust_its_authority() {
     );
     assert_eq!(worker_counters(w)["accepted"], 10);
 }
+
+#[test]
+fn an_evaluator_killed_mid_job_resumes_it_after_a_restart() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (data, run, store) = (
+        tmp.path().join("data"),
+        tmp.path().join("run"),
+        tmp.path().join("store"),
+    );
+    // Many tasks, so that the job is still running when the evaluator is killed.
+    succeeds(
+        Command::new(BIN)
+            .args([
+                "scenes", "generate", "--preset", "tiny", "--train", "1", "--test", "1",
+            ])
+            .args(["--tasks", "5000", "--out"])
+            .arg(&data),
+    );
+    // Without a target checker the policy stops by itself now and then, so episodes last
+    // several actions and the job takes a while.
+    let (_learner, url) = learner(
+        &data,
+        &run,
+        &[
+            "--steps",
+            "2",
+            "--checkpoint-every",
+            "2",
+            "--variant",
+            "no-tc",
+        ],
+    );
+    worker_counters(worker(&url, &data, "w", &["--max-shards", "30"]));
+    wait_for("a checkpoint", Duration::from_secs(60), || {
+        checkpoint_ids(&run).contains(&"step-0000000002".to_string())
+    });
+    let (mut first, eval_url) = evaluator(&url, &data, &store);
+    let req = succeeds(Command::new(BIN).args([
+        "eval",
+        "request",
+        "--json",
+        "--tasks",
+        "5000",
+        "--evaluator",
+        &eval_url,
+    ]));
+    let job: serde_json::Value = serde_json::from_slice(&req.stdout).unwrap();
+    let job = job["job_id"].as_str().unwrap().to_string();
+    let show = |url: &str| -> serde_json::Value {
+        let out =
+            succeeds(Command::new(BIN).args(["eval", "show", "--json", "--evaluator", url, &job]));
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    wait_for("episodes to be stored", Duration::from_secs(60), || {
+        show(&eval_url)["episodes_done"].as_u64().unwrap() > 0
+    });
+    first.0.kill().unwrap();
+    first.0.wait().unwrap();
+    let (_second, eval_url) = evaluator(&url, &data, &store);
+    let at_restart = show(&eval_url);
+    assert_ne!(
+        at_restart["state"], "done",
+        "the job must have been cut short: {at_restart}"
+    );
+    let kept = at_restart["episodes_done"].as_u64().unwrap();
+    assert!(kept > 0 && kept < 5000, "{at_restart}");
+    wait_for("the job to finish", Duration::from_secs(300), || {
+        show(&eval_url)["state"] == "done"
+    });
+    let done = show(&eval_url);
+    assert_eq!(done["episodes_done"], 5000, "{}", done["overall"]);
+    assert_eq!(done["overall"]["episodes"], 5000);
+}

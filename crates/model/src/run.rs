@@ -33,6 +33,9 @@ pub struct TrainOptions {
     pub preset: String,
     pub variant: Variant,
     pub loss: String,
+    /// Stop gradients through the reconstruction target (see `LossConfig`).
+    #[serde(default)]
+    pub detach_neo_target: bool,
     /// Train until this many updates in total (a resumed run counts its earlier ones).
     pub steps: u64,
     pub checkpoint_every: u64,
@@ -53,6 +56,7 @@ impl TrainOptions {
             preset: "small".into(),
             variant: Variant::Ours,
             loss: "reference".into(),
+            detach_neo_target: false,
             steps: 1000,
             checkpoint_every: 100,
             keep_checkpoints: 3,
@@ -177,7 +181,7 @@ pub fn train(
         }
         (_, None) => Trainer::new(
             network.clone(),
-            LossConfig::named(&opts.loss)?,
+            LossConfig::named(&opts.loss)?.with_detach_neo_target(opts.detach_neo_target),
             opts.optim,
             device,
         )?,

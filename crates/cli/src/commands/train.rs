@@ -65,6 +65,9 @@ pub struct TrainArgs {
     /// (reference, with the target checker's classes balanced).
     #[arg(long, default_value = "reference")]
     loss: String,
+    /// Stop gradients through the reconstruction target φ(x_{t+1}).
+    #[arg(long)]
+    detach_neo_target: bool,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     #[arg(long, value_enum, default_value_t = DeviceKind::Cpu)]
@@ -77,6 +80,7 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
     opts.preset = args.preset.clone();
     opts.variant = variant;
     opts.loss = args.loss.clone();
+    opts.detach_neo_target = args.detach_neo_target;
     opts.steps = args.steps;
     opts.resume = args.resume;
     opts.checkpoint_every = args.checkpoint_every;
