@@ -21,7 +21,7 @@ use crate::checkpoint;
 use crate::config::{LossConfig, NetworkConfig, Variant};
 use crate::data::{Collector, RolloutConfig, Step};
 use crate::error::{ModelError, Result};
-use crate::evaluate::{Acting, evaluate_model};
+use crate::evaluate::{Acting, evaluate_model_parallel};
 use crate::loss::LossTerms;
 use crate::policy::Agent;
 use crate::train::{OptimConfig, Trainer};
@@ -104,7 +104,7 @@ pub fn quick_eval(
     tasks: &[Task],
     seed: u64,
 ) -> Result<Metrics> {
-    let results = evaluate_model(
+    let results = evaluate_model_parallel(
         model,
         device,
         modality,
@@ -114,7 +114,7 @@ pub fn quick_eval(
             seed,
             greedy: false,
         },
-        |_, _| {},
+        |_| Ok(()),
     )?;
     Ok(Summary::of(&results).overall)
 }

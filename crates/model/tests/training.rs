@@ -175,6 +175,26 @@ fn evaluation_with_a_fixed_seed_is_deterministic() {
     assert_eq!(run(3, true), run(9, true));
     let s = Summary::of(&a);
     assert!((0.0..=1.0).contains(&s.overall.success));
+    // In parallel chunks the episodes are the same, in the same order.
+    let chunks = std::sync::atomic::AtomicUsize::new(0);
+    let parallel = neonav_model::evaluate::evaluate_model_parallel(
+        &model,
+        &dev,
+        neonav_env::Modality::Depth,
+        &pairs,
+        &tasks,
+        Acting {
+            seed: 3,
+            greedy: false,
+        },
+        |_| {
+            chunks.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            Ok(())
+        },
+    )
+    .unwrap();
+    assert_eq!(parallel, a);
+    assert_eq!(chunks.into_inner(), 2, "12 tasks in chunks of 8");
 }
 
 #[test]

@@ -11,7 +11,7 @@ use neonav_env::scene::Scene;
 use neonav_model::Variant;
 use neonav_model::checkpoint;
 use neonav_model::data::RolloutConfig;
-use neonav_model::evaluate::{Acting, evaluate_model, evaluate_random};
+use neonav_model::evaluate::{Acting, evaluate_model_parallel, evaluate_random};
 use neonav_model::run::{TrainOptions, checkpoints_dir, train};
 use neonav_model::train::OptimConfig;
 use serde_json::json;
@@ -222,7 +222,7 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
                 );
             }
             let bar = progress::bar(tasks.len() as u64, "episodes");
-            let results = evaluate_model(
+            let results = evaluate_model_parallel(
                 &model,
                 &dev,
                 meta.network.modality,
@@ -232,7 +232,10 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
                     seed: args.seed,
                     greedy: args.greedy,
                 },
-                |done, _| bar.set_position(done as u64),
+                |chunk| {
+                    bar.inc(chunk.len() as u64);
+                    Ok(())
+                },
             )?;
             bar.finish_and_clear();
             (
