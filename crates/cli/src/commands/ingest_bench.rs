@@ -14,12 +14,14 @@ use neonav_env::expert::SceneExperts;
 use neonav_env::scene::Scene;
 use neonav_learner::LearnerConfig;
 use neonav_model::data::{Actor, Collector, RolloutConfig};
-use neonav_proto::v1::{AckStatus, GetStatusRequest, Shard};
+use neonav_proto::v1::learner_server::{Learner, LearnerServer};
+use neonav_proto::v1::{AckStatus, GetStatusRequest, Shard, ShardAck};
 use neonav_worker::shard::{seal, shard_data, split_by_scene};
 use prost::Message;
 use serde_json::json;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio_stream::StreamExt;
+use tonic::{Request, Response, Status, Streaming};
 
 use crate::commands::service::runtime;
 
@@ -100,7 +102,7 @@ pub fn bench_ingest(args: IngestArgs) -> Result<()> {
     config.replay.capacity_bytes = 1 << 30;
 
     let rt = runtime()?;
-    let (ingest_s, raw_s) = rt.block_on(async move {
+    let (ingest_s, tonic_s, raw_s) = rt.block_on(async move {
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
         let url = format!("http://{}", listener.local_addr()?);
         let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
@@ -122,34 +124,7 @@ pub fn bench_ingest(args: IngestArgs) -> Result<()> {
             }
             tokio::time::sleep(Duration::from_millis(50)).await;
         };
-        let started = Instant::now();
-        let mut tasks = Vec::new();
-        for shards in streams.clone() {
-            let remote = remote.clone();
-            tasks.push(tokio::spawn(async move {
-                let mut c = remote.learner().await?;
-                let n = shards.len();
-                let mut acks = c
-                    .push_shards(tokio_stream::iter(shards))
-                    .await?
-                    .into_inner();
-                let mut accepted = 0;
-                while let Some(ack) = acks.next().await {
-                    if ack?.status == AckStatus::Accepted as i32 {
-                        accepted += 1;
-                    }
-                    if accepted == n {
-                        break;
-                    }
-                }
-                anyhow::ensure!(accepted == n, "only {accepted} of {n} shards accepted");
-                anyhow::Ok(())
-            }));
-        }
-        for t in tasks {
-            t.await??;
-        }
-        let ingest_s = started.elapsed().as_secs_f64();
+        let ingest_s = push_all(&remote, &streams).await?;
         let status = client.get_status(GetStatusRequest {}).await?.into_inner();
         anyhow::ensure!(
             status.shards_accepted as usize == total_shards,
@@ -158,6 +133,26 @@ pub fn bench_ingest(args: IngestArgs) -> Result<()> {
         );
         let _ = stop.send(());
         server.await??;
+
+        // The same shards through bare tonic: a server that acks without looking.
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+        let sink_remote =
+            neonav_proto::Remote::new(format!("http://{}", listener.local_addr()?), None);
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let sink = tokio::spawn(neonav_proto::serving::serve(
+            LearnerServer::new(Sink)
+                .max_decoding_message_size(neonav_proto::MAX_MESSAGE_BYTES)
+                .max_encoding_message_size(neonav_proto::MAX_MESSAGE_BYTES),
+            None,
+            None,
+            listener,
+            async {
+                let _ = stopped.await;
+            },
+        ));
+        let tonic_s = push_all(&sink_remote, &streams).await?;
+        let _ = stop.send(());
+        sink.await??;
 
         // The same bytes over bare loopback TCP, length-prefixed, read and discarded.
         let raw = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
@@ -210,11 +205,12 @@ pub fn bench_ingest(args: IngestArgs) -> Result<()> {
             received >= total_bytes,
             "raw TCP moved {received} of {total_bytes} bytes"
         );
-        anyhow::Ok((ingest_s, raw_s))
+        anyhow::Ok((ingest_s, tonic_s, raw_s))
     })?;
     let _ = std::fs::remove_dir_all(&run);
     let mb = total_bytes as f64 / 1e6;
     let ingest = mb / ingest_s;
+    let bare_tonic = mb / tonic_s;
     let raw = mb / raw_s;
     if !args.json {
         println!(
@@ -225,11 +221,16 @@ pub fn bench_ingest(args: IngestArgs) -> Result<()> {
             total_bytes as f64 / total_shards as f64 / 1e3
         );
         println!(
-            "learner ingest: {:.0} shards/s, {:.0} MB/s; raw loopback TCP: {:.0} MB/s; ratio {:.2}",
+            "learner ingest: {:.0} shards/s, {:.0} MB/s; bare tonic stream: {:.0} MB/s; raw loopback TCP: {:.0} MB/s",
             total_shards as f64 / ingest_s,
             ingest,
-            raw,
-            ingest / raw
+            bare_tonic,
+            raw
+        );
+        println!(
+            "ingest / raw TCP {:.2}, ingest / bare tonic {:.2}",
+            ingest / raw,
+            ingest / bare_tonic
         );
     }
     println!(
@@ -240,11 +241,106 @@ pub fn bench_ingest(args: IngestArgs) -> Result<()> {
             "bytes": total_bytes,
             "ingest_shards_per_s": total_shards as f64 / ingest_s,
             "ingest_mb_per_s": ingest,
+            "bare_tonic_mb_per_s": bare_tonic,
             "raw_tcp_mb_per_s": raw,
             "ratio": ingest / raw,
+            "ratio_to_bare_tonic": ingest / bare_tonic,
         })
     );
     Ok(())
+}
+
+/// Pushes every stream concurrently (one connection each) and waits for all acks; seconds.
+async fn push_all(remote: &neonav_proto::Remote, streams: &[Vec<Shard>]) -> Result<f64> {
+    let started = Instant::now();
+    let mut tasks = Vec::new();
+    for shards in streams.iter().cloned() {
+        let remote = remote.clone();
+        tasks.push(tokio::spawn(async move {
+            let mut c = remote.learner().await?;
+            let n = shards.len();
+            let mut acks = c
+                .push_shards(tokio_stream::iter(shards))
+                .await?
+                .into_inner();
+            let mut accepted = 0;
+            while let Some(ack) = acks.next().await {
+                if ack?.status == AckStatus::Accepted as i32 {
+                    accepted += 1;
+                }
+                if accepted == n {
+                    break;
+                }
+            }
+            anyhow::ensure!(accepted == n, "only {accepted} of {n} shards accepted");
+            anyhow::Ok(())
+        }));
+    }
+    for t in tasks {
+        t.await??;
+    }
+    Ok(started.elapsed().as_secs_f64())
+}
+
+/// A learner that acks every shard at once: the transport alone, for comparison.
+#[derive(Clone)]
+struct Sink;
+
+type Boxed<T> = std::pin::Pin<Box<dyn tokio_stream::Stream<Item = Result<T, Status>> + Send>>;
+
+#[tonic::async_trait]
+impl Learner for Sink {
+    type PushShardsStream = Boxed<ShardAck>;
+    async fn push_shards(
+        &self,
+        request: Request<Streaming<Shard>>,
+    ) -> Result<Response<Self::PushShardsStream>, Status> {
+        let acks = request.into_inner().map(|shard| {
+            shard.map(|s| ShardAck {
+                worker_id: s.worker_id,
+                sequence: s.sequence,
+                status: AckStatus::Accepted as i32,
+                ..Default::default()
+            })
+        });
+        Ok(Response::new(Box::pin(acks)))
+    }
+    async fn push_shard(&self, _: Request<Shard>) -> Result<Response<ShardAck>, Status> {
+        Err(Status::unimplemented("sink"))
+    }
+    type GetPolicyStream = Boxed<neonav_proto::v1::PolicyChunk>;
+    async fn get_policy(
+        &self,
+        _: Request<neonav_proto::v1::GetPolicyRequest>,
+    ) -> Result<Response<Self::GetPolicyStream>, Status> {
+        Err(Status::unimplemented("sink"))
+    }
+    type WatchPolicyStream = Boxed<neonav_proto::v1::PolicyVersion>;
+    async fn watch_policy(
+        &self,
+        _: Request<neonav_proto::v1::WatchPolicyRequest>,
+    ) -> Result<Response<Self::WatchPolicyStream>, Status> {
+        Err(Status::unimplemented("sink"))
+    }
+    async fn list_checkpoints(
+        &self,
+        _: Request<neonav_proto::v1::ListCheckpointsRequest>,
+    ) -> Result<Response<neonav_proto::v1::ListCheckpointsResponse>, Status> {
+        Err(Status::unimplemented("sink"))
+    }
+    type DownloadCheckpointStream = Boxed<neonav_proto::v1::CheckpointChunk>;
+    async fn download_checkpoint(
+        &self,
+        _: Request<neonav_proto::v1::DownloadCheckpointRequest>,
+    ) -> Result<Response<Self::DownloadCheckpointStream>, Status> {
+        Err(Status::unimplemented("sink"))
+    }
+    async fn get_status(
+        &self,
+        _: Request<GetStatusRequest>,
+    ) -> Result<Response<neonav_proto::v1::LearnerStatus>, Status> {
+        Err(Status::unimplemented("sink"))
+    }
 }
 
 fn tempfile_dir() -> Result<PathBuf> {
