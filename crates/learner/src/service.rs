@@ -2,7 +2,6 @@
 //! status. Handlers only validate, forward to the replay actor and read watch channels;
 //! nothing here touches the model.
 
-use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::pin::Pin;
 use std::sync::Arc;
@@ -24,9 +23,6 @@ use tonic::{Request, Response, Status, Streaming};
 use crate::replay::{Insertion, ReplayHandle};
 use crate::trainer::{PolicySnapshot, TrainerStatus};
 use crate::validate::{Limits, Rejection, validate};
-
-/// Shards of one stream being validated at once.
-const PIPELINE: usize = 8;
 
 type ResponseStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send + 'static>>;
 
@@ -119,32 +115,17 @@ impl Learner for LearnerService {
         let (tx, rx) = mpsc::channel(64);
         let service = self.clone();
         tokio::spawn(async move {
-            // Shards of one stream are validated in parallel (up to PIPELINE at a time, on
-            // the runtime's threads) and acked in the order they came.
-            let mut in_flight: VecDeque<tokio::task::JoinHandle<Result<ShardAck, Status>>> =
-                VecDeque::new();
-            let mut open = true;
-            while open || !in_flight.is_empty() {
-                tokio::select! {
-                    next = incoming.next(), if open && in_flight.len() < PIPELINE => match next {
-                        Some(Ok(shard)) => {
-                            let service = service.clone();
-                            in_flight.push_back(tokio::spawn(async move { service.ingest(&shard).await }));
-                        }
-                        Some(Err(status)) => {
-                            tracing::debug!(%status, "shard stream ended");
-                            open = false;
-                        }
-                        None => open = false,
-                    },
-                    done = async { in_flight.front_mut().expect("guarded: not empty").await }, if !in_flight.is_empty() => {
-                        in_flight.pop_front();
-                        let reply = done.unwrap_or_else(|e| Err(Status::internal(format!("shard task: {e}"))));
-                        let stop = reply.is_err();
-                        if tx.send(reply).await.is_err() || stop {
-                            break;
-                        }
+            while let Some(next) = incoming.next().await {
+                let reply = match next {
+                    Ok(shard) => service.ingest(&shard).await,
+                    Err(status) => {
+                        tracing::debug!(%status, "shard stream ended");
+                        break;
                     }
+                };
+                let stop = reply.is_err();
+                if tx.send(reply).await.is_err() || stop {
+                    break;
                 }
             }
         });
