@@ -45,6 +45,8 @@ pub struct LearnerConfig {
     pub preset: String,
     pub variant: Variant,
     pub loss: String,
+    /// Stop gradients through the reconstruction target (see `LossConfig`).
+    pub detach_neo_target: bool,
     pub optim: OptimConfig,
     pub replay: ReplayConfig,
     pub trainer: TrainerSettings,
@@ -68,6 +70,7 @@ impl LearnerConfig {
             preset: "small".into(),
             variant: Variant::Ours,
             loss: "reference".into(),
+            detach_neo_target: false,
             optim: OptimConfig::default(),
             replay: ReplayConfig::default(),
             trainer: TrainerSettings::default(),
@@ -110,7 +113,7 @@ fn open_trainer(
         None => Ok((
             Trainer::new(
                 network.clone(),
-                LossConfig::named(&config.loss)?,
+                LossConfig::named(&config.loss)?.with_detach_neo_target(config.detach_neo_target),
                 config.optim,
                 device,
             )?,

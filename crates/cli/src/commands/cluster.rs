@@ -46,6 +46,12 @@ pub struct LocalArgs {
     /// Probability of executing the expert's action in the workers' rollouts.
     #[arg(long, default_value_t = 0.0)]
     expert_mix: f64,
+    /// Share of the workers' rollout starts near the goal (default: the dataset's, 1/7).
+    #[arg(long)]
+    near_probability: Option<f64>,
+    /// Stop gradients through the reconstruction target φ(x_{t+1}).
+    #[arg(long)]
+    detach_neo_target: bool,
     /// Test tasks in the final evaluation.
     #[arg(long, default_value_t = 100)]
     eval_tasks: u32,
@@ -150,27 +156,31 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
     let logs = args.run.join("logs");
     std::fs::create_dir_all(&logs).with_context(|| format!("cannot create {}", logs.display()))?;
     let data = s(args.data.display());
+    let mut learner_args = vec![
+        s("learner"),
+        s("--listen"),
+        s("127.0.0.1:0"),
+        s("--data"),
+        data.clone(),
+        s("--run"),
+        s(args.run.join("learner").display()),
+        s("--preset"),
+        args.preset.clone(),
+        s("--variant"),
+        args.variant.clone(),
+        s("--loss"),
+        args.loss.clone(),
+        s("--steps"),
+        s(args.steps),
+        s("--checkpoint-every"),
+        s((args.steps / 4).max(1)),
+    ];
+    if args.detach_neo_target {
+        learner_args.push(s("--detach-neo-target"));
+    }
     let (mut learner, addr) = start(
         "learner",
-        &[
-            s("learner"),
-            s("--listen"),
-            s("127.0.0.1:0"),
-            s("--data"),
-            data.clone(),
-            s("--run"),
-            s(args.run.join("learner").display()),
-            s("--preset"),
-            args.preset.clone(),
-            s("--variant"),
-            args.variant.clone(),
-            s("--loss"),
-            args.loss.clone(),
-            s("--steps"),
-            s(args.steps),
-            s("--checkpoint-every"),
-            s((args.steps / 4).max(1)),
-        ],
+        &learner_args,
         &logs.join("learner.log"),
         true,
         args.auth.token.as_deref(),
@@ -205,21 +215,25 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
     let mut workers = Vec::new();
     for i in 1..=args.workers {
         let log = logs.join(format!("worker-{i}.log"));
+        let mut worker_args = vec![
+            s("worker"),
+            s("--learner"),
+            learner_url.clone(),
+            s("--data"),
+            data.clone(),
+            s("--id"),
+            format!("local-{i}"),
+            s("--seed"),
+            s(i),
+            s("--expert-mix"),
+            s(args.expert_mix),
+        ];
+        if let Some(p) = args.near_probability {
+            worker_args.extend([s("--near-probability"), s(p)]);
+        }
         let (w, _) = start(
             "worker",
-            &[
-                s("worker"),
-                s("--learner"),
-                learner_url.clone(),
-                s("--data"),
-                data.clone(),
-                s("--id"),
-                format!("local-{i}"),
-                s("--seed"),
-                s(i),
-                s("--expert-mix"),
-                s(args.expert_mix),
-            ],
+            &worker_args,
             &log,
             false,
             args.auth.token.as_deref(),

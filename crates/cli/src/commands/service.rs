@@ -140,6 +140,9 @@ pub struct LearnerArgs {
     /// Loss weights: reference, paper or balanced.
     #[arg(long, default_value = "reference")]
     loss: String,
+    /// Stop gradients through the reconstruction target φ(x_{t+1}).
+    #[arg(long)]
+    detach_neo_target: bool,
     #[arg(long, default_value_t = 1e-4)]
     lr: f64,
     /// Stop training after this many updates in total (the learner keeps serving).
@@ -179,6 +182,7 @@ pub fn run_learner(args: LearnerArgs) -> Result<()> {
     config.preset = args.preset;
     config.variant = Variant::parse(&args.variant)?;
     config.loss = args.loss;
+    config.detach_neo_target = args.detach_neo_target;
     config.optim = OptimConfig {
         learning_rate: args.lr,
         ..OptimConfig::default()
@@ -230,6 +234,9 @@ pub struct WorkerArgs {
     /// Probability of executing the expert's action (0 on-policy, 1 behaviour cloning).
     #[arg(long, default_value_t = 0.0)]
     expert_mix: f64,
+    /// Share of rollout starts near the goal (default: the dataset's, 1/7).
+    #[arg(long)]
+    near_probability: Option<f64>,
     /// Segments per collection round and steps per segment (one shard each).
     #[arg(long, default_value_t = 6)]
     segments: usize,
@@ -254,6 +261,7 @@ pub fn run_worker(args: WorkerArgs) -> Result<()> {
         segments: args.segments,
         segment_len: args.segment_len,
         expert_mix: args.expert_mix,
+        near_probability: args.near_probability,
         ..RolloutConfig::default()
     };
     config.uplink.window = args.window.max(1);
