@@ -218,10 +218,9 @@ impl Store {
             "INSERT INTO jobs (id, checkpoint, split, tasks, seed, greedy, state, created) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
             params![id, spec.checkpoint, spec.split, spec.tasks, spec.seed as i64, spec.greedy as i64, State::Queued.code(), created],
         )?;
-        Ok(self
-            .get(&id)?
+        self.get(&id)?
             .map(|(j, _)| j)
-            .expect("the job just inserted"))
+            .ok_or(rusqlite::Error::QueryReturnedNoRows)
     }
 
     fn get(&self, id: &str) -> rusqlite::Result<Option<JobWithRows>> {

@@ -178,7 +178,7 @@ pub async fn serve(
         status: status_tx,
         stop: stop.clone(),
     }
-    .spawn();
+    .spawn()?;
     let (failed_tx, failed_rx) = oneshot::channel::<String>();
     let trainer_done = tokio::task::spawn_blocking(move || {
         let result = thread

@@ -99,11 +99,11 @@ pub struct TrainerThread {
 pub const DEDUP_KEY: &str = "ingest_dedup";
 
 impl TrainerThread {
-    pub fn spawn(self) -> std::thread::JoinHandle<Result<()>> {
+    pub fn spawn(self) -> Result<std::thread::JoinHandle<Result<()>>> {
         std::thread::Builder::new()
             .name("trainer".into())
             .spawn(move || self.run())
-            .expect("the OS refused to start the trainer thread")
+            .map_err(|e| LearnerError::Config(format!("cannot start the trainer thread: {e}")))
     }
 
     fn checkpoint(&self, status: &mut TrainerStatus) -> Result<()> {
