@@ -9,8 +9,6 @@ use std::time::{Duration, Instant};
 use neonav_proto::v1::{
     AckStatus, GetStatusRequest, LearnerStatus, Observation, Shard, ShardData, ShardStep,
 };
-use prost::Message;
-use sha2::{Digest, Sha256};
 
 const BIN: &str = env!("CARGO_BIN_EXE_neonav");
 
@@ -302,10 +300,9 @@ fn two_workers_train_a_learner_and_a_checkpoint_downloads_verified() {
             .unwrap();
         assert!(!r.status.success());
         let err = String::from_utf8_lossy(&r.stderr);
+        // tonic prints INVALID_ARGUMENT as "Client specified an invalid argument".
         assert!(
-            err.contains("InvalidArgument")
-                || err.contains("invalid argument")
-                || err.contains("id:"),
+            err.contains("invalid argument") && err.contains("id:"),
             "{bad}: {err}"
         );
     }
@@ -461,14 +458,9 @@ fn shard_data() -> ShardData {
     }
 }
 
+/// Sealed the way workers seal them, from the worker "probe".
 fn seal(sequence: u64, data: &ShardData) -> Shard {
-    let payload = data.encode_to_vec();
-    Shard {
-        worker_id: "probe".into(),
-        sequence,
-        payload_sha256: Sha256::digest(&payload).to_vec().into(),
-        payload: payload.into(),
-    }
+    neonav_worker::shard::seal("probe", sequence, data)
 }
 
 #[test]

@@ -53,7 +53,7 @@ impl Runner {
     }
 
     async fn run_job(&self, id: &str) -> Result<()> {
-        let Some((job, _)) = self.store.get(id).await? else {
+        let Some(job) = self.store.job(id).await? else {
             return Err(EvaluatorError::Config(format!("no job {id}")));
         };
         if job.state.finished() {

@@ -100,20 +100,16 @@ pub async fn serve(
     shutdown: impl Future<Output = ()> + Send,
 ) -> Result<()> {
     let dataset = Dataset::open(&config.data)?;
+    // Only the task counts, to check requests: reading the task files is enough (a job
+    // loads its split's scenes and validates the tasks against them when it runs).
     let splits: BTreeMap<String, usize> = dataset
         .meta
         .task_files
-        .keys()
-        .map(|split| {
-            let scenes = dataset
-                .load_split(split)?
-                .into_iter()
-                .map(|s| s.without_images())
-                .collect::<Vec<_>>();
-            Ok((
-                split.clone(),
-                dataset.load_tasks(split, &scenes)?.tasks.len(),
-            ))
+        .iter()
+        .map(|(split, file)| {
+            let tasks: neonav_env::tasks::TaskFile =
+                neonav_env::io::read_json(&dataset.root.join(file))?;
+            Ok((split.clone(), tasks.tasks.len()))
         })
         .collect::<Result<_>>()?;
     let store = StoreHandle::open(&config.store.join("results.sqlite"))?;

@@ -192,7 +192,7 @@ impl Evaluator for EvaluatorService {
         request: Request<WatchEvaluationRequest>,
     ) -> Result<Response<Self::WatchEvaluationStream>, Status> {
         let id = request.into_inner().job_id;
-        if self.store.get(&id).await.map_err(internal)?.is_none() {
+        if self.store.job(&id).await.map_err(internal)?.is_none() {
             return Err(Status::not_found(format!("job_id: no job {id:?}")));
         }
         let (tx, rx) = mpsc::channel(16);
@@ -200,8 +200,8 @@ impl Evaluator for EvaluatorService {
         tokio::spawn(async move {
             let mut last = None;
             loop {
-                let job = match store.get(&id).await {
-                    Ok(Some((job, _))) => job,
+                let job = match store.job(&id).await {
+                    Ok(Some(job)) => job,
                     Ok(None) => break,
                     Err(e) => {
                         let _ = tx.send(Err(internal(e))).await;

@@ -129,6 +129,7 @@ enum Command {
     },
     AddRows(String, Vec<Row>, oneshot::Sender<Result<()>>),
     Get(String, oneshot::Sender<Result<Option<JobWithRows>>>),
+    Job(String, oneshot::Sender<Result<Option<Job>>>),
     List(oneshot::Sender<Result<Vec<Job>>>),
     Unfinished(oneshot::Sender<Result<Vec<Job>>>),
     Evaluated(oneshot::Sender<Result<BTreeSet<String>>>),
@@ -218,21 +219,23 @@ impl Store {
             "INSERT INTO jobs (id, checkpoint, split, tasks, seed, greedy, state, created) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
             params![id, spec.checkpoint, spec.split, spec.tasks, spec.seed as i64, spec.greedy as i64, State::Queued.code(), created],
         )?;
-        self.get(&id)?
-            .map(|(j, _)| j)
-            .ok_or(rusqlite::Error::QueryReturnedNoRows)
+        self.job(&id)?.ok_or(rusqlite::Error::QueryReturnedNoRows)
     }
 
-    fn get(&self, id: &str) -> rusqlite::Result<Option<JobWithRows>> {
-        let job = self
-            .conn
+    fn job(&self, id: &str) -> rusqlite::Result<Option<Job>> {
+        self.conn
             .query_row(
                 &format!("SELECT {JOB_COLUMNS} FROM jobs WHERE id = ?1"),
                 [id],
                 job_from_row,
             )
-            .optional()?;
-        let Some(job) = job else { return Ok(None) };
+            .optional()
+    }
+
+    fn get(&self, id: &str) -> rusqlite::Result<Option<JobWithRows>> {
+        let Some(job) = self.job(id)? else {
+            return Ok(None);
+        };
         let mut stmt = self.conn.prepare(
             "SELECT scene, task, success, spl, collisions, actions, shortest FROM episodes WHERE job = ?1 ORDER BY scene, task",
         )?;
@@ -318,6 +321,9 @@ impl Store {
             }
             Command::Get(id, reply) => {
                 let _ = reply.send(self.get(&id).map_err(err));
+            }
+            Command::Job(id, reply) => {
+                let _ = reply.send(self.job(&id).map_err(err));
             }
             Command::List(reply) => {
                 let _ = reply.send(self.jobs("").map_err(err));
@@ -430,6 +436,10 @@ impl StoreHandle {
     }
     pub async fn get(&self, id: &str) -> Result<Option<JobWithRows>> {
         self.ask(|r| Command::Get(id.into(), r)).await
+    }
+    /// A job without its episodes (progress, state).
+    pub async fn job(&self, id: &str) -> Result<Option<Job>> {
+        self.ask(|r| Command::Job(id.into(), r)).await
     }
     pub fn get_blocking(&self, id: &str) -> Result<Option<JobWithRows>> {
         self.ask_blocking(|r| Command::Get(id.into(), r))

@@ -83,42 +83,43 @@ impl LearnerConfig {
     }
 }
 
+/// What a learner starts from: its trainer, the de-duplication table, and the checkpoint
+/// they came from (none for a new run).
+struct Start {
+    trainer: Trainer,
+    dedup: DedupTable,
+    checkpoint: Option<String>,
+}
+
 /// The trainer for `config`'s run: resumed from the newest valid checkpoint when there is
 /// one, new otherwise; with the de-duplication table that checkpoint kept.
-fn open_trainer(
-    config: &LearnerConfig,
-    network: &NetworkConfig,
-    device: &Device,
-) -> Result<(Trainer, DedupTable)> {
+fn open_trainer(config: &LearnerConfig, network: &NetworkConfig, device: &Device) -> Result<Start> {
     let root = checkpoints_dir(&config.run);
     match checkpoint::latest_valid(&root)? {
         Some((dir, meta)) => {
-            if &meta.network != network {
-                return Err(LearnerError::Config(format!(
-                    "{} was trained with another network ({} / {}); start the learner with the same --preset and --variant or another --run",
-                    dir.display(),
-                    meta.preset,
-                    meta.variant
-                )));
-            }
+            let trainer = checkpoint::resume_matching(&dir, &meta, network, device)?;
             let dedup = match meta.extra.get(DEDUP_KEY) {
                 Some(v) => serde_json::from_value(v.clone()).map_err(|e| {
                     LearnerError::Config(format!("{}: unreadable {DEDUP_KEY}: {e}", dir.display()))
                 })?,
                 None => DedupTable::new(),
             };
-            tracing::info!(checkpoint = %dir.display(), step = meta.step, "resuming");
-            Ok((checkpoint::load_trainer(&dir, device)?.0, dedup))
+            Ok(Start {
+                trainer,
+                dedup,
+                checkpoint: dir.file_name().map(|n| n.to_string_lossy().into_owned()),
+            })
         }
-        None => Ok((
-            Trainer::new(
+        None => Ok(Start {
+            trainer: Trainer::new(
                 network.clone(),
                 LossConfig::named(&config.loss)?.with_detach_neo_target(config.detach_neo_target),
                 config.optim,
                 device,
             )?,
-            DedupTable::new(),
-        )),
+            dedup: DedupTable::new(),
+            checkpoint: None,
+        }),
     }
 }
 
@@ -142,7 +143,11 @@ pub async fn serve(
         path: config.run.clone(),
         source,
     })?;
-    let (trainer, dedup) = open_trainer(&config, &network, &device)?;
+    let Start {
+        trainer,
+        dedup,
+        checkpoint,
+    } = open_trainer(&config, &network, &device)?;
     let replay = ReplayHandle::spawn(config.replay, dedup, config.seed ^ trainer.step);
     let (policy_tx, policy_rx) = watch::channel(Arc::new(PolicySnapshot::of(&trainer)?));
     let (status_tx, status_rx) = watch::channel(TrainerStatus::default());
@@ -170,6 +175,7 @@ pub async fn serve(
     ));
     let thread = TrainerThread {
         trainer,
+        latest_checkpoint: checkpoint,
         preset: config.preset.clone(),
         checkpoints,
         settings: config.trainer,

@@ -73,9 +73,12 @@ impl LearnerService {
         }
     }
 
-    fn checkpoint_info(dir: &std::path::Path) -> Result<CheckpointInfo, Status> {
-        let (meta, bytes) =
-            checkpoint::read_meta(dir).map_err(|e| Status::data_loss(e.to_string()))?;
+    /// The wire description of checkpoint `dir` from its meta and `meta.json` as stored.
+    fn checkpoint_info(
+        dir: &std::path::Path,
+        meta: &checkpoint::CheckpointMeta,
+        meta_json: &[u8],
+    ) -> CheckpointInfo {
         let mut files: Vec<CheckpointFile> = meta
             .files
             .iter()
@@ -87,19 +90,19 @@ impl LearnerService {
             .collect();
         files.push(CheckpointFile {
             name: checkpoint::META.into(),
-            bytes: bytes.len() as u64,
-            sha256: checkpoint::sha256_hex(&bytes),
+            bytes: meta_json.len() as u64,
+            sha256: checkpoint::sha256_hex(meta_json),
         });
-        Ok(CheckpointInfo {
+        CheckpointInfo {
             id: dir
                 .file_name()
                 .map(|n| n.to_string_lossy().into_owned())
                 .unwrap_or_default(),
             step: meta.step,
-            variant: meta.variant,
-            preset: meta.preset,
+            variant: meta.variant.clone(),
+            preset: meta.preset.clone(),
             files,
-        })
+        }
     }
 }
 
@@ -204,7 +207,11 @@ impl Learner for LearnerService {
         let checkpoints = tokio::task::spawn_blocking(move || {
             let dirs = checkpoint::list(&root).map_err(|e| Status::internal(e.to_string()))?;
             dirs.iter()
-                .map(|d| Self::checkpoint_info(d))
+                .map(|d| {
+                    let (meta, json) =
+                        checkpoint::read_meta(d).map_err(|e| Status::data_loss(e.to_string()))?;
+                    Ok(Self::checkpoint_info(d, &meta, &json))
+                })
                 .collect::<Result<Vec<_>, Status>>()
         })
         .await
@@ -236,14 +243,18 @@ impl Learner for LearnerService {
             return Err(Status::not_found(format!("id: no checkpoint {id:?}")));
         }
         let chunks = tokio::task::spawn_blocking(move || -> Result<Vec<_>, Status> {
-            // Refuse to serve a damaged checkpoint rather than let a client find out.
-            checkpoint::verify(&dir).map_err(|e| Status::data_loss(e.to_string()))?;
-            let info = Self::checkpoint_info(&dir)?;
+            // Refuse to serve a damaged checkpoint rather than let a client find out; the
+            // bytes that were checked are the bytes sent.
+            let mut verified =
+                checkpoint::read_verified(&dir).map_err(|e| Status::data_loss(e.to_string()))?;
+            let info = Self::checkpoint_info(&dir, &verified.meta, &verified.meta_json);
             let mut chunks = Vec::new();
             for f in &info.files {
-                let path = dir.join(&f.name);
-                let data = std::fs::read(&path)
-                    .map_err(|e| Status::internal(format!("{}: {e}", path.display())))?;
+                let data = if f.name == checkpoint::META {
+                    verified.meta_json.clone()
+                } else {
+                    verified.files.remove(&f.name).unwrap_or_default()
+                };
                 let data = bytes::Bytes::from(data);
                 for at in (0..data.len().max(1)).step_by(CHUNK_BYTES) {
                     chunks.push(Ok(CheckpointChunk {

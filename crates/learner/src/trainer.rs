@@ -86,6 +86,8 @@ pub struct TrainerStatus {
 
 pub struct TrainerThread {
     pub trainer: Trainer,
+    /// The checkpoint the trainer was restored from, if any.
+    pub latest_checkpoint: Option<String>,
     pub preset: String,
     pub checkpoints: PathBuf,
     pub settings: TrainerSettings,
@@ -125,8 +127,7 @@ impl TrainerThread {
     fn run(mut self) -> Result<()> {
         let mut status = TrainerStatus {
             step: self.trainer.step,
-            latest_checkpoint: checkpoint::latest_valid(&self.checkpoints)?
-                .and_then(|(d, _)| d.file_name().map(|n| n.to_string_lossy().into_owned())),
+            latest_checkpoint: self.latest_checkpoint.clone(),
             ..Default::default()
         };
         self.status.send_replace(status.clone());

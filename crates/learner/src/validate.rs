@@ -84,25 +84,11 @@ impl ImageSource for ValidShard {
     }
 }
 
-/// Checks the envelope (worker id, sequence, size, checksum) of a shard; cheap, so it runs
-/// before de-duplication.
+/// Checks the envelope of a shard (worker id, sequence, size, checksum) before its payload
+/// is decoded.
 pub fn check_envelope(shard: &Shard, limits: &Limits) -> Result<(), Rejection> {
-    let id = &shard.worker_id;
-    if id.is_empty() || id.len() > 128 {
-        return Err(Rejection::new(
-            "worker_id",
-            format!("must be 1 to 128 bytes, got {}", id.len()),
-        ));
-    }
-    if !id
-        .bytes()
-        .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'.' | b'_' | b'-'))
-    {
-        return Err(Rejection::new(
-            "worker_id",
-            format!("{id:?} may hold only letters, digits, '.', '_' and '-'"),
-        ));
-    }
+    neonav_proto::check_worker_id(&shard.worker_id)
+        .map_err(|message| Rejection::new("worker_id", message))?;
     if shard.sequence == 0 {
         return Err(Rejection::new("sequence", "must be at least 1"));
     }

@@ -162,10 +162,25 @@ pub fn read_meta(dir: &Path) -> Result<(CheckpointMeta, Vec<u8>)> {
     Ok((meta, bytes))
 }
 
+/// A checkpoint read whole and checked: its meta, `meta.json` as stored, and every file
+/// it lists, by name. Loading and serving use these bytes, so no file is read twice.
+#[derive(Debug, Clone)]
+pub struct VerifiedCheckpoint {
+    pub meta: CheckpointMeta,
+    pub meta_json: Vec<u8>,
+    pub files: std::collections::BTreeMap<String, Vec<u8>>,
+}
+
 /// Reads `meta.json` and checks every listed file's size and sha256.
 pub fn verify(dir: &Path) -> Result<CheckpointMeta> {
+    Ok(read_verified(dir)?.meta)
+}
+
+/// Reads a checkpoint and checks every listed file's size and sha256 (see `verify`).
+pub fn read_verified(dir: &Path) -> Result<VerifiedCheckpoint> {
     let meta_path = dir.join(META);
-    let (meta, _) = read_meta(dir)?;
+    let (meta, meta_json) = read_meta(dir)?;
+    let mut files = std::collections::BTreeMap::new();
     if meta.format != CHECKPOINT_FORMAT {
         return Err(ModelError::checkpoint(
             &meta_path,
@@ -208,17 +223,39 @@ pub fn verify(dir: &Path) -> Result<CheckpointMeta> {
                 "sha256 does not match meta.json (the file was altered)",
             ));
         }
+        files.insert(file.clone(), data);
     }
-    Ok(meta)
+    Ok(VerifiedCheckpoint {
+        meta,
+        meta_json,
+        files,
+    })
+}
+
+/// The bytes of `name` in a verified checkpoint (verification requires it to be listed).
+fn take_file(checkpoint: &mut VerifiedCheckpoint, dir: &Path, name: &str) -> Result<Vec<u8>> {
+    checkpoint
+        .files
+        .remove(name)
+        .ok_or_else(|| ModelError::checkpoint(dir.join(META), format!("lists no {name}")))
 }
 
 /// Loads the weights of a verified checkpoint into a fresh model on `device`.
 pub fn load_model(dir: &Path, device: &Device) -> Result<(NeoNav, CheckpointMeta)> {
-    let meta = verify(dir)?;
-    let path = dir.join(WEIGHTS);
-    let bytes = fs::read(&path).map_err(|e| ModelError::io(&path, e))?;
-    let model = model_from_weights(&meta.network, bytes, device, &path)?;
-    Ok((model, meta))
+    let mut checkpoint = read_verified(dir)?;
+    let model = model_of(&mut checkpoint, dir, device)?;
+    Ok((model, checkpoint.meta))
+}
+
+/// The model of a verified checkpoint, from the weights it holds.
+fn model_of(checkpoint: &mut VerifiedCheckpoint, dir: &Path, device: &Device) -> Result<NeoNav> {
+    let weights = take_file(checkpoint, dir, WEIGHTS)?;
+    model_from_weights(
+        &checkpoint.meta.network,
+        weights,
+        device,
+        &dir.join(WEIGHTS),
+    )
 }
 
 /// A fresh `network` on `device` holding the safetensors `weights` (from a checkpoint file
@@ -249,9 +286,11 @@ pub fn model_from_weights(
 /// Restores a trainer (weights, optimiser state, step) from a checkpoint; `device` must
 /// have autodiff enabled.
 pub fn load_trainer(dir: &Path, device: &Device) -> Result<(Trainer, CheckpointMeta)> {
-    let (model, meta) = load_model(dir, device)?;
+    let mut checkpoint = read_verified(dir)?;
+    let model = model_of(&mut checkpoint, dir, device)?;
+    let bytes = take_file(&mut checkpoint, dir, OPTIMIZER)?;
+    let meta = checkpoint.meta;
     let path = dir.join(OPTIMIZER);
-    let bytes = fs::read(&path).map_err(|e| ModelError::io(&path, e))?;
     let optim = rmsprop(&meta.optim)
         .from_bytes(Bytes::from_bytes_vec(bytes))
         .map_err(|e| {
@@ -267,6 +306,26 @@ pub fn load_trainer(dir: &Path, device: &Device) -> Result<(Trainer, CheckpointM
         device: device.clone(),
     };
     Ok((trainer, meta))
+}
+
+/// Restores the trainer of checkpoint `dir` (whose verified `meta` the caller holds) when
+/// it was trained with `network`; a run must not silently continue with another network.
+pub fn resume_matching(
+    dir: &Path,
+    meta: &CheckpointMeta,
+    network: &NetworkConfig,
+    device: &Device,
+) -> Result<Trainer> {
+    if &meta.network != network {
+        return Err(ModelError::Config(format!(
+            "{} was trained with another network ({} / {}); continue it with the same --preset and --variant",
+            dir.display(),
+            meta.preset,
+            meta.variant
+        )));
+    }
+    tracing::info!(checkpoint = %dir.display(), step = meta.step, "resuming");
+    Ok(load_trainer(dir, device)?.0)
 }
 
 /// Checkpoint directories under `root`, oldest first.

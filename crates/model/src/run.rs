@@ -160,18 +160,7 @@ pub fn train(
     let ckpt_root = checkpoints_dir(&opts.run);
     std::fs::create_dir_all(&opts.run).map_err(|e| ModelError::io(&opts.run, e))?;
     let mut trainer = match (opts.resume, checkpoint::latest_valid(&ckpt_root)?) {
-        (true, Some((dir, meta))) => {
-            if meta.network != network {
-                return Err(ModelError::Config(format!(
-                    "{} was trained with another network ({} / {}); resume it with the same --preset and --variant",
-                    dir.display(),
-                    meta.preset,
-                    meta.variant
-                )));
-            }
-            tracing::info!(checkpoint = %dir.display(), step = meta.step, "resuming");
-            checkpoint::load_trainer(&dir, device)?.0
-        }
+        (true, Some((dir, meta))) => checkpoint::resume_matching(&dir, &meta, &network, device)?,
         (false, Some((dir, _))) => {
             return Err(ModelError::Config(format!(
                 "{} already holds checkpoints ({}); pass --resume to continue or choose another run directory",

@@ -15,6 +15,23 @@ pub mod v1 {
 
 pub use auth::{Remote, RemoteError};
 
+/// The contract's rule for `Shard.worker_id`: 1 to 128 bytes of `[A-Za-z0-9._-]`. The
+/// learner enforces it; workers check it early for a clear error.
+pub fn check_worker_id(id: &str) -> Result<(), String> {
+    if id.is_empty() || id.len() > 128 {
+        return Err(format!("must be 1 to 128 bytes, got {}", id.len()));
+    }
+    if !id
+        .bytes()
+        .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'.' | b'_' | b'-'))
+    {
+        return Err(format!(
+            "{id:?} may hold only letters, digits, '.', '_' and '-'"
+        ));
+    }
+    Ok(())
+}
+
 /// Large enough for a shard of 64×64 RGB-D observations and for policy and checkpoint
 /// chunks; set on every server and client instead of tonic's 4 MiB default.
 pub const MAX_MESSAGE_BYTES: usize = 64 * 1024 * 1024;

@@ -72,22 +72,6 @@ impl WorkerConfig {
     }
 }
 
-/// The same rule the learner applies, checked early for a clear error.
-pub fn check_worker_id(id: &str) -> Result<()> {
-    let ok = !id.is_empty()
-        && id.len() <= 128
-        && id
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'.' | b'_' | b'-'));
-    if ok {
-        Ok(())
-    } else {
-        Err(WorkerError::Config(format!(
-            "worker id {id:?} must be 1 to 128 characters of letters, digits, '.', '_' and '-'"
-        )))
-    }
-}
-
 /// Everything a rollout thread shares with the others.
 struct Shared {
     scenes: Vec<Scene>,
@@ -173,7 +157,8 @@ pub async fn run(
     device: Device,
     shutdown: impl Future<Output = ()> + Send,
 ) -> Result<UplinkCounters> {
-    check_worker_id(&config.id)?;
+    neonav_proto::check_worker_id(&config.id)
+        .map_err(|e| WorkerError::Config(format!("--id: {e}")))?;
     if config.threads == 0 {
         return Err(WorkerError::Config("--threads must be at least 1".into()));
     }

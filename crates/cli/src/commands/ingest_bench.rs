@@ -95,8 +95,9 @@ pub fn bench_ingest(args: IngestArgs) -> Result<()> {
         .collect();
     let total_bytes: usize = streams.iter().flatten().map(|s| s.encoded_len()).sum();
     let total_shards = args.workers * args.shards;
-    let run = tempfile_dir()?;
-    let mut config = LearnerConfig::new(args.data.clone(), run.clone());
+    // The learner's run directory, removed when the benchmark ends, whichever way.
+    let run = tempfile::tempdir().context("cannot create a temporary run directory")?;
+    let mut config = LearnerConfig::new(args.data.clone(), run.path().to_path_buf());
     config.preset = args.preset.clone();
     config.trainer.max_steps = Some(0);
     config.replay.capacity_bytes = 1 << 30;
@@ -207,7 +208,7 @@ pub fn bench_ingest(args: IngestArgs) -> Result<()> {
         );
         anyhow::Ok((ingest_s, tonic_s, raw_s))
     })?;
-    let _ = std::fs::remove_dir_all(&run);
+    drop(run);
     let mb = total_bytes as f64 / 1e6;
     let ingest = mb / ingest_s;
     let bare_tonic = mb / tonic_s;
@@ -341,11 +342,4 @@ impl Learner for Sink {
     ) -> Result<Response<neonav_proto::v1::LearnerStatus>, Status> {
         Err(Status::unimplemented("sink"))
     }
-}
-
-fn tempfile_dir() -> Result<PathBuf> {
-    let dir = std::env::temp_dir().join(format!("neonav-bench-ingest-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    Ok(dir)
 }
