@@ -361,6 +361,13 @@ fn train_eval_navigate_and_resume_on_the_tiny_preset() {
         "target views lie in their own success region"
     );
     assert!((0.0..=1.0).contains(&diag["stop_probability_inside"].as_f64().unwrap()));
+    let rollouts = &diag["rollouts"];
+    assert!(rollouts["episodes"].as_u64().unwrap() > 0, "{diag}");
+    assert!(
+        rollouts["steps_inside"].as_u64().unwrap() + rollouts["steps_outside"].as_u64().unwrap()
+            == rollouts["episodes"].as_u64().unwrap() * 100,
+        "{diag}"
+    );
 
     // A damaged checkpoint is refused with the file named.
     let ckpt = run.join("checkpoints/step-0000000003/weights.safetensors");

@@ -3,13 +3,17 @@
 //! views inside the success region from the rest, and how often the controller's most likely
 //! action is one of the expert's optimal actions.
 
-use neonav_env::Action;
+use neonav_env::episode::MAX_ACTIONS;
 use neonav_env::expert::SceneExperts;
+use neonav_env::rng::{Rng, mix_seed};
 use neonav_env::scene::Scene;
+use neonav_env::tasks::Task;
+use neonav_env::{Action, NUM_MOVES};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{ModelError, Result};
-use crate::policy::Agent;
+use crate::evaluate::find;
+use crate::policy::{Agent, sample_softmax};
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct Diagnosis {
@@ -93,4 +97,139 @@ pub fn diagnose(
     d.stop_probability_outside = p_out / d.pairs_outside.max(1) as f64;
     d.controller_optimal_share = optimal as f64 / d.pairs_outside.max(1) as f64;
     Ok(d)
+}
+
+/// What the controller achieves on its own: walks of `MAX_ACTIONS` moves that never stop,
+/// from the tasks' starts. Splits a low success rate into its two causes: a controller that
+/// does not find the goal (reach rate no better than a random walk's) and a target checker
+/// that does not recognise it (AUC near 0.5, or a p(stop) that never crosses 0.5 there).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct RolloutProbe {
+    pub episodes: usize,
+    /// Share of walks that enter the success region: the success rate a perfect target
+    /// checker would give this controller.
+    pub reach_rate: f64,
+    /// The same for a uniform random walk over the six moves from the same starts.
+    pub random_walk_reach_rate: f64,
+    /// Mean number of moves before the first entry, over the walks that enter.
+    pub mean_moves_to_reach: f64,
+    /// Target checker on the controller's visited steps: the probability that a step inside
+    /// the region scores a higher p(stop) than one outside (0.5 is chance). None without a
+    /// target checker or without steps of both kinds.
+    pub stop_auc: Option<f64>,
+    pub steps_inside: usize,
+    pub steps_outside: usize,
+}
+
+/// Runs the probe on `tasks`; the controller samples from its softmax with `seed` (or takes
+/// the argmax when the agent is greedy).
+pub fn probe_rollouts(
+    agent: &mut Agent<'_>,
+    scenes: &[(&Scene, &SceneExperts)],
+    tasks: &[Task],
+    seed: u64,
+) -> Result<RolloutProbe> {
+    let mut probe = RolloutProbe {
+        episodes: tasks.len(),
+        ..RolloutProbe::default()
+    };
+    let (mut reached, mut random_reached, mut moves_to_reach) = (0usize, 0usize, 0usize);
+    let (mut inside, mut outside): (Vec<f32>, Vec<f32>) = (Vec::new(), Vec::new());
+    let mut has_checker = false;
+    for task in tasks {
+        let (scene, experts) = find(scenes, task)?;
+        let expert = experts.target(task.target);
+        let target_view = scene.target(task.target).view;
+        // Per-task seeds (for the latent noise too), as in evaluation.
+        agent.reseed(mix_seed(&[seed, task.id as u64]));
+        let mut rng = Rng::new(mix_seed(&[seed, task.id as u64, 2]));
+        // The walk goes on past its first entry, so that the target checker is scored on
+        // steps inside the region too. Returns the number of moves before the first entry.
+        let walk = |choose: &mut dyn FnMut(u32, Option<Action>) -> Result<Action>| {
+            let (mut view, mut previous, mut first_entry) = (task.start, None, None);
+            for moves in 0..MAX_ACTIONS {
+                if first_entry.is_none() && expert.in_success_region(view) {
+                    first_entry = Some(moves);
+                }
+                let action = choose(view, previous)?;
+                if let Some(next) = scene.next(view, action) {
+                    view = next;
+                }
+                previous = Some(action);
+            }
+            Ok::<_, ModelError>(first_entry)
+        };
+        let mut stop_scores = Vec::new();
+        let entry = walk(&mut |view, previous| {
+            let panorama = scene
+                .panorama(view)
+                .ok_or_else(|| ModelError::Data(format!("view {view} has no panorama")))?;
+            let (logits, stop) = agent.evaluate(scene, panorama, target_view, previous)?;
+            if let Some(p) = stop {
+                stop_scores.push((expert.in_success_region(view), p));
+            }
+            let moves = &logits[..NUM_MOVES];
+            let pick = if agent.greedy {
+                (0..NUM_MOVES)
+                    .max_by(|&a, &b| moves[a].total_cmp(&moves[b]))
+                    .unwrap_or(0)
+            } else {
+                sample_softmax(moves, &mut rng)
+            };
+            Ok(Action::MOVES[pick])
+        })?;
+        if let Some(m) = entry {
+            reached += 1;
+            moves_to_reach += m;
+        }
+        has_checker |= !stop_scores.is_empty();
+        for (is_inside, p) in stop_scores {
+            if is_inside {
+                inside.push(p);
+            } else {
+                outside.push(p);
+            }
+        }
+        let mut random = Rng::new(mix_seed(&[seed, task.id as u64, 1]));
+        if walk(&mut |_, _| Ok(Action::MOVES[random.below(NUM_MOVES)]))?.is_some() {
+            random_reached += 1;
+        }
+    }
+    let n = tasks.len().max(1) as f64;
+    probe.reach_rate = reached as f64 / n;
+    probe.random_walk_reach_rate = random_reached as f64 / n;
+    probe.mean_moves_to_reach = moves_to_reach as f64 / reached.max(1) as f64;
+    probe.steps_inside = inside.len();
+    probe.steps_outside = outside.len();
+    probe.stop_auc =
+        (has_checker && !inside.is_empty() && !outside.is_empty()).then(|| auc(&inside, &outside));
+    Ok(probe)
+}
+
+/// P(a > b) + P(a = b) / 2 for a drawn from `positive` and b from `negative`.
+fn auc(positive: &[f32], negative: &[f32]) -> f64 {
+    let mut sorted = negative.to_vec();
+    sorted.sort_by(f32::total_cmp);
+    let total: f64 = positive
+        .iter()
+        .map(|p| {
+            let below = sorted.partition_point(|n| n < p);
+            let not_above = sorted.partition_point(|n| n <= p);
+            below as f64 + (not_above - below) as f64 / 2.0
+        })
+        .sum();
+    total / (positive.len() as f64 * sorted.len() as f64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::auc;
+
+    #[test]
+    fn auc_is_one_for_separated_scores_and_half_for_ties() {
+        assert_eq!(auc(&[0.9, 0.8], &[0.1, 0.2, 0.3]), 1.0);
+        assert_eq!(auc(&[0.1], &[0.9]), 0.0);
+        assert_eq!(auc(&[0.5, 0.5], &[0.5]), 0.5);
+        assert!((auc(&[0.4, 0.6], &[0.5]) - 0.5).abs() < 1e-12);
+    }
 }

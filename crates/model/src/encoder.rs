@@ -53,16 +53,32 @@ impl Encoder {
     /// [N, C, S, S] → [N, F].
     pub fn forward(&self, images: Tensor<4>) -> Tensor<2> {
         let mut x = images;
-        if let Ok(v) = std::env::var("NEONAV_CENTER") {
-            let c: f32 = v.parse().unwrap();
-            x = x.sub_scalar(c);
-        }
         for conv in &self.convs {
             x = leaky_relu(conv.forward(x), 0.1);
         }
-        let x = self.last.forward(x);
-        let [n, f, _, _] = x.dims();
-        relu(self.fc.forward(x.reshape([n, f])))
+        relu(self.fc.forward(self.last_as_matmul(x)))
+    }
+
+    /// The last convolution covers its whole 4×4 input (kernel 4, no padding), so it is one
+    /// matrix product of the flattened input with the flattened kernel: the same numbers as
+    /// `self.last.forward`, several times faster than the convolution routine on this shape.
+    fn last_as_matmul(&self, x: Tensor<4>) -> Tensor<2> {
+        let [n, c, h, w] = x.dims();
+        let kernel = self.last.weight.val();
+        let [f, kc, kh, kw] = kernel.dims();
+        if (c, h, w) != (kc, kh, kw) {
+            // Not reached with the presets (downsamplings = log2(size) − 2); kept exact.
+            let y = self.last.forward(x);
+            let [n, f, _, _] = y.dims();
+            return y.reshape([n, f]);
+        }
+        let y = x
+            .reshape([n, c * h * w])
+            .matmul(kernel.reshape([f, c * h * w]).transpose());
+        match &self.last.bias {
+            Some(bias) => y + bias.val().unsqueeze(),
+            None => y,
+        }
     }
 
     pub fn power_iteration(&mut self) {

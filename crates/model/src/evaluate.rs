@@ -97,7 +97,7 @@ pub fn evaluate_random(
         .collect()
 }
 
-fn find<'a>(
+pub(crate) fn find<'a>(
     scenes: &'a [(&'a Scene, &'a SceneExperts)],
     task: &Task,
 ) -> Result<(&'a Scene, &'a SceneExperts)> {

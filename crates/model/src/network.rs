@@ -173,7 +173,30 @@ impl NeoNav {
         let [b, n, f] = views.dims();
         let target = target.reshape([b, 1, f]).expand([b, n, f]);
         let x = Tensor::cat(vec![views, target], 2).reshape([b * n, 2 * f]);
-        let h = relu(self.fuse2.forward(relu(self.fuse1.forward(x)))).reshape([b, n, f]);
+        self.fuse_after_first_layer(self.fuse1.forward(x).reshape([b, n, f]))
+    }
+
+    /// fc1 of the fusion split in its view and target halves: fc1([v, g]) = view_part(v) +
+    /// target_part(g). An agent caches both per view, so fc1 costs an addition at a decision.
+    pub fn fuse_view_part(&self, views: Tensor<2>) -> Tensor<2> {
+        let f = self.feature;
+        let weight = self.fuse1.weight.val().narrow(0, 0, f);
+        let out = views.matmul(weight);
+        match &self.fuse1.bias {
+            Some(bias) => out + bias.val().unsqueeze(),
+            None => out,
+        }
+    }
+
+    pub fn fuse_target_part(&self, targets: Tensor<2>) -> Tensor<2> {
+        let f = self.feature;
+        targets.matmul(self.fuse1.weight.val().narrow(0, f, f))
+    }
+
+    /// The rest of the fusion from fc1's output [B, 4, F] (before its ReLU).
+    fn fuse_after_first_layer(&self, first: Tensor<3>) -> Tensor<2> {
+        let [b, n, f] = first.dims();
+        let h = relu(self.fuse2.forward(relu(first.reshape([b * n, f])))).reshape([b, n, f]);
         let rotated = Tensor::cat(vec![h.clone().narrow(1, 1, n - 1), h.narrow(1, 0, 1)], 1);
         rotated.reshape([b, n * f])
     }
@@ -192,12 +215,60 @@ impl NeoNav {
         let [b, n, f] = views.dims();
         let xx = self.fuse(views.clone(), target);
         let current = views.clone().narrow(1, 0, 1).reshape([b, f]);
+        let all_views = views.reshape([b, n * f]);
+        self.forward_heads(current, xx, Some(all_views), previous, eps, label)
+    }
+
+    /// What a decision needs: controller logits and the target checker's logits. The
+    /// collision head only shapes training, so acting skips it (as the reference's
+    /// evaluator does).
+    pub fn act(
+        &self,
+        views: Tensor<3>,
+        target: Tensor<2>,
+        previous: Tensor<2>,
+        eps: Tensor<2>,
+    ) -> (Tensor<2>, Option<Tensor<2>>) {
+        let [b, _, f] = views.dims();
+        let current = views.clone().narrow(1, 0, 1).reshape([b, f]);
+        let xx = self.fuse(views, target);
+        let out = self.forward_heads(current, xx, None, previous, eps, None);
+        (out.logits, out.target_check)
+    }
+
+    /// `act` from cached parts: φ of the current view [B, F] and fc1's output per view
+    /// [B, 4, F] (`fuse_view_part` of each view plus `fuse_target_part` of the target).
+    pub fn act_from_parts(
+        &self,
+        current: Tensor<2>,
+        fuse_first_layer: Tensor<3>,
+        previous: Tensor<2>,
+        eps: Tensor<2>,
+    ) -> (Tensor<2>, Option<Tensor<2>>) {
+        let xx = self.fuse_after_first_layer(fuse_first_layer);
+        let out = self.forward_heads(current, xx, None, previous, eps, None);
+        (out.logits, out.target_check)
+    }
+
+    /// The heads from the current view's φ, the fused feature xx and, when the collision
+    /// head is to run, the four views' φ side by side.
+    fn forward_heads(
+        &self,
+        current: Tensor<2>,
+        xx: Tensor<2>,
+        all_views: Option<Tensor<2>>,
+        previous: Tensor<2>,
+        eps: Tensor<2>,
+        label: Option<(Tensor<2>, Tensor<2>)>,
+    ) -> Outputs {
+        let b = current.dims()[0];
         let mut out = Outputs {
             logits: Tensor::zeros([b, NUM_ACTIONS], &xx.device()),
             collision: self
                 .collision
                 .as_ref()
-                .map(|m| m.forward(views.reshape([b, n * f]))),
+                .zip(all_views)
+                .map(|(m, v)| m.forward(v)),
             target_check: self.target_check.as_ref().map(|m| m.forward(xx.clone())),
             neo: None,
             mu_q: None,

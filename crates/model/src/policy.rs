@@ -22,12 +22,20 @@ use crate::network::NeoNav;
 /// Images per CNN call when filling the cache.
 const FEATURE_BATCH: usize = 128;
 
+/// One view's cached features: φ, and its two contributions to the fusion's first layer
+/// (as one of the four views, and as the target).
+struct CachedView {
+    phi: Vec<f32>,
+    view_part: Vec<f32>,
+    target_part: Vec<f32>,
+}
+
 pub struct Agent<'m> {
     model: &'m NeoNav,
     device: Device,
     modality: Modality,
-    /// Per scene name: view → φ(view).
-    cache: HashMap<String, HashMap<u32, Vec<f32>>>,
+    /// Per scene name: view → what a decision needs of it.
+    cache: HashMap<String, HashMap<u32, CachedView>>,
     rng: Rng,
     pub greedy: bool,
 }
@@ -93,12 +101,24 @@ impl<'m> Agent<'m> {
             );
             let feats = self.model.phi.forward(images);
             let f = feats.dims()[1];
-            let values: Vec<f32> = feats
-                .into_data()
-                .try_into_vec::<f32>()
-                .map_err(|e| ModelError::Data(format!("reading features: {e:?}")))?;
+            let read = |t: Tensor<2>| {
+                t.into_data()
+                    .try_into_vec::<f32>()
+                    .map_err(|e| ModelError::Data(format!("reading features: {e:?}")))
+            };
+            let view_parts = read(self.model.fuse_view_part(feats.clone()))?;
+            let target_parts = read(self.model.fuse_target_part(feats.clone()))?;
+            let phis = read(feats)?;
             for (i, &v) in chunk.iter().enumerate() {
-                entry.insert(v, values[i * f..(i + 1) * f].to_vec());
+                let row = i * f..(i + 1) * f;
+                entry.insert(
+                    v,
+                    CachedView {
+                        phi: phis[row.clone()].to_vec(),
+                        view_part: view_parts[row.clone()].to_vec(),
+                        target_part: target_parts[row].to_vec(),
+                    },
+                );
             }
         }
         Ok(())
@@ -113,11 +133,7 @@ impl<'m> Agent<'m> {
     /// Cached features of views (which must have been cached), one row per view.
     pub fn features(&self, scene: &Scene, views: &[u32]) -> Vec<Vec<f32>> {
         let entry = &self.cache[scene.name()];
-        views.iter().map(|v| entry[v].clone()).collect()
-    }
-
-    fn feature_rows(&self, scene: &Scene, views: &[u32]) -> Vec<f32> {
-        self.features(scene, views).concat()
+        views.iter().map(|v| entry[v].phi.clone()).collect()
     }
 
     /// Controller logits and the target checker's stop probability for one decision.
@@ -132,12 +148,17 @@ impl<'m> Agent<'m> {
         needed.push(target_view);
         self.cache_views(scene, &needed)?;
         let f = self.model.feature;
-        let views = Tensor::<3>::from_data(
-            TensorData::new(self.feature_rows(scene, &panorama), [1, 4, f]),
-            &self.device,
-        );
-        let target = Tensor::<2>::from_data(
-            TensorData::new(self.feature_rows(scene, &[target_view]), [1, f]),
+        let entry = &self.cache[scene.name()];
+        let target_part = &entry[&target_view].target_part;
+        let mut first_layer = Vec::with_capacity(4 * f);
+        for v in &panorama {
+            let view_part = &entry[v].view_part;
+            first_layer.extend(view_part.iter().zip(target_part).map(|(a, b)| a + b));
+        }
+        let first_layer =
+            Tensor::<3>::from_data(TensorData::new(first_layer, [1, 4, f]), &self.device);
+        let current = Tensor::<2>::from_data(
+            TensorData::new(entry[&panorama[0]].phi.clone(), [1, f]),
             &self.device,
         );
         let prev = one_hot(std::iter::once(previous.map(|a| a.id())), &self.device);
@@ -148,14 +169,14 @@ impl<'m> Agent<'m> {
             (0..f).map(|_| self.rng.normal() as f32).collect()
         };
         let eps = Tensor::<2>::from_data(TensorData::new(eps, [1, f]), &self.device);
-        let out = self.model.heads(views, target, prev, eps, None);
+        let (logits, target_check) = self.model.act_from_parts(current, first_layer, prev, eps);
         let read = |t: Tensor<2>| {
             t.into_data()
                 .try_into_vec::<f32>()
                 .map_err(|e| ModelError::Data(format!("{e:?}")))
         };
-        let logits = read(out.logits)?;
-        let stop = match out.target_check {
+        let logits = read(logits)?;
+        let stop = match target_check {
             Some(t) => {
                 let v = read(t)?;
                 Some(1.0 / (1.0 + (-v[1]).exp()))
@@ -188,28 +209,25 @@ impl<'m> Agent<'m> {
                 .max_by(|&a, &b| logits[a].total_cmp(&logits[b]))
                 .unwrap_or(0)
         } else {
-            let max = logits[..n]
-                .iter()
-                .copied()
-                .fold(f32::NEG_INFINITY, f32::max);
-            let weights: Vec<f64> = logits[..n]
-                .iter()
-                .map(|&l| ((l - max) as f64).exp())
-                .collect();
-            let total: f64 = weights.iter().sum();
-            let mut u = self.rng.unit() * total;
-            let mut pick = n - 1;
-            for (i, w) in weights.iter().enumerate() {
-                if u < *w {
-                    pick = i;
-                    break;
-                }
-                u -= w;
-            }
-            pick
+            sample_softmax(&logits[..n], &mut self.rng)
         };
         Ok(Action::from_id(choice).unwrap_or(Action::Stop))
     }
+}
+
+/// An index drawn from the softmax over `logits`.
+pub fn sample_softmax(logits: &[f32], rng: &mut Rng) -> usize {
+    let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let weights: Vec<f64> = logits.iter().map(|&l| ((l - max) as f64).exp()).collect();
+    let total: f64 = weights.iter().sum();
+    let mut u = rng.unit() * total;
+    for (i, w) in weights.iter().enumerate() {
+        if u < *w {
+            return i;
+        }
+        u -= w;
+    }
+    logits.len().saturating_sub(1)
 }
 
 impl Policy for Agent<'_> {

@@ -124,10 +124,23 @@ impl SnConv2d {
         u.matmul(w).matmul(v).reshape([1])
     }
 
+    /// conv(x, W / σ) + b. Convolution is linear in W, so this equals conv(x, W) / σ + b:
+    /// the division goes wherever it touches fewer numbers (the kernel for large batches,
+    /// the output for a decision's handful of images, where copying a 2-million-entry kernel
+    /// every call cost more than the convolution).
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let sigma = self.sigma().reshape([1, 1, 1, 1]);
-        let weight = self.weight.val() / sigma;
         let options = ConvOptions::new([self.stride; 2], [self.padding; 2], [1, 1], 1);
-        conv2d(x, weight, Some(self.bias.val()), options)
+        let [n, _, h, w] = x.dims();
+        let [o, _, kh, kw] = self.weight.val().dims();
+        let out_side =
+            |size: usize, k: usize| (size + 2 * self.padding).saturating_sub(k) / self.stride + 1;
+        let output_len = n * o * out_side(h, kh) * out_side(w, kw);
+        let bias = self.bias.val().reshape([1, o, 1, 1]);
+        if output_len < self.weight.val().shape().num_elements() {
+            conv2d(x, self.weight.val(), None, options) / sigma + bias
+        } else {
+            conv2d(x, self.weight.val() / sigma, None, options) + bias
+        }
     }
 }

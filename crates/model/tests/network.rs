@@ -56,6 +56,53 @@ fn every_variant_has_the_right_output_shapes() {
 }
 
 #[test]
+fn acting_from_cached_fusion_halves_matches_the_full_heads() {
+    let dev = Device::flex();
+    for variant in Variant::ALL.into_iter().filter(|v| *v != Variant::Random) {
+        let cfg = NetworkConfig::preset("tiny").unwrap().with_variant(variant);
+        let model = cfg.init(&dev).unwrap();
+        let f = cfg.feature;
+        let b = 2;
+        let views = Tensor::<3>::random([b, 4, f], Distribution::Default, &dev);
+        let target = Tensor::<2>::random([b, f], Distribution::Default, &dev);
+        let prev = Tensor::<2>::zeros([b, 7], &dev);
+        let eps = Tensor::<2>::random([b, f], Distribution::Normal(0.0, 1.0), &dev);
+        let full = model.heads(
+            views.clone(),
+            target.clone(),
+            prev.clone(),
+            eps.clone(),
+            None,
+        );
+        let view_parts = model
+            .fuse_view_part(views.clone().reshape([b * 4, f]))
+            .reshape([b, 4, f]);
+        let target_part = model.fuse_target_part(target).reshape([b, 1, f]);
+        let current = views.narrow(1, 0, 1).reshape([b, f]);
+        let (logits, target_check) =
+            model.act_from_parts(current, view_parts + target_part, prev, eps);
+        let close = |a: Vec<f32>, b: Vec<f32>| {
+            assert_eq!(a.len(), b.len());
+            for (x, y) in a.iter().zip(&b) {
+                assert!(
+                    (x - y).abs() <= 1e-4 * (1.0 + x.abs()),
+                    "{variant}: {x} vs {y}"
+                );
+            }
+        };
+        close(values(full.logits), values(logits));
+        assert_eq!(
+            full.target_check.is_some(),
+            target_check.is_some(),
+            "{variant}"
+        );
+        if let (Some(a), Some(b)) = (full.target_check, target_check) {
+            close(values(a), values(b));
+        }
+    }
+}
+
+#[test]
 fn the_paper_preset_has_the_designed_shapes() {
     let dev = Device::flex();
     let cfg = NetworkConfig::preset("paper").unwrap();
@@ -138,11 +185,55 @@ fn loss_terms_match_hand_computations() {
 }
 
 #[test]
+fn the_encoder_shortcuts_give_the_plain_convolutions_results() {
+    use burn::tensor::activation::{leaky_relu, relu};
+    use burn::tensor::module::conv2d;
+    use burn::tensor::ops::ConvOptions;
+    let dev = Device::flex();
+    let cfg = NetworkConfig::preset("tiny").unwrap();
+    let model = cfg.init(&dev).unwrap();
+    let phi = &model.phi;
+    // Batches on both sides of the spectral norm's choice (scale the output or the kernel).
+    for n in [1, 64] {
+        let images = Tensor::<4>::random([n, 2, 16, 16], Distribution::Default, &dev);
+        let mut x = images.clone();
+        for conv in &phi.convs {
+            let sigma = conv.sigma().reshape([1, 1, 1, 1]);
+            let plain = conv2d(
+                x.clone(),
+                conv.weight.val() / sigma,
+                Some(conv.bias.val()),
+                ConvOptions::new([2, 2], [1, 1], [1, 1], 1),
+            );
+            let ours = conv.forward(x.clone());
+            for (a, b) in values(ours).iter().zip(values(plain.clone())) {
+                assert!(
+                    (a - b).abs() <= 1e-5 * (1.0 + b.abs()),
+                    "batch {n}: {a} vs {b}"
+                );
+            }
+            x = leaky_relu(plain, 0.1);
+        }
+        let last = phi.last.forward(x);
+        let [_, f, _, _] = last.dims();
+        let expected = relu(phi.fc.forward(last.reshape([n, f])));
+        for (a, b) in values(phi.forward(images)).iter().zip(values(expected)) {
+            assert!(
+                (a - b).abs() <= 1e-5 * (1.0 + b.abs()),
+                "batch {n}: {a} vs {b}"
+            );
+        }
+    }
+}
+
+#[test]
 fn spectral_norm_matches_a_float64_power_iteration() {
     let dev = Device::flex();
     let mut conv = SnConv2dConfig::new([3, 5], 3).init(&dev);
     let at_init = values(conv.sigma())[0] as f64;
-    for _ in 0..60 {
+    // A random W may have its top two singular values close together, and power
+    // iteration converges at (σ₂/σ₁)² per step: iterate until that cannot matter.
+    for _ in 0..2000 {
         conv.power_iteration();
     }
     let sigma = values(conv.sigma())[0] as f64;
@@ -154,7 +245,7 @@ fn spectral_norm_matches_a_float64_power_iteration() {
     let (rows, cols) = (5, 27);
     let mut v = vec![1.0f64; cols];
     let mut s = 0.0;
-    for _ in 0..500 {
+    for _ in 0..5000 {
         let wv: Vec<f64> = (0..rows)
             .map(|r| (0..cols).map(|c| w[r * cols + c] * v[c]).sum())
             .collect();

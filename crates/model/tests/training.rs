@@ -198,6 +198,50 @@ fn evaluation_with_a_fixed_seed_is_deterministic() {
 }
 
 #[test]
+fn the_rollout_probe_counts_entries_into_the_success_region() {
+    use neonav_model::diagnose::probe_rollouts;
+    use neonav_model::policy::Agent;
+    let dev = Device::flex();
+    let scene = corridor_with_images(6, 16);
+    let experts = SceneExperts::new(&scene, SuccessCriterion::default());
+    let sampler = TaskSampler::new(vec![(&scene, &experts)], SamplerConfig::default()).unwrap();
+    let tasks = sampler.task_file("test", 6, 1).tasks;
+    let model = NetworkConfig::preset("tiny").unwrap().init(&dev).unwrap();
+    let pairs = [(&scene, &experts)];
+    let mut agent = Agent::new(&model, &dev, neonav_env::Modality::Depth, 0, false);
+
+    let probe = probe_rollouts(&mut agent, &pairs, &tasks, 5).unwrap();
+    assert_eq!(probe.episodes, 6);
+    assert_eq!(
+        probe.steps_inside + probe.steps_outside,
+        6 * neonav_env::episode::MAX_ACTIONS,
+        "every step of every walk scores the target checker"
+    );
+    assert!(
+        probe.mean_moves_to_reach >= 1.0,
+        "sampled starts lie outside the region"
+    );
+    assert_eq!(
+        probe,
+        probe_rollouts(&mut agent, &pairs, &tasks, 5).unwrap()
+    );
+
+    // Walks that start at the target's own view are inside at once.
+    let at_goal: Vec<_> = tasks
+        .iter()
+        .cloned()
+        .map(|mut t| {
+            t.start = scene.target(t.target).view;
+            t
+        })
+        .collect();
+    let probe = probe_rollouts(&mut agent, &pairs, &at_goal, 5).unwrap();
+    assert_eq!(probe.reach_rate, 1.0);
+    assert_eq!(probe.random_walk_reach_rate, 1.0);
+    assert_eq!(probe.mean_moves_to_reach, 0.0);
+}
+
+#[test]
 fn a_killed_run_resumes_with_its_step_and_optimiser_state() {
     let data = tempfile::tempdir().unwrap();
     let opts = GenerateOptions {

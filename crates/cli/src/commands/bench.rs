@@ -73,23 +73,28 @@ fn bench_act(preset: &str, iters: usize, kind: DeviceKind, as_json: bool) -> Res
     let f = cfg.feature;
     let s = cfg.image_size;
     let read = |t: Tensor<2>| t.into_data();
-    let decide = |views: Tensor<3>, target: Tensor<2>| {
-        let out = model.heads(
-            views,
-            target,
-            Tensor::zeros([1, 7], &dev),
-            Tensor::random([1, f], Distribution::Normal(0.0, 1.0), &dev),
-            None,
-        );
-        let _ = read(out.logits);
-        let _ = out.target_check.map(read);
+    let previous = || Tensor::zeros([1, 7], &dev);
+    let noise = || Tensor::random([1, f], Distribution::Normal(0.0, 1.0), &dev);
+    // From cached features a decision is what the agent runs: fc1 of the fusion as the sum
+    // of the cached halves of each view and of the target, then controller and target
+    // checker (the reference's `act_cached` likewise skips the collision head).
+    let decide = |current: Tensor<2>, view_parts: Tensor<2>, target_part: Tensor<2>| {
+        let first_layer = (view_parts + target_part).reshape([1, 4, f]);
+        let (logits, target_check) =
+            model.act_from_parts(current, first_layer, previous(), noise());
+        let _ = read(logits);
+        let _ = target_check.map(read);
     };
+    // The full decision runs every head, like the reference's forward.
     let full = || {
         let images = Tensor::<4>::random([5, cfg.in_channels(), s, s], Distribution::Default, &dev);
         let feats = model.phi.forward(images);
         let views = feats.clone().narrow(0, 0, 4).reshape([1, 4, f]);
         let target = feats.narrow(0, 4, 1);
-        decide(views, target);
+        let out = model.heads(views, target, previous(), noise(), None);
+        let _ = read(out.logits);
+        let _ = out.target_check.map(read);
+        let _ = out.collision.map(read);
     };
     full();
     let mut full_times = Vec::new();
@@ -98,13 +103,19 @@ fn bench_act(preset: &str, iters: usize, kind: DeviceKind, as_json: bool) -> Res
         full();
         full_times.push(t.elapsed().as_secs_f64() * 1000.0);
     }
-    let cached_views = Tensor::<3>::random([1, 4, f], Distribution::Default, &dev);
-    let cached_target = Tensor::<2>::random([1, f], Distribution::Default, &dev);
-    decide(cached_views.clone(), cached_target.clone());
+    // What an agent's cache holds for 4 views and a target.
+    let views = Tensor::<2>::random([4, f], Distribution::Default, &dev);
+    let current = views.clone().narrow(0, 0, 1);
+    let view_parts = model.fuse_view_part(views);
+    let target_part = model.fuse_target_part(Tensor::random([1, f], Distribution::Default, &dev));
+    let cached = || (current.clone(), view_parts.clone(), target_part.clone());
+    let (c, v, t) = cached();
+    decide(c, v, t);
     let mut cached_times = Vec::new();
     for _ in 0..200 {
+        let (c, v, tp) = cached();
         let t = Instant::now();
-        decide(cached_views.clone(), cached_target.clone());
+        decide(c, v, tp);
         cached_times.push(t.elapsed().as_secs_f64() * 1000.0);
     }
     let (full_ms, cached_ms) = (median(full_times), median(cached_times));

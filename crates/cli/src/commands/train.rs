@@ -308,6 +308,13 @@ pub struct DiagnoseArgs {
     /// Probe every N-th view of each scene.
     #[arg(long, default_value_t = 37)]
     stride: usize,
+    /// Tasks of the split for the rollout probe: walks that never stop, compared with a
+    /// random walk (0: skip it).
+    #[arg(long, default_value_t = 200)]
+    tasks: usize,
+    /// Seed of the rollout probe's action sampling.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
     #[arg(long)]
     json: bool,
     #[arg(long, value_enum, default_value_t = DeviceKind::Cpu)]
@@ -325,8 +332,21 @@ pub fn run_diagnose(args: DiagnoseArgs) -> Result<()> {
         checkpoint::load_model(&dir, &dev).with_context(|| format!("loading {}", dir.display()))?;
     let mut agent = neonav_model::policy::Agent::new(&model, &dev, meta.network.modality, 0, true);
     let d = neonav_model::diagnose::diagnose(&mut agent, &pairs, args.stride)?;
+    let rollouts = if args.tasks > 0 {
+        let file = dataset.load_tasks(&args.split, &scenes)?;
+        let tasks = &file.tasks[..args.tasks.min(file.tasks.len())];
+        // The walks act as evaluation does: sampling from the controller's softmax.
+        agent.greedy = false;
+        Some(neonav_model::diagnose::probe_rollouts(
+            &mut agent, &pairs, tasks, args.seed,
+        )?)
+    } else {
+        None
+    };
     if args.json {
-        println!("{}", serde_json::to_string(&d)?);
+        let mut value = serde_json::to_value(d)?;
+        value["rollouts"] = serde_json::to_value(rollouts)?;
+        println!("{value}");
     } else {
         println!(
             "{} (step {}), {} views of split {}",
@@ -347,6 +367,23 @@ pub fn run_diagnose(args: DiagnoseArgs) -> Result<()> {
             "controller's most likely move is optimal for {:.3} of the pairs outside",
             d.controller_optimal_share
         );
+        if let Some(r) = rollouts {
+            println!(
+                "walks without stopping ({} tasks, {} moves): the controller enters the success \
+                 region in {:.3} of them (after {:.1} moves on average), a random walk in {:.3}",
+                r.episodes,
+                neonav_env::episode::MAX_ACTIONS,
+                r.reach_rate,
+                r.mean_moves_to_reach,
+                r.random_walk_reach_rate
+            );
+            if let Some(auc) = r.stop_auc {
+                println!(
+                    "target checker on those walks: AUC {auc:.3} ({} steps inside, {} outside; 0.5 is chance)",
+                    r.steps_inside, r.steps_outside
+                );
+            }
+        }
     }
     Ok(())
 }
