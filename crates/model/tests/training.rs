@@ -146,13 +146,25 @@ fn checkpoints_round_trip_and_reject_damage() {
     assert_eq!(checkpoint::list(root.path()).unwrap().len(), 1);
 }
 
-#[test]
-fn evaluation_with_a_fixed_seed_is_deterministic() {
-    let dev = Device::flex();
+/// A corridor scene with images, its experts and `n` sampled test tasks.
+fn corridor_tasks(
+    n: usize,
+) -> (
+    neonav_env::scene::Scene,
+    SceneExperts,
+    Vec<neonav_env::tasks::Task>,
+) {
     let scene = corridor_with_images(6, 16);
     let experts = SceneExperts::new(&scene, SuccessCriterion::default());
     let sampler = TaskSampler::new(vec![(&scene, &experts)], SamplerConfig::default()).unwrap();
-    let tasks = sampler.task_file("test", 12, 1).tasks;
+    let tasks = sampler.task_file("test", n, 1).tasks;
+    (scene, experts, tasks)
+}
+
+#[test]
+fn evaluation_with_a_fixed_seed_is_deterministic() {
+    let dev = Device::flex();
+    let (scene, experts, tasks) = corridor_tasks(12);
     let model = NetworkConfig::preset("tiny").unwrap().init(&dev).unwrap();
     let pairs = [(&scene, &experts)];
     let run = |seed, greedy| {
@@ -202,10 +214,7 @@ fn the_rollout_probe_counts_entries_into_the_success_region() {
     use neonav_model::diagnose::probe_rollouts;
     use neonav_model::policy::Agent;
     let dev = Device::flex();
-    let scene = corridor_with_images(6, 16);
-    let experts = SceneExperts::new(&scene, SuccessCriterion::default());
-    let sampler = TaskSampler::new(vec![(&scene, &experts)], SamplerConfig::default()).unwrap();
-    let tasks = sampler.task_file("test", 6, 1).tasks;
+    let (scene, experts, tasks) = corridor_tasks(6);
     let model = NetworkConfig::preset("tiny").unwrap().init(&dev).unwrap();
     let pairs = [(&scene, &experts)];
     let mut agent = Agent::new(&model, &dev, neonav_env::Modality::Depth, 0, false);
