@@ -256,18 +256,9 @@ pub enum GenerateEvent {
     },
 }
 
-/// Generates the procedural benchmark into `out`.
-pub fn generate_dataset(
-    cfg: &GeneratorConfig,
-    opts: &GenerateOptions,
-    out: &Path,
-    mut progress: impl FnMut(GenerateEvent),
-) -> Result<DatasetMeta> {
-    cfg.validate()?;
-    if opts.train + opts.test == 0 {
-        return Err(EnvError::config("dataset", "at least one scene is needed"));
-    }
-    if out.join(DATASET_JSON).exists() && !opts.overwrite {
+/// Refuses to write a dataset into a directory that holds anything, unless `overwrite`.
+fn check_output_dir(out: &Path, overwrite: bool) -> Result<()> {
+    if out.join(DATASET_JSON).exists() && !overwrite {
         return Err(EnvError::config(
             "output directory",
             format!(
@@ -277,7 +268,7 @@ pub fn generate_dataset(
         ));
     }
     if out.is_dir()
-        && !opts.overwrite
+        && !overwrite
         && std::fs::read_dir(out)
             .map_err(|e| EnvError::io(out, e))?
             .next()
@@ -291,6 +282,90 @@ pub fn generate_dataset(
             ),
         ));
     }
+    Ok(())
+}
+
+/// What `subset` keeps of a dataset.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SubsetOptions {
+    /// Scene names, from any split of the source.
+    pub scenes: Vec<String>,
+    /// Keep only the first N targets of each scene (all when None).
+    pub targets: Option<usize>,
+    pub tasks_per_split: usize,
+    pub seed: u64,
+    pub overwrite: bool,
+}
+
+/// Writes a dataset of a few of `source`'s scenes into `out`, with both its `train` and its
+/// `test` split naming all of them and fresh task files for each. A ladder for debugging
+/// learning: a policy that cannot learn one home with one target has a bug; one that can
+/// but fails on held-out homes needs more data or training.
+pub fn subset(source: &Dataset, opts: &SubsetOptions, out: &Path) -> Result<DatasetMeta> {
+    if opts.scenes.is_empty() {
+        return Err(EnvError::config("scenes", "name at least one scene"));
+    }
+    if opts.targets == Some(0) {
+        return Err(EnvError::config("targets", "keep at least one target"));
+    }
+    let known: Vec<&String> = source.meta.splits.values().flatten().collect();
+    for name in &opts.scenes {
+        if !known.contains(&name) {
+            return Err(EnvError::Unknown {
+                kind: "scene",
+                name: name.clone(),
+            });
+        }
+    }
+    check_output_dir(out, opts.overwrite)?;
+    let mut scenes = Vec::with_capacity(opts.scenes.len());
+    for name in &opts.scenes {
+        let mut scene = source.load_scene(name)?;
+        if let Some(k) = opts.targets {
+            scene.meta.targets.truncate(k);
+        }
+        io::save_scene(&out.join("scenes").join(name), &scene)?;
+        scenes.push(scene.without_images());
+    }
+    let experts: Vec<SceneExperts> = scenes
+        .iter()
+        .map(|s| SceneExperts::new(s, source.meta.success))
+        .collect();
+    let sampler = TaskSampler::new(scenes.iter().zip(&experts).collect(), source.meta.sampler)?;
+    let mut splits = BTreeMap::new();
+    let mut task_files = BTreeMap::new();
+    for (split_id, split) in ["train", "test"].into_iter().enumerate() {
+        let file = sampler.task_file(
+            split,
+            opts.tasks_per_split,
+            mix_seed(&[opts.seed, split_id as u64, 0x5b5e]),
+        );
+        let rel = format!("tasks/{split}.json");
+        io::write_json(&out.join(&rel), &file)?;
+        splits.insert(split.to_string(), opts.scenes.clone());
+        task_files.insert(split.to_string(), rel);
+    }
+    let meta = DatasetMeta {
+        splits,
+        task_files,
+        ..source.meta.clone()
+    };
+    io::write_json(&out.join(DATASET_JSON), &meta)?;
+    Ok(meta)
+}
+
+/// Generates the procedural benchmark into `out`.
+pub fn generate_dataset(
+    cfg: &GeneratorConfig,
+    opts: &GenerateOptions,
+    out: &Path,
+    mut progress: impl FnMut(GenerateEvent),
+) -> Result<DatasetMeta> {
+    cfg.validate()?;
+    if opts.train + opts.test == 0 {
+        return Err(EnvError::config("dataset", "at least one scene is needed"));
+    }
+    check_output_dir(out, opts.overwrite)?;
     let total = opts.train + opts.test;
     let mut splits = BTreeMap::new();
     let mut task_files = BTreeMap::new();

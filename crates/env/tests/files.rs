@@ -228,3 +228,57 @@ fn dataset_and_task_files_are_validated() {
     assert!(err.to_string().contains("already holds a dataset"), "{err}");
     assert_eq!(std::fs::read(&meta).unwrap(), before);
 }
+
+#[test]
+fn a_subset_keeps_the_named_homes_and_targets_in_both_splits() {
+    use neonav_env::dataset::{SubsetOptions, subset};
+    let dir = tempfile::tempdir().unwrap();
+    let source_dir = dir.path().join("full");
+    let opts = GenerateOptions {
+        train: 2,
+        test: 1,
+        tasks_per_split: 20,
+        ..GenerateOptions::default()
+    };
+    generate_dataset(&GeneratorConfig::tiny(), &opts, &source_dir, |_| {}).unwrap();
+    let source = Dataset::open(&source_dir).unwrap();
+    let mut options = SubsetOptions {
+        scenes: vec!["train_001".into()],
+        targets: Some(1),
+        tasks_per_split: 30,
+        seed: 4,
+        overwrite: false,
+    };
+    let out = dir.path().join("one");
+    subset(&source, &options, &out).unwrap();
+
+    let small = Dataset::open(&out).unwrap();
+    for split in ["train", "test"] {
+        assert_eq!(small.split(split).unwrap(), ["train_001".to_string()]);
+        let scenes = small.load_split(split).unwrap();
+        assert_eq!(scenes[0].meta.targets.len(), 1);
+        let file = small.load_tasks(split, &scenes).unwrap();
+        assert_eq!(file.tasks.len(), 30);
+        assert!(
+            file.tasks
+                .iter()
+                .all(|t| t.target == 0 && t.scene == "train_001")
+        );
+    }
+    let original = source.load_scene("train_001").unwrap();
+    let copied = small.load_scene("train_001").unwrap();
+    assert_eq!(copied.observations.depth, original.observations.depth);
+    assert_eq!(copied.meta.views, original.meta.views);
+
+    // Bad requests name what is wrong and write nothing.
+    options.scenes = vec!["nowhere".into()];
+    let err = subset(&source, &options, &dir.path().join("bad")).unwrap_err();
+    assert!(err.to_string().contains("nowhere"), "{err}");
+    assert!(!dir.path().join("bad").exists());
+    options.scenes = vec!["train_000".into()];
+    let err = subset(&source, &options, &out).unwrap_err();
+    assert!(err.to_string().contains("already holds a dataset"), "{err}");
+    options.targets = Some(0);
+    let err = subset(&source, &options, &dir.path().join("none")).unwrap_err();
+    assert!(err.to_string().contains("target"), "{err}");
+}

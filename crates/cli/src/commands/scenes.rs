@@ -57,6 +57,32 @@ pub enum ScenesCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Write a dataset of a few homes (optionally their first N targets only) whose train and
+    /// test splits both name them: for telling "cannot learn at all" from "does not
+    /// generalise".
+    Subset(SubsetArgs),
+}
+
+#[derive(Args)]
+pub struct SubsetArgs {
+    /// The source dataset directory.
+    src: PathBuf,
+    #[arg(long)]
+    out: PathBuf,
+    /// Scene names to keep, comma-separated (from any split).
+    #[arg(long, value_delimiter = ',', required = true)]
+    scenes: Vec<String>,
+    /// Keep only each scene's first N targets.
+    #[arg(long)]
+    targets: Option<usize>,
+    /// Tasks per split.
+    #[arg(long, default_value_t = 200)]
+    tasks: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Replace a dataset already in the output directory.
+    #[arg(long)]
+    force: bool,
 }
 
 #[derive(Args)]
@@ -124,7 +150,33 @@ pub fn run(cmd: ScenesCommand) -> Result<()> {
             seed,
             json,
         } => baseline(&dir, &policy, &split, seed, json),
+        ScenesCommand::Subset(args) => write_subset(args),
     }
+}
+
+fn write_subset(args: SubsetArgs) -> Result<()> {
+    let source = Dataset::open(&args.src)?;
+    let options = neonav_env::dataset::SubsetOptions {
+        scenes: args.scenes,
+        targets: args.targets,
+        tasks_per_split: args.tasks,
+        seed: args.seed,
+        overwrite: args.force,
+    };
+    let meta = neonav_env::dataset::subset(&source, &options, &args.out).with_context(|| {
+        format!(
+            "writing a subset of {} to {}",
+            args.src.display(),
+            args.out.display()
+        )
+    })?;
+    println!(
+        "wrote {} with {} scene(s) in both splits, {} tasks each",
+        args.out.display(),
+        meta.splits.get("train").map_or(0, Vec::len),
+        args.tasks
+    );
+    Ok(())
 }
 
 fn generate(args: GenerateArgs) -> Result<()> {
