@@ -285,6 +285,21 @@ fn check_output_dir(out: &Path, overwrite: bool) -> Result<()> {
     Ok(())
 }
 
+/// Samples a split's tasks and writes them to `out/tasks/<split>.json`; returns that path
+/// relative to `out` (what `dataset.json` records) and the file.
+fn write_task_file(
+    out: &Path,
+    sampler: &TaskSampler<'_>,
+    split: &str,
+    count: usize,
+    seed: u64,
+) -> Result<(String, TaskFile)> {
+    let file = sampler.task_file(split, count, seed);
+    let rel = format!("tasks/{split}.json");
+    io::write_json(&out.join(&rel), &file)?;
+    Ok((rel, file))
+}
+
 /// What `subset` keeps of a dataset.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SubsetOptions {
@@ -335,13 +350,8 @@ pub fn subset(source: &Dataset, opts: &SubsetOptions, out: &Path) -> Result<Data
     let mut splits = BTreeMap::new();
     let mut task_files = BTreeMap::new();
     for (split_id, split) in ["train", "test"].into_iter().enumerate() {
-        let file = sampler.task_file(
-            split,
-            opts.tasks_per_split,
-            mix_seed(&[opts.seed, split_id as u64, 0x5b5e]),
-        );
-        let rel = format!("tasks/{split}.json");
-        io::write_json(&out.join(&rel), &file)?;
+        let seed = mix_seed(&[opts.seed, split_id as u64, 0x5b5e]);
+        let (rel, _) = write_task_file(out, &sampler, split, opts.tasks_per_split, seed)?;
         splits.insert(split.to_string(), opts.scenes.clone());
         task_files.insert(split.to_string(), rel);
     }
@@ -400,13 +410,8 @@ pub fn generate_dataset(
             .map(|s| SceneExperts::new(s, opts.success))
             .collect();
         let sampler = TaskSampler::new(scenes.iter().zip(&experts).collect(), opts.sampler)?;
-        let file = sampler.task_file(
-            split,
-            opts.tasks_per_split,
-            mix_seed(&[opts.seed, split_id as u64, 0x7a5c]),
-        );
-        let rel = format!("tasks/{split}.json");
-        io::write_json(&out.join(&rel), &file)?;
+        let seed = mix_seed(&[opts.seed, split_id as u64, 0x7a5c]);
+        let (rel, file) = write_task_file(out, &sampler, split, opts.tasks_per_split, seed)?;
         progress(GenerateEvent::TasksDone {
             split: split.to_string(),
             count: file.tasks.len(),

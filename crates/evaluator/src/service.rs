@@ -2,7 +2,6 @@
 //! learner's checkpoints, stored as jobs and queued for the runner; reads come from the
 //! results store.
 
-use std::pin::Pin;
 use std::time::Duration;
 
 use neonav_env::metrics::Summary;
@@ -14,13 +13,12 @@ use neonav_proto::v1::{
     RequestEvaluationRequest, RequestEvaluationResponse, SceneMetrics, WatchEvaluationRequest,
 };
 use tokio::sync::mpsc;
-use tokio_stream::Stream;
 use tonic::{Request, Response, Status};
 
 use crate::error::EvaluatorError;
 use crate::store::{Job, JobSpec, Row, State, StoreHandle};
 
-type ResponseStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send + 'static>>;
+use neonav_proto::serving::ResponseStream;
 
 #[derive(Clone)]
 pub struct EvaluatorService {

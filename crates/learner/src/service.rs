@@ -3,7 +3,6 @@
 //! nothing here touches the model.
 
 use std::path::PathBuf;
-use std::pin::Pin;
 use std::sync::Arc;
 
 use neonav_model::checkpoint;
@@ -16,15 +15,15 @@ use neonav_proto::v1::{
     WatchPolicyRequest, checkpoint_chunk, policy_chunk,
 };
 use tokio::sync::{mpsc, watch};
+use tokio_stream::StreamExt;
 use tokio_stream::wrappers::{ReceiverStream, WatchStream};
-use tokio_stream::{Stream, StreamExt};
 use tonic::{Request, Response, Status, Streaming};
 
 use crate::replay::{Insertion, ReplayHandle};
 use crate::trainer::{PolicySnapshot, TrainerStatus};
 use crate::validate::{Limits, Rejection, validate};
 
-type ResponseStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send + 'static>>;
+use neonav_proto::serving::ResponseStream;
 
 #[derive(Clone)]
 pub struct LearnerService {

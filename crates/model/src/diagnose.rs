@@ -115,7 +115,7 @@ pub struct RolloutProbe {
     pub mean_moves_to_reach: f64,
     /// Target checker on the controller's visited steps: the probability that a step inside
     /// the region scores a higher p(stop) than one outside (0.5 is chance). None without a
-    /// target checker or without steps of both kinds.
+    /// target checker (no steps are scored) or without steps of both kinds.
     pub stop_auc: Option<f64>,
     pub steps_inside: usize,
     pub steps_outside: usize,
@@ -135,7 +135,6 @@ pub fn probe_rollouts(
     };
     let (mut reached, mut random_reached, mut moves_to_reach) = (0usize, 0usize, 0usize);
     let (mut inside, mut outside): (Vec<f32>, Vec<f32>) = (Vec::new(), Vec::new());
-    let mut has_checker = false;
     for task in tasks {
         let (scene, experts) = find(scenes, task)?;
         let expert = experts.target(task.target);
@@ -182,7 +181,6 @@ pub fn probe_rollouts(
             reached += 1;
             moves_to_reach += m;
         }
-        has_checker |= !stop_scores.is_empty();
         for (is_inside, p) in stop_scores {
             if is_inside {
                 inside.push(p);
@@ -201,8 +199,7 @@ pub fn probe_rollouts(
     probe.mean_moves_to_reach = moves_to_reach as f64 / reached.max(1) as f64;
     probe.steps_inside = inside.len();
     probe.steps_outside = outside.len();
-    probe.stop_auc =
-        (has_checker && !inside.is_empty() && !outside.is_empty()).then(|| auc(&inside, &outside));
+    probe.stop_auc = (!inside.is_empty() && !outside.is_empty()).then(|| auc(&inside, &outside));
     Ok(probe)
 }
 

@@ -219,25 +219,11 @@ impl NeoNav {
         self.forward_heads(current, xx, Some(all_views), previous, eps, label)
     }
 
-    /// What a decision needs: controller logits and the target checker's logits. The
-    /// collision head only shapes training, so acting skips it (as the reference's
+    /// What a decision needs, from an agent's cached parts: controller logits and the
+    /// target checker's logits. Inputs are φ of the current view [B, F] and fc1's output per
+    /// view [B, 4, F] (`fuse_view_part` of each view plus `fuse_target_part` of the target).
+    /// The collision head only shapes training, so acting skips it (as the reference's
     /// evaluator does).
-    pub fn act(
-        &self,
-        views: Tensor<3>,
-        target: Tensor<2>,
-        previous: Tensor<2>,
-        eps: Tensor<2>,
-    ) -> (Tensor<2>, Option<Tensor<2>>) {
-        let [b, _, f] = views.dims();
-        let current = views.clone().narrow(1, 0, 1).reshape([b, f]);
-        let xx = self.fuse(views, target);
-        let out = self.forward_heads(current, xx, None, previous, eps, None);
-        (out.logits, out.target_check)
-    }
-
-    /// `act` from cached parts: φ of the current view [B, F] and fc1's output per view
-    /// [B, 4, F] (`fuse_view_part` of each view plus `fuse_target_part` of the target).
     pub fn act_from_parts(
         &self,
         current: Tensor<2>,

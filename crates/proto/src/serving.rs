@@ -15,6 +15,10 @@ use tonic::service::interceptor::InterceptedService;
 use crate::auth::{RequireToken, ServerTls};
 use crate::{CONNECTION_WINDOW_BYTES, STREAM_WINDOW_BYTES};
 
+/// The stream a server-streaming RPC answers with, in every neonav service.
+pub type ResponseStream<T> =
+    std::pin::Pin<Box<dyn tokio_stream::Stream<Item = Result<T, tonic::Status>> + Send + 'static>>;
+
 #[derive(Debug, thiserror::Error)]
 #[error("cannot serve on {addr}: {reason}")]
 pub struct ServeError {

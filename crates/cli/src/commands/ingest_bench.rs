@@ -287,11 +287,11 @@ async fn push_all(remote: &neonav_proto::Remote, streams: &[Vec<Shard>]) -> Resu
 #[derive(Clone)]
 struct Sink;
 
-type Boxed<T> = std::pin::Pin<Box<dyn tokio_stream::Stream<Item = Result<T, Status>> + Send>>;
+use neonav_proto::serving::ResponseStream;
 
 #[tonic::async_trait]
 impl Learner for Sink {
-    type PushShardsStream = Boxed<ShardAck>;
+    type PushShardsStream = ResponseStream<ShardAck>;
     async fn push_shards(
         &self,
         request: Request<Streaming<Shard>>,
@@ -309,14 +309,14 @@ impl Learner for Sink {
     async fn push_shard(&self, _: Request<Shard>) -> Result<Response<ShardAck>, Status> {
         Err(Status::unimplemented("sink"))
     }
-    type GetPolicyStream = Boxed<neonav_proto::v1::PolicyChunk>;
+    type GetPolicyStream = ResponseStream<neonav_proto::v1::PolicyChunk>;
     async fn get_policy(
         &self,
         _: Request<neonav_proto::v1::GetPolicyRequest>,
     ) -> Result<Response<Self::GetPolicyStream>, Status> {
         Err(Status::unimplemented("sink"))
     }
-    type WatchPolicyStream = Boxed<neonav_proto::v1::PolicyVersion>;
+    type WatchPolicyStream = ResponseStream<neonav_proto::v1::PolicyVersion>;
     async fn watch_policy(
         &self,
         _: Request<neonav_proto::v1::WatchPolicyRequest>,
@@ -329,7 +329,7 @@ impl Learner for Sink {
     ) -> Result<Response<neonav_proto::v1::ListCheckpointsResponse>, Status> {
         Err(Status::unimplemented("sink"))
     }
-    type DownloadCheckpointStream = Boxed<neonav_proto::v1::CheckpointChunk>;
+    type DownloadCheckpointStream = ResponseStream<neonav_proto::v1::CheckpointChunk>;
     async fn download_checkpoint(
         &self,
         _: Request<neonav_proto::v1::DownloadCheckpointRequest>,
