@@ -34,6 +34,26 @@ impl Metrics {
         }
         m
     }
+
+    /// The metrics of the union of disjoint groups of episodes (per-scene metrics pooled
+    /// into an overall figure), each group weighted by its episode count.
+    pub fn pooled<'a>(groups: impl IntoIterator<Item = &'a Metrics>) -> Metrics {
+        let mut m = Metrics::default();
+        for g in groups {
+            let n = g.episodes as f64;
+            m.episodes += g.episodes;
+            m.success += g.success * n;
+            m.spl += g.spl * n;
+            m.collisions += g.collisions * n;
+        }
+        if m.episodes > 0 {
+            let n = m.episodes as f64;
+            m.success /= n;
+            m.spl /= n;
+            m.collisions /= n;
+        }
+        m
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

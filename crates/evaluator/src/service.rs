@@ -2,9 +2,10 @@
 //! learner's checkpoints, stored as jobs and queued for the runner; reads come from the
 //! results store.
 
+use std::collections::BTreeMap;
 use std::time::Duration;
 
-use neonav_env::metrics::Summary;
+use neonav_env::metrics::{Metrics as EpisodeMetrics, Summary};
 use neonav_model::checkpoint;
 use neonav_proto::v1::evaluator_server::Evaluator;
 use neonav_proto::v1::{
@@ -42,7 +43,7 @@ fn job_state(s: State) -> JobState {
     }
 }
 
-fn metrics(m: &neonav_env::metrics::Metrics) -> Metrics {
+fn metrics(m: &EpisodeMetrics) -> Metrics {
     Metrics {
         success: m.success,
         spl: m.spl,
@@ -51,10 +52,13 @@ fn metrics(m: &neonav_env::metrics::Metrics) -> Metrics {
     }
 }
 
-/// A stored job as the wire shows it; episode rows only `with_rows`.
-pub fn evaluation(job: &Job, rows: &[Row], with_rows: bool) -> Evaluation {
-    let results: Vec<_> = rows.iter().map(Row::to_result).collect();
-    let summary = Summary::of(&results);
+/// A stored job as the wire shows it, from its per-scene metrics; `episodes` are the
+/// per-episode rows when the caller asked for them.
+pub fn evaluation(
+    job: &Job,
+    per_scene: &BTreeMap<String, EpisodeMetrics>,
+    episodes: &[Row],
+) -> Evaluation {
     Evaluation {
         job_id: job.id.clone(),
         checkpoint: job.spec.checkpoint.clone(),
@@ -66,30 +70,26 @@ pub fn evaluation(job: &Job, rows: &[Row], with_rows: bool) -> Evaluation {
         state: job_state(job.state) as i32,
         episodes_done: job.episodes_done,
         episodes_total: job.episodes_total,
-        overall: Some(metrics(&summary.overall)),
-        scenes: summary
-            .per_scene
+        overall: Some(metrics(&EpisodeMetrics::pooled(per_scene.values()))),
+        scenes: per_scene
             .iter()
             .map(|(scene, m)| SceneMetrics {
                 scene: scene.clone(),
                 metrics: Some(metrics(m)),
             })
             .collect(),
-        episodes: if with_rows {
-            rows.iter()
-                .map(|r| EpisodeRow {
-                    scene: r.scene.clone(),
-                    task_id: r.task,
-                    success: r.success,
-                    spl: r.spl,
-                    collisions: r.collisions,
-                    actions: r.actions,
-                    shortest: r.shortest,
-                })
-                .collect()
-        } else {
-            Vec::new()
-        },
+        episodes: episodes
+            .iter()
+            .map(|r| EpisodeRow {
+                scene: r.scene.clone(),
+                task_id: r.task,
+                success: r.success,
+                spl: r.spl,
+                collisions: r.collisions,
+                actions: r.actions,
+                shortest: r.shortest,
+            })
+            .collect(),
         error: job.error.clone(),
         created: job.created,
         variant: job.variant.clone(),
@@ -236,7 +236,11 @@ impl Evaluator for EvaluatorService {
     ) -> Result<Response<Evaluation>, Status> {
         let id = request.into_inner().job_id;
         match self.store.get(&id).await.map_err(internal)? {
-            Some((job, rows)) => Ok(Response::new(evaluation(&job, &rows, true))),
+            Some((job, rows)) => {
+                let results: Vec<_> = rows.iter().map(Row::to_result).collect();
+                let per_scene = Summary::of(&results).per_scene;
+                Ok(Response::new(evaluation(&job, &per_scene, &rows)))
+            }
             None => Err(Status::not_found(format!("job_id: no job {id:?}"))),
         }
     }
@@ -245,18 +249,14 @@ impl Evaluator for EvaluatorService {
         &self,
         _request: Request<ListEvaluationsRequest>,
     ) -> Result<Response<ListEvaluationsResponse>, Status> {
-        let jobs = self.store.list().await.map_err(internal)?;
-        let mut evaluations = Vec::with_capacity(jobs.len());
-        for job in jobs {
-            let rows = self
-                .store
-                .get(&job.id)
-                .await
-                .map_err(internal)?
-                .map(|(_, rows)| rows)
-                .unwrap_or_default();
-            evaluations.push(evaluation(&job, &rows, false));
-        }
+        let evaluations = self
+            .store
+            .list_with_metrics()
+            .await
+            .map_err(internal)?
+            .iter()
+            .map(|(job, per_scene)| evaluation(job, per_scene, &[]))
+            .collect();
         Ok(Response::new(ListEvaluationsResponse { evaluations }))
     }
 }

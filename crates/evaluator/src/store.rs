@@ -2,10 +2,11 @@
 //! actor on its own thread. Jobs and their episodes are written as they happen, so a
 //! restarted evaluator keeps its history and resumes an unfinished job where it stopped.
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 use neonav_env::episode::EpisodeResult;
+use neonav_env::metrics::Metrics;
 use rusqlite::{Connection, OptionalExtension, params};
 use tokio::sync::{mpsc, oneshot};
 
@@ -112,6 +113,9 @@ impl Row {
 /// A job and its stored episodes.
 pub type JobWithRows = (Job, Vec<Row>);
 
+/// A job and the metrics of its stored episodes per scene, aggregated by the database.
+pub type JobWithMetrics = (Job, BTreeMap<String, Metrics>);
+
 enum Command {
     Create(JobSpec, oneshot::Sender<Result<Job>>),
     Started {
@@ -131,6 +135,7 @@ enum Command {
     Get(String, oneshot::Sender<Result<Option<JobWithRows>>>),
     Job(String, oneshot::Sender<Result<Option<Job>>>),
     List(oneshot::Sender<Result<Vec<Job>>>),
+    ListWithMetrics(oneshot::Sender<Result<Vec<JobWithMetrics>>>),
     Unfinished(oneshot::Sender<Result<Vec<Job>>>),
     Evaluated(oneshot::Sender<Result<BTreeSet<String>>>),
 }
@@ -262,6 +267,39 @@ impl Store {
         stmt.query_map([], job_from_row)?.collect()
     }
 
+    /// Every job, newest first, with per-scene metrics computed in one grouped query
+    /// instead of reading every episode row of every job.
+    fn jobs_with_metrics(&self) -> rusqlite::Result<Vec<JobWithMetrics>> {
+        let mut per_job: BTreeMap<String, BTreeMap<String, Metrics>> = BTreeMap::new();
+        let mut stmt = self.conn.prepare(
+            "SELECT job, scene, COUNT(*), AVG(success), AVG(spl), AVG(collisions) FROM episodes GROUP BY job, scene",
+        )?;
+        let groups = stmt.query_map([], |r| {
+            Ok((
+                r.get::<_, String>(0)?,
+                r.get::<_, String>(1)?,
+                Metrics {
+                    episodes: r.get::<_, i64>(2)? as usize,
+                    success: r.get(3)?,
+                    spl: r.get(4)?,
+                    collisions: r.get(5)?,
+                },
+            ))
+        })?;
+        for group in groups {
+            let (job, scene, metrics) = group?;
+            per_job.entry(job).or_default().insert(scene, metrics);
+        }
+        Ok(self
+            .jobs("")?
+            .into_iter()
+            .map(|job| {
+                let scenes = per_job.remove(&job.id).unwrap_or_default();
+                (job, scenes)
+            })
+            .collect())
+    }
+
     fn add_rows(&mut self, id: &str, rows: &[Row]) -> rusqlite::Result<()> {
         let tx = self.conn.transaction()?;
         {
@@ -327,6 +365,9 @@ impl Store {
             }
             Command::List(reply) => {
                 let _ = reply.send(self.jobs("").map_err(err));
+            }
+            Command::ListWithMetrics(reply) => {
+                let _ = reply.send(self.jobs_with_metrics().map_err(err));
             }
             Command::Unfinished(reply) => {
                 let _ = reply.send(
@@ -446,6 +487,10 @@ impl StoreHandle {
     }
     pub async fn list(&self) -> Result<Vec<Job>> {
         self.ask(Command::List).await
+    }
+    /// Every job, newest first, with its per-scene metrics (no episode rows).
+    pub async fn list_with_metrics(&self) -> Result<Vec<JobWithMetrics>> {
+        self.ask(Command::ListWithMetrics).await
     }
     /// Queued and running jobs, oldest first.
     pub async fn unfinished(&self) -> Result<Vec<Job>> {

@@ -1,0 +1,92 @@
+//! The results store's listing aggregates episodes in the database; its figures must be the
+//! ones computed from the rows themselves.
+
+use neonav_env::metrics::{Metrics, Summary};
+use neonav_evaluator::store::{JobSpec, Row, StoreHandle};
+
+fn spec(checkpoint: &str) -> JobSpec {
+    JobSpec {
+        checkpoint: checkpoint.into(),
+        split: "test".into(),
+        tasks: 10,
+        seed: 0,
+        greedy: false,
+    }
+}
+
+fn row(scene: &str, task: u32, success: bool, spl: f64, collisions: u32) -> Row {
+    Row {
+        scene: scene.into(),
+        task,
+        success,
+        spl,
+        collisions,
+        actions: 9,
+        shortest: 4,
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn listed_metrics_equal_those_of_the_stored_rows() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = StoreHandle::open(&dir.path().join("results.sqlite")).unwrap();
+    let first = store.create(spec("step-0000000100")).await.unwrap();
+    let second = store.create(spec("step-0000000200")).await.unwrap();
+    let empty = store.create(spec("step-0000000300")).await.unwrap();
+    let rows = vec![
+        vec![
+            row("test_000", 0, true, 0.8, 0),
+            row("test_000", 1, false, 0.0, 3),
+            row("test_001", 2, true, 0.45, 1),
+        ],
+        vec![
+            row("test_001", 0, false, 0.0, 7),
+            row("test_002", 1, true, 1.0 / 3.0, 2),
+        ],
+    ];
+    for (job, rows) in [&first, &second].into_iter().zip(rows) {
+        let (store, id) = (store.clone(), job.id.clone());
+        tokio::task::spawn_blocking(move || store.add_rows_blocking(&id, rows))
+            .await
+            .unwrap()
+            .unwrap();
+    }
+
+    let listed = store.list_with_metrics().await.unwrap();
+    let ids: Vec<&str> = listed.iter().map(|(job, _)| job.id.as_str()).collect();
+    assert_eq!(ids, [&empty.id, &second.id, &first.id], "newest first");
+    for (job, per_scene) in &listed {
+        let (_, rows) = store.get(&job.id).await.unwrap().unwrap();
+        let results: Vec<_> = rows.iter().map(Row::to_result).collect();
+        let expected = Summary::of(&results);
+        assert_eq!(
+            per_scene.keys().collect::<Vec<_>>(),
+            expected.per_scene.keys().collect::<Vec<_>>()
+        );
+        for (scene, m) in per_scene {
+            let e = expected.per_scene[scene];
+            assert_eq!(m.episodes, e.episodes, "{} {scene}", job.id);
+            for (got, want) in [
+                (m.success, e.success),
+                (m.spl, e.spl),
+                (m.collisions, e.collisions),
+            ] {
+                assert!(
+                    (got - want).abs() < 1e-12,
+                    "{} {scene}: {got} vs {want}",
+                    job.id
+                );
+            }
+        }
+        let overall = Metrics::pooled(per_scene.values());
+        assert_eq!(overall.episodes, expected.overall.episodes);
+        assert!((overall.spl - expected.overall.spl).abs() < 1e-12);
+        assert!((overall.success - expected.overall.success).abs() < 1e-12);
+        assert_eq!(job.episodes_done as usize, rows.len());
+    }
+    assert!(
+        listed[0].1.is_empty(),
+        "a job without episodes lists no scenes"
+    );
+    assert_eq!(listed[2].1["test_000"].collisions, 1.5);
+}
