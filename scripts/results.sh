@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Trains every variant of the paper's comparison with the `small` preset under the same
 # budget (updates), evaluates each and the random baseline on the same test tasks, and
-# writes docs/results.md. Rerun with other budgets through the environment, e.g.
-#   STEPS=1000 TASKS=500 scripts/results.sh
+# writes docs/results.md. Rerun with other budgets and training flags through the
+# environment, e.g.
+#   STEPS=1000 TASKS=500 TRAIN_FLAGS="--loss balanced --near-probability 0.5 --detach-neo-target" scripts/results.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -11,6 +12,8 @@ TASKS=${TASKS:-200}
 SEED=${SEED:-0}
 DATA=${DATA:-data/benchmark}
 OUT=${OUT:-runs/results}
+# Extra `neonav train` flags, the same for every variant (default: none, the reference recipe).
+TRAIN_FLAGS=${TRAIN_FLAGS:-}
 BIN=target/release/neonav
 
 cargo build --release -p neonav-cli
@@ -23,18 +26,23 @@ for variant in ours no-vg no-cp no-tc neonav td-a3c-il; do
   rm -rf "${OUT:?}/$variant"
   start=$(date +%s)
   "$BIN" train --data "$DATA" --out "$OUT/$variant" --variant "$variant" --preset small \
-    --steps "$STEPS" --eval-every 0 --checkpoint-every "$STEPS" --seed "$SEED"
+    --steps "$STEPS" --eval-every 0 --checkpoint-every "$STEPS" --seed "$SEED" $TRAIN_FLAGS
   echo $(( $(date +%s) - start )) > "$OUT/$variant.seconds"
   "$BIN" eval --checkpoint "$OUT/$variant" --data "$DATA" --split test --tasks "$TASKS" \
     --seed "$SEED" --json > "$OUT/$variant.json"
 done
 "$BIN" eval --variant random --data "$DATA" --split test --tasks "$TASKS" --seed "$SEED" \
   --json > "$OUT/random.json"
+echo "$TRAIN_FLAGS" > "$OUT/train_flags"
 fi
 
 python3 - "$OUT" "$STEPS" "$TASKS" "$SEED" "$(git rev-parse --short HEAD)" "$(nproc)" > docs/results.md <<'PY'
 import json, sys
 out, steps, tasks, seed, commit, cores = sys.argv[1:]
+try:
+    flags = open(f"{out}/train_flags").read().strip()
+except FileNotFoundError:
+    flags = ""
 rows = []
 for v in ["ours", "no-vg", "no-cp", "no-tc", "neonav", "td-a3c-il", "random"]:
     r = json.load(open(f"{out}/{v}.json"))
@@ -46,7 +54,7 @@ for v in ["ours", "no-vg", "no-cp", "no-tc", "neonav", "td-a3c-il", "random"]:
 print("# Results on the embedded benchmark\n")
 print(f"Produced by `scripts/results.sh` at commit `{commit}` on a {cores}-core machine (CPU, flex backend).")
 print(f"Budget: {steps} training updates per variant (60 steps from 6 trajectories each, `small` preset,")
-print(f"on-policy with expert relabelling, reference loss weights, RMSprop lr 1e-4); seed {seed};")
+print(f"on-policy with expert relabelling, RMSprop lr 1e-4, " + (f"training flags `{flags}`" if flags else "reference loss weights") + f"); seed {seed};")
 print(f"evaluation on the first {tasks} tasks of the default benchmark's test file (3 unseen homes),")
 print("sampling actions, the same per-episode seeds for every variant.\n")
 print("| variant | success | SPL | collisions / episode | episodes | training time |")
