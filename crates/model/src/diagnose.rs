@@ -1,10 +1,11 @@
 //! Probes of what a network has learned, for when the success rate says nothing yet:
 //! whether CNN features depend on the image at all, whether the target checker separates
-//! views inside the success region from the rest, and how often the controller's most likely
-//! action is one of the expert's optimal actions.
+//! views inside the success region from the rest, how often the controller's most likely
+//! action is one of the expert's optimal actions, and whether that comes from the goal at all
+//! (the same view judged against every target of its scene).
 
 use neonav_env::episode::MAX_ACTIONS;
-use neonav_env::expert::SceneExperts;
+use neonav_env::expert::{Expert, SceneExperts};
 use neonav_env::rng::{Rng, mix_seed};
 use neonav_env::scene::Scene;
 use neonav_env::tasks::Task;
@@ -31,6 +32,15 @@ pub struct Diagnosis {
     /// Share of (view, target) pairs outside the region where the controller's most likely
     /// move is an optimal one.
     pub controller_optimal_share: f64,
+    /// The same share for a goal-blind controller: at each view, the most likely move of
+    /// the controller's distribution averaged over all the scene's targets. A controller that
+    /// has learnt to head for the goal scores above it; one that has only learnt which moves
+    /// are good anywhere (open space ahead, no wall) scores the same.
+    pub goal_blind_optimal_share: f64,
+    /// Mean total-variation distance between the controller's move distribution for a
+    /// (view, target) pair and that view's average over targets: 0 when the controller
+    /// ignores the goal, 1 at most.
+    pub goal_sensitivity: f64,
     pub pairs_inside: usize,
     pub pairs_outside: usize,
 }
@@ -44,18 +54,21 @@ pub fn diagnose(
     let stride = stride.max(1);
     let mut d = Diagnosis::default();
     let mut feats: Vec<Vec<f32>> = Vec::new();
-    let (mut p_in, mut p_out, mut optimal) = (0.0, 0.0, 0usize);
+    let (mut p_in, mut p_out, mut optimal, mut blind_optimal) = (0.0, 0.0, 0usize, 0usize);
+    let (mut distance_sum, mut pairs) = (0.0, 0usize);
     for (scene, experts) in scenes {
         let views: Vec<u32> = (0..scene.num_views() as u32).step_by(stride).collect();
         agent.cache_views(scene, &views)?;
         feats.extend(agent.features(scene, &views));
-        for (t, expert) in experts.experts.iter().enumerate() {
-            let target_view = scene.target(t as u32).view;
-            for &v in &views {
-                let panorama = scene
-                    .panorama(v)
-                    .ok_or_else(|| ModelError::Data(format!("view {v} has no panorama")))?;
+        for &v in &views {
+            let panorama = scene
+                .panorama(v)
+                .ok_or_else(|| ModelError::Data(format!("view {v} has no panorama")))?;
+            let mut per_target = Vec::with_capacity(experts.experts.len());
+            for (t, expert) in experts.experts.iter().enumerate() {
+                let target_view = scene.target(t as u32).view;
                 let (logits, stop) = agent.evaluate(scene, panorama, target_view, None)?;
+                let moves = softmax(&logits[..NUM_MOVES]);
                 let p = stop.unwrap_or(0.0) as f64;
                 if expert.in_success_region(v) {
                     p_in += p;
@@ -63,13 +76,29 @@ pub fn diagnose(
                 } else {
                     p_out += p;
                     d.pairs_outside += 1;
-                    let best = (0..Action::MOVES.len())
-                        .max_by(|&a, &b| logits[a].total_cmp(&logits[b]))
-                        .unwrap_or(0);
-                    if Action::from_id(best).is_some_and(|a| expert.optimal_actions(v).contains(a))
-                    {
+                    if is_optimal(expert, v, argmax(&moves)) {
                         optimal += 1;
                     }
+                }
+                per_target.push(moves);
+            }
+            let mut mean = [0.0; NUM_MOVES];
+            for moves in &per_target {
+                for (m, p) in mean.iter_mut().zip(moves) {
+                    *m += p / per_target.len() as f64;
+                }
+            }
+            let blind_best = argmax(&mean);
+            for (moves, expert) in per_target.iter().zip(&experts.experts) {
+                distance_sum += 0.5
+                    * moves
+                        .iter()
+                        .zip(&mean)
+                        .map(|(p, m)| (p - m).abs())
+                        .sum::<f64>();
+                pairs += 1;
+                if !expert.in_success_region(v) && is_optimal(expert, v, blind_best) {
+                    blind_optimal += 1;
                 }
             }
         }
@@ -96,7 +125,31 @@ pub fn diagnose(
     d.stop_probability_inside = p_in / d.pairs_inside.max(1) as f64;
     d.stop_probability_outside = p_out / d.pairs_outside.max(1) as f64;
     d.controller_optimal_share = optimal as f64 / d.pairs_outside.max(1) as f64;
+    d.goal_blind_optimal_share = blind_optimal as f64 / d.pairs_outside.max(1) as f64;
+    d.goal_sensitivity = distance_sum / pairs.max(1) as f64;
     Ok(d)
+}
+
+fn softmax(logits: &[f32]) -> [f64; NUM_MOVES] {
+    let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let mut p = [0.0; NUM_MOVES];
+    for (p, &l) in p.iter_mut().zip(logits) {
+        *p = ((l - max) as f64).exp();
+    }
+    let total: f64 = p.iter().sum();
+    p.map(|x| x / total)
+}
+
+fn argmax(p: &[f64]) -> usize {
+    (0..p.len())
+        .max_by(|&a, &b| p[a].total_cmp(&p[b]))
+        .unwrap_or(0)
+}
+
+fn is_optimal(expert: &Expert, view: u32, move_index: usize) -> bool {
+    expert
+        .optimal_actions(view)
+        .contains(Action::MOVES[move_index])
 }
 
 /// What the controller achieves on its own: walks of `MAX_ACTIONS` moves that never stop,

@@ -371,3 +371,57 @@ fn every_segment_is_a_fresh_trajectory_with_the_samplers_near_starts() {
         "near-goal starts: {share}"
     );
 }
+
+#[test]
+fn the_goal_blind_comparison_sees_a_controller_that_ignores_the_target() {
+    use burn::module::Param;
+    use burn::tensor::Tensor;
+    use neonav_model::diagnose::diagnose;
+    use neonav_model::policy::Agent;
+    let data = tempfile::tempdir().unwrap();
+    let opts = GenerateOptions {
+        train: 1,
+        test: 1,
+        tasks_per_split: 10,
+        ..GenerateOptions::default()
+    };
+    generate_dataset(&GeneratorConfig::tiny(), &opts, data.path(), |_| {}).unwrap();
+    let dataset = neonav_env::dataset::Dataset::open(data.path()).unwrap();
+    let scenes = dataset.load_split("train").unwrap();
+    let experts = dataset.experts(&scenes);
+    assert!(experts[0].experts.len() >= 2, "needs several targets");
+    let pairs: Vec<_> = scenes.iter().zip(&experts).collect();
+    let dev = Device::flex();
+    let mut model = NetworkConfig::preset("tiny").unwrap().init(&dev).unwrap();
+    let probe = |model: &neonav_model::network::NeoNav| {
+        let mut agent = Agent::new(model, &dev, neonav_env::Modality::Depth, 0, true);
+        diagnose(&mut agent, &pairs, 5).unwrap()
+    };
+
+    let fresh = probe(&model);
+    assert!(fresh.pairs_outside > 0);
+    assert!(
+        fresh.goal_sensitivity > 0.0 && fresh.goal_sensitivity <= 1.0,
+        "{fresh:?}"
+    );
+    for share in [
+        fresh.controller_optimal_share,
+        fresh.goal_blind_optimal_share,
+    ] {
+        assert!((0.0..=1.0).contains(&share));
+    }
+
+    // With the target's half of the fusion's first layer at zero, nothing downstream sees the
+    // goal: every target gives the same distribution, the goal-blind one.
+    let f = model.feature;
+    let weight = model.fuse1.weight.val();
+    let view_half = weight.clone().narrow(0, 0, f);
+    let blind = Tensor::cat(vec![view_half, Tensor::zeros([f, f], &dev)], 0);
+    model.fuse1.weight = Param::from_tensor(blind);
+    let blind = probe(&model);
+    assert!(blind.goal_sensitivity < 1e-6, "{blind:?}");
+    assert_eq!(
+        blind.controller_optimal_share,
+        blind.goal_blind_optimal_share
+    );
+}

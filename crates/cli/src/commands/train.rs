@@ -364,8 +364,10 @@ pub fn run_diagnose(args: DiagnoseArgs) -> Result<()> {
             d.stop_probability_inside, d.pairs_inside, d.stop_probability_outside, d.pairs_outside
         );
         println!(
-            "controller's most likely move is optimal for {:.3} of the pairs outside",
-            d.controller_optimal_share
+            "controller's most likely move is optimal for {:.3} of the pairs outside; \
+             averaged over the scene's targets (goal-blind) {:.3}; goal sensitivity {:.3} \
+             (mean total variation from the goal-blind distribution; 0: the goal is ignored)",
+            d.controller_optimal_share, d.goal_blind_optimal_share, d.goal_sensitivity
         );
         if let Some(r) = rollouts {
             println!(
