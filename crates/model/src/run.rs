@@ -32,6 +32,9 @@ pub struct TrainOptions {
     pub run: PathBuf,
     pub preset: String,
     pub variant: Variant,
+    /// The input images (depth by default; RGB and RGB-D need a dataset with RGB images).
+    #[serde(default)]
+    pub modality: neonav_env::Modality,
     pub loss: String,
     /// Stop gradients through the reconstruction target (see `LossConfig`).
     #[serde(default)]
@@ -55,6 +58,7 @@ impl TrainOptions {
             run,
             preset: "small".into(),
             variant: Variant::Ours,
+            modality: neonav_env::Modality::Depth,
             loss: "reference".into(),
             detach_neo_target: false,
             steps: 1000,
@@ -136,6 +140,25 @@ pub fn check_dataset_fits(dataset: &Dataset, preset: &str, network: &NetworkConf
     Ok(())
 }
 
+/// Refuses, before any work, scenes that lack the images `modality` reads (a depth-only
+/// dataset for an RGB model).
+pub fn check_modality<'a>(
+    scenes: impl IntoIterator<Item = &'a Scene>,
+    modality: neonav_env::Modality,
+) -> Result<()> {
+    let mut pixels = Vec::new();
+    for scene in scenes {
+        pixels.clear();
+        if scene.num_views() > 0 && scene.model_input_into(0, modality, &mut pixels).is_none() {
+            return Err(ModelError::Data(format!(
+                "scene {} has no images for modality {modality:?} (it was generated or imported without RGB); train with the depth modality or use a dataset with RGB images",
+                scene.name()
+            )));
+        }
+    }
+    Ok(())
+}
+
 pub fn train(
     opts: &TrainOptions,
     device: &Device,
@@ -148,8 +171,11 @@ pub fn train(
     let train_scenes = dataset.load_split("train")?;
     let test_scenes = dataset.load_split("test")?;
     let test_file = dataset.load_tasks("test", &test_scenes)?;
-    let network = NetworkConfig::preset(&opts.preset)?.with_variant(opts.variant);
+    let network = NetworkConfig::preset(&opts.preset)?
+        .with_variant(opts.variant)
+        .with_modality(opts.modality);
     check_dataset_fits(&dataset, &opts.preset, &network)?;
+    check_modality(train_scenes.iter().chain(&test_scenes), opts.modality)?;
     let train_experts: Vec<SceneExperts> = dataset.experts(&train_scenes);
     let test_experts: Vec<SceneExperts> = dataset.experts(&test_scenes);
     let train_pairs: Vec<(&Scene, &SceneExperts)> =

@@ -425,3 +425,22 @@ fn the_goal_blind_comparison_sees_a_controller_that_ignores_the_target() {
         blind.goal_blind_optimal_share
     );
 }
+
+#[test]
+fn training_refuses_a_modality_the_scenes_lack() {
+    use neonav_env::Modality;
+    use neonav_model::run::check_modality;
+    let with_rgb = corridor_with_images(3, 16);
+    let mut depth_only = corridor_with_images(3, 16);
+    depth_only.observations.rgb = None;
+    for modality in [Modality::Depth, Modality::Rgb, Modality::RgbD] {
+        check_modality([&with_rgb], modality).unwrap();
+    }
+    check_modality([&with_rgb, &depth_only], Modality::Depth).unwrap();
+    for modality in [Modality::Rgb, Modality::RgbD] {
+        let err = check_modality([&with_rgb, &depth_only], modality)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("corridor") && err.contains("modality"), "{err}");
+    }
+}

@@ -33,6 +33,9 @@ pub struct TrainArgs {
     /// ours, no-vg, no-cp, no-tc, neonav, td-a3c-il.
     #[arg(long, default_value = "ours")]
     variant: String,
+    /// Input images: depth (2 channels), rgb (3) or rgb-d (5), the paper's modality study.
+    #[arg(long, value_enum, default_value_t = ModalityArg::Depth)]
+    modality: ModalityArg,
     /// Total updates (a resumed run counts its earlier ones).
     #[arg(long, default_value_t = 1000)]
     steps: u64,
@@ -74,11 +77,30 @@ pub struct TrainArgs {
     device: DeviceKind,
 }
 
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum ModalityArg {
+    Depth,
+    Rgb,
+    #[value(name = "rgb-d")]
+    RgbD,
+}
+
+impl From<ModalityArg> for neonav_env::Modality {
+    fn from(m: ModalityArg) -> Self {
+        match m {
+            ModalityArg::Depth => neonav_env::Modality::Depth,
+            ModalityArg::Rgb => neonav_env::Modality::Rgb,
+            ModalityArg::RgbD => neonav_env::Modality::RgbD,
+        }
+    }
+}
+
 pub fn run_train(args: TrainArgs) -> Result<()> {
     let variant = Variant::parse(&args.variant)?;
     let mut opts = TrainOptions::new(args.data.clone(), args.out.clone());
     opts.preset = args.preset.clone();
     opts.variant = variant;
+    opts.modality = args.modality.into();
     opts.loss = args.loss.clone();
     opts.detach_neo_target = args.detach_neo_target;
     opts.steps = args.steps;
