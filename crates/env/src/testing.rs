@@ -79,3 +79,23 @@ pub fn corridor_with_images(len: usize, side: u32) -> Scene {
         },
     }
 }
+
+/// A generated dataset of tiny homes in `dir`: one training and one test home with
+/// `tasks_per_split` evaluation tasks each (the fixture of tests that need real files).
+pub fn tiny_dataset(
+    dir: &std::path::Path,
+    tasks_per_split: usize,
+) -> crate::error::Result<crate::dataset::DatasetMeta> {
+    let opts = crate::dataset::GenerateOptions {
+        train: 1,
+        test: 1,
+        tasks_per_split,
+        ..crate::dataset::GenerateOptions::default()
+    };
+    crate::dataset::generate_dataset(
+        &crate::generator::GeneratorConfig::tiny(),
+        &opts,
+        dir,
+        |_| {},
+    )
+}

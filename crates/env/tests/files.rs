@@ -188,13 +188,7 @@ fn truncated_or_missing_observations_are_reported() {
 #[test]
 fn dataset_and_task_files_are_validated() {
     let dir = tempfile::tempdir().unwrap();
-    let opts = GenerateOptions {
-        train: 1,
-        test: 1,
-        tasks_per_split: 20,
-        ..GenerateOptions::default()
-    };
-    generate_dataset(&GeneratorConfig::tiny(), &opts, dir.path(), |_| {}).unwrap();
+    neonav_env::testing::tiny_dataset(dir.path(), 20).unwrap();
     let ds = Dataset::open(dir.path()).unwrap();
     let scenes = ds.load_split("test").unwrap();
     ds.load_tasks("test", &scenes).unwrap();
@@ -224,7 +218,7 @@ fn dataset_and_task_files_are_validated() {
 
     // Generating over an existing dataset is refused and leaves it intact.
     let before = std::fs::read(&meta).unwrap();
-    let err = generate_dataset(&GeneratorConfig::tiny(), &opts, dir.path(), |_| {}).unwrap_err();
+    let err = neonav_env::testing::tiny_dataset(dir.path(), 20).unwrap_err();
     assert!(err.to_string().contains("already holds a dataset"), "{err}");
     assert_eq!(std::fs::read(&meta).unwrap(), before);
 }

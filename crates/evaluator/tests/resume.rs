@@ -4,8 +4,6 @@
 use std::time::Duration;
 
 use burn::tensor::Device;
-use neonav_env::dataset::{GenerateOptions, generate_dataset};
-use neonav_env::generator::GeneratorConfig;
 use neonav_evaluator::store::{JobSpec, Row, State, StoreHandle};
 use neonav_evaluator::{EvaluatorConfig, serve};
 use neonav_model::checkpoint;
@@ -15,13 +13,7 @@ use neonav_model::train::{OptimConfig, Trainer};
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_interrupted_job_resumes_with_its_stored_episodes() {
     let data = tempfile::tempdir().unwrap();
-    let opts = GenerateOptions {
-        train: 1,
-        test: 1,
-        tasks_per_split: 30,
-        ..GenerateOptions::default()
-    };
-    generate_dataset(&GeneratorConfig::tiny(), &opts, data.path(), |_| {}).unwrap();
+    neonav_env::testing::tiny_dataset(data.path(), 30).unwrap();
     let store_dir = tempfile::tempdir().unwrap();
     // The checkpoint is already in the evaluator's store, so no learner is needed.
     let trainer = Trainer::new(

@@ -5,9 +5,7 @@ use std::path::Path;
 
 use burn::tensor::Device;
 use neonav_env::Action;
-use neonav_env::dataset::{GenerateOptions, generate_dataset};
 use neonav_env::expert::{SceneExperts, SuccessCriterion};
-use neonav_env::generator::GeneratorConfig;
 use neonav_env::metrics::Summary;
 use neonav_env::tasks::{SamplerConfig, TaskSampler};
 use neonav_env::testing::corridor_with_images;
@@ -253,13 +251,7 @@ fn the_rollout_probe_counts_entries_into_the_success_region() {
 #[test]
 fn a_killed_run_resumes_with_its_step_and_optimiser_state() {
     let data = tempfile::tempdir().unwrap();
-    let opts = GenerateOptions {
-        train: 1,
-        test: 1,
-        tasks_per_split: 20,
-        ..GenerateOptions::default()
-    };
-    generate_dataset(&GeneratorConfig::tiny(), &opts, data.path(), |_| {}).unwrap();
+    neonav_env::testing::tiny_dataset(data.path(), 20).unwrap();
     let run = tempfile::tempdir().unwrap();
     let dev = Device::flex().autodiff();
     let mut o = TrainOptions::new(data.path().to_path_buf(), run.path().to_path_buf());
@@ -379,13 +371,7 @@ fn the_goal_blind_comparison_sees_a_controller_that_ignores_the_target() {
     use neonav_model::diagnose::diagnose;
     use neonav_model::policy::Agent;
     let data = tempfile::tempdir().unwrap();
-    let opts = GenerateOptions {
-        train: 1,
-        test: 1,
-        tasks_per_split: 10,
-        ..GenerateOptions::default()
-    };
-    generate_dataset(&GeneratorConfig::tiny(), &opts, data.path(), |_| {}).unwrap();
+    neonav_env::testing::tiny_dataset(data.path(), 10).unwrap();
     let dataset = neonav_env::dataset::Dataset::open(data.path()).unwrap();
     let scenes = dataset.load_split("train").unwrap();
     let experts = dataset.experts(&scenes);
@@ -441,6 +427,9 @@ fn training_refuses_a_modality_the_scenes_lack() {
         let err = check_modality([&with_rgb, &depth_only], modality)
             .unwrap_err()
             .to_string();
-        assert!(err.contains("corridor") && err.contains("modality"), "{err}");
+        assert!(
+            err.contains("corridor") && err.contains("modality"),
+            "{err}"
+        );
     }
 }
