@@ -6,8 +6,10 @@
 //! wgpu with the `wgpu` feature). Nothing here knows of gRPC or async runtimes.
 
 pub mod config;
+pub mod conv;
 pub mod encoder;
 pub mod error;
+pub mod im2col;
 pub mod init;
 pub mod loss;
 pub mod network;

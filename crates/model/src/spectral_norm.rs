@@ -10,9 +10,9 @@
 
 use burn::config::Config;
 use burn::module::{Module, Param};
-use burn::tensor::module::conv2d;
-use burn::tensor::ops::ConvOptions;
 use burn::tensor::{Device, Distribution, Tensor};
+
+use crate::conv::conv2d_square;
 
 /// Power iterations run once at initialisation.
 pub const INIT_POWER_ITERATIONS: usize = 15;
@@ -130,7 +130,7 @@ impl SnConv2d {
     /// every call cost more than the convolution).
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let sigma = self.sigma().reshape([1, 1, 1, 1]);
-        let options = ConvOptions::new([self.stride; 2], [self.padding; 2], [1, 1], 1);
+        let conv = |x, w| conv2d_square(x, w, self.stride, self.padding);
         let [n, _, h, w] = x.dims();
         let [o, _, kh, kw] = self.weight.val().dims();
         let out_side =
@@ -138,9 +138,9 @@ impl SnConv2d {
         let output_len = n * o * out_side(h, kh) * out_side(w, kw);
         let bias = self.bias.val().reshape([1, o, 1, 1]);
         if output_len < self.weight.val().shape().num_elements() {
-            conv2d(x, self.weight.val(), None, options) / sigma + bias
+            conv(x, self.weight.val()) / sigma + bias
         } else {
-            conv2d(x, self.weight.val() / sigma, None, options) + bias
+            conv(x, self.weight.val() / sigma) + bias
         }
     }
 }
