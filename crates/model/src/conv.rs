@@ -77,15 +77,6 @@ fn on_flex(x: Tensor<4>, weight: Tensor<4>, shape: ConvShape) -> Option<Tensor<4
     }
 }
 
-/// A contiguous f32 copy-free view where possible.
-fn contiguous(tensor: &FlexTensor) -> FlexTensor {
-    if tensor.is_contiguous() && tensor.layout().start_offset() == 0 {
-        tensor.clone()
-    } else {
-        tensor.to_contiguous()
-    }
-}
-
 /// Runs `kernel` on the f32 contents of two tensors and wraps its result with `dims`.
 fn with_slices(
     a: &FlexTensor,
@@ -93,7 +84,8 @@ fn with_slices(
     dims: [usize; 4],
     kernel: impl FnOnce(&[f32], &[f32]) -> Vec<f32>,
 ) -> FlexTensor {
-    let (a, b) = (contiguous(a), contiguous(b));
+    // Free for the contiguous tensors the encoder passes; a copy for a strided gradient.
+    let (a, b) = (a.to_contiguous(), b.to_contiguous());
     // The dtype was checked before the operation was entered, and gradients keep it.
     let (Some(a_values), Some(b_values)) = (a.as_slice::<f32>(), b.as_slice::<f32>()) else {
         panic!("conv2d_square: f32 tensors expected");

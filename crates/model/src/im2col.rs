@@ -1,13 +1,15 @@
 //! Square-kernel 2-D convolution of f32 NCHW images as im2col + one matrix product per chunk
 //! of images: the forward pass and both gradients.
 //!
-//! Why not the backend's routine: on the encoder's stride-2 4×4 convolutions flex's forward
-//! runs at about half the speed of a plain matrix product of the same size, and its backward
-//! passes (burn's generic ones: the kernel gradient as a convolution with the batch as
-//! channels, the input gradient as a transposed convolution) at a third. Here every pass is
-//! the same shape of work: unfold a few images into a patch matrix (K = C·k·k rows, one column
-//! per output position of every image in the chunk), then one GEMM (`gemm`, the crate flex's
-//! own matmul uses) of K × O on that matrix. Chunks run in parallel on rayon.
+//! Why not the backend's routine: on the encoder's stride-2 4×4 convolutions (the `paper`
+//! preset's 64→128 layer at batch 360, measured on the 2-core development machine) flex's
+//! forward took 325–405 ms and its two gradients (burn's generic ones: the kernel gradient as
+//! a convolution with the batch as channels, the input gradient as a transposed convolution)
+//! 880–1,060 ms together, where this module takes 185–235 and 570–750 ms (a few runs each).
+//! Here every pass is the same shape of work: unfold a few images into a patch matrix
+//! (K = C·k·k rows, one column per output position of every image in the chunk), then one
+//! GEMM (`gemm`, the crate flex's own matmul uses) of K × O on that matrix. Chunks run in
+//! parallel on rayon.
 //!
 //! Layout: `x` [N, C, H, W], `weight` [O, C, k, k], output [N, O, OH, OW], all contiguous.
 
