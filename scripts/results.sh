@@ -4,6 +4,8 @@
 # writes docs/results.md. Rerun with other budgets and training flags through the
 # environment, e.g.
 #   STEPS=1000 TASKS=500 TRAIN_FLAGS="--loss balanced --near-probability 0.5 --detach-neo-target" scripts/results.sh
+# BIN names a prebuilt binary (a copy, so that rebuilding the tree during the run cannot
+# change the program half-way); COMMIT the commit it was built from.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -14,9 +16,11 @@ DATA=${DATA:-data/benchmark}
 OUT=${OUT:-runs/results}
 # Extra `neonav train` flags, the same for every variant (default: none, the reference recipe).
 TRAIN_FLAGS=${TRAIN_FLAGS:-}
-BIN=target/release/neonav
-
-cargo build --release -p neonav-cli
+if [ -z "${BIN:-}" ]; then
+  cargo build --release -p neonav-cli
+  BIN=target/release/neonav
+fi
+COMMIT=${COMMIT:-$(git rev-parse --short HEAD)}
 [ -f "$DATA/dataset.json" ] || "$BIN" scenes generate --out "$DATA"
 mkdir -p "$OUT"
 
@@ -34,9 +38,10 @@ done
 "$BIN" eval --variant random --data "$DATA" --split test --tasks "$TASKS" --seed "$SEED" \
   --json > "$OUT/random.json"
 echo "$TRAIN_FLAGS" > "$OUT/train_flags"
+echo "$COMMIT" > "$OUT/commit"
 fi
 
-python3 - "$OUT" "$STEPS" "$TASKS" "$SEED" "$(git rev-parse --short HEAD)" "$(nproc)" > docs/results.md <<'PY'
+python3 - "$OUT" "$STEPS" "$TASKS" "$SEED" "$(cat "$OUT/commit" 2>/dev/null || echo "$COMMIT")" "$(nproc)" > docs/results.md <<'PY'
 import json, sys
 out, steps, tasks, seed, commit, cores = sys.argv[1:]
 try:
@@ -53,8 +58,8 @@ for v in ["ours", "no-vg", "no-cp", "no-tc", "neonav", "td-a3c-il", "random"]:
     rows.append((v, r["success"], r["spl"], r["collisions"], r["episodes"], secs))
 print("# Results on the embedded benchmark\n")
 print(f"Produced by `scripts/results.sh` at commit `{commit}` on a {cores}-core machine (CPU, flex backend).")
-print(f"Budget: {steps} training updates per variant (60 steps from 6 trajectories each, `small` preset,")
-print(f"on-policy with expert relabelling, RMSprop lr 1e-4, " + (f"training flags `{flags}`" if flags else "reference loss weights") + f"); seed {seed};")
+print(f"Budget: {steps} training updates per variant (`small` preset, on-policy with expert relabelling,")
+print(f"RMSprop lr 1e-4, " + (f"training flags `{flags}`" if flags else "reference loss weights, 60 steps from 6 trajectories per update") + f"); seed {seed};")
 print(f"evaluation on the first {tasks} tasks of the default benchmark's test file (3 unseen homes),")
 print("sampling actions, the same per-episode seeds for every variant.\n")
 print("| variant | success | SPL | collisions / episode | episodes | training time |")
