@@ -1,7 +1,8 @@
-//! The encoder's square-kernel convolution as one differentiable operation: on the flex
-//! backend (plain, or under autodiff) it runs the im2col kernels of [`crate::im2col`] with a
-//! handwritten backward pass; on any other backend, or for a dtype other than f32, burn's
-//! `conv2d`. Both compute the same numbers (`tests/conv.rs` holds them to each other).
+//! The encoder's square-kernel convolution, with its bias and activation, as one
+//! differentiable operation: on the flex backend (plain, or under autodiff) it runs the im2col
+//! kernels of [`crate::im2col`] with a handwritten backward pass; on any other backend, or for
+//! a dtype other than f32, burn's `conv2d` and activation. Both compute the same numbers
+//! (`tests/conv.rs` holds them to each other).
 //!
 //! The operation reaches flex through burn's `extension` feature: a tensor is downcast to the
 //! concrete backend's primitive (`try_into_primitive`), and under autodiff the backward step
@@ -15,36 +16,77 @@ use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::autodiff::{Autodiff, NodeId};
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
+use burn::tensor::activation::leaky_relu;
 use burn::tensor::module::conv2d;
 use burn::tensor::ops::ConvOptions;
 use burn::tensor::{DType, Tensor, TensorData};
 
-use crate::im2col::{self, ConvShape};
+use crate::im2col::{self, ConvShape, Epilogue};
 
 type Differentiable = Autodiff<Flex, NoCheckpointing>;
 
-/// conv(x, weight) without bias, stride and padding the same in both directions;
-/// x [N, C, H, W], weight [O, C, k, k].
-pub fn conv2d_square(x: Tensor<4>, weight: Tensor<4>, stride: usize, padding: usize) -> Tensor<4> {
-    if let Some(y) = conv_shape(&x, &weight, stride, padding)
-        .and_then(|shape| on_flex(x.clone(), weight.clone(), shape))
-    {
+/// What follows the convolution and its bias.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Activation {
+    Identity,
+    /// max(v, 0) + slope · min(v, 0).
+    LeakyRelu(f32),
+}
+
+impl Activation {
+    /// The activation as burn's own tensor operations.
+    pub fn apply<const D: usize>(self, x: Tensor<D>) -> Tensor<D> {
+        match self {
+            Activation::Identity => x,
+            Activation::LeakyRelu(slope) => leaky_relu(x, f64::from(slope)),
+        }
+    }
+
+    /// The slope the fused kernels take: they read the derivative off the output's sign,
+    /// which only a positive slope keeps; `Err` for an activation they cannot fuse.
+    fn fused_slope(self) -> Result<Option<f32>, ()> {
+        match self {
+            Activation::Identity => Ok(None),
+            Activation::LeakyRelu(slope) if slope > 0.0 && slope.is_finite() => Ok(Some(slope)),
+            Activation::LeakyRelu(_) => Err(()),
+        }
+    }
+}
+
+/// activation(conv(x, weight) + bias), stride and padding the same in both directions;
+/// x [N, C, H, W], weight [O, C, k, k], bias [O].
+pub fn conv2d_square(
+    x: Tensor<4>,
+    weight: Tensor<4>,
+    bias: Option<Tensor<1>>,
+    stride: usize,
+    padding: usize,
+    activation: Activation,
+) -> Tensor<4> {
+    if let Some(y) = conv_shape(&x, &weight, bias.as_ref(), stride, padding).and_then(|shape| {
+        let slope = activation.fused_slope().ok()?;
+        on_flex(x.clone(), weight.clone(), bias.clone(), shape, slope)
+    }) {
         return y;
     }
     let options = ConvOptions::new([stride; 2], [padding; 2], [1, 1], 1);
-    conv2d(x, weight, None, options)
+    activation.apply(conv2d(x, weight, bias, options))
 }
 
 fn conv_shape(
     x: &Tensor<4>,
     weight: &Tensor<4>,
+    bias: Option<&Tensor<1>>,
     stride: usize,
     padding: usize,
 ) -> Option<ConvShape> {
     let [batch, in_channels, height, width] = x.dims();
     let [out_channels, weight_channels, kernel, kernel_w] = weight.dims();
-    let f32_inputs = x.dtype() == DType::F32 && weight.dtype() == DType::F32;
-    if !f32_inputs || weight_channels != in_channels || kernel != kernel_w {
+    let f32_inputs = x.dtype() == DType::F32
+        && weight.dtype() == DType::F32
+        && bias.is_none_or(|b| b.dtype() == DType::F32);
+    let bias_fits = bias.is_none_or(|b| b.dims() == [out_channels]);
+    if !f32_inputs || !bias_fits || weight_channels != in_channels || kernel != kernel_w {
         return None;
     }
     ConvShape {
@@ -60,72 +102,106 @@ fn conv_shape(
     .checked()
 }
 
-/// `None` when either tensor lives on another backend (or another autodiff strategy).
-fn on_flex(x: Tensor<4>, weight: Tensor<4>, shape: ConvShape) -> Option<Tensor<4>> {
+/// `None` when a tensor lives on another backend (or another autodiff strategy).
+fn on_flex(
+    x: Tensor<4>,
+    weight: Tensor<4>,
+    bias: Option<Tensor<1>>,
+    shape: ConvShape,
+    slope: Option<f32>,
+) -> Option<Tensor<4>> {
+    // A missing bias is a zero one that nothing tracks: one code path, and adding zeros
+    // while the product is in cache costs next to nothing.
+    let bias = bias.unwrap_or_else(|| Tensor::zeros([shape.out_channels], &x.device()));
     if x.device().is_autodiff() {
         let x = x.try_into_primitive::<Differentiable>().ok()?;
         let weight = weight.try_into_primitive::<Differentiable>().ok()?;
+        let bias = bias.try_into_primitive::<Differentiable>().ok()?;
         Some(Tensor::from_primitive::<Differentiable>(tracked_forward(
-            x, weight, shape,
+            x, weight, bias, shape, slope,
         )))
     } else {
         let x = x.try_into_primitive::<Flex>().ok()?;
         let weight = weight.try_into_primitive::<Flex>().ok()?;
+        let bias = bias.try_into_primitive::<Flex>().ok()?;
         Some(Tensor::from_primitive::<Flex>(flex_forward(
-            &x, &weight, shape,
+            &x, &weight, &bias, shape, slope,
         )))
     }
 }
 
-/// Runs `kernel` on the f32 contents of two tensors and wraps its result with `dims`.
-fn with_slices(
-    a: &FlexTensor,
-    b: &FlexTensor,
-    dims: [usize; 4],
-    kernel: impl FnOnce(&[f32], &[f32]) -> Vec<f32>,
-) -> FlexTensor {
-    // Free for the contiguous tensors the encoder passes; a copy for a strided gradient.
-    let (a, b) = (a.to_contiguous(), b.to_contiguous());
-    // The dtype was checked before the operation was entered, and gradients keep it.
-    let (Some(a_values), Some(b_values)) = (a.as_slice::<f32>(), b.as_slice::<f32>()) else {
-        panic!("conv2d_square: f32 tensors expected");
-    };
-    FlexTensor::from_data(TensorData::new(kernel(a_values, b_values), dims))
+/// A tensor's values as one contiguous f32 buffer: free for the contiguous tensors the
+/// encoder passes, a copy for a strided gradient.
+fn contiguous(t: &FlexTensor) -> FlexTensor {
+    t.to_contiguous()
 }
 
-fn flex_forward(x: &FlexTensor, weight: &FlexTensor, s: ConvShape) -> FlexTensor {
-    let dims = [s.batch, s.out_channels, s.out_height(), s.out_width()];
-    with_slices(x, weight, dims, |x, w| im2col::forward(&s, x, w))
+fn values(t: &FlexTensor) -> &[f32] {
+    // The dtype was checked before the operation was entered, and gradients keep it.
+    t.as_slice::<f32>()
+        .unwrap_or_else(|| panic!("conv2d_square: f32 tensors expected"))
+}
+
+fn tensor(values: Vec<f32>, dims: impl Into<Vec<usize>>) -> FlexTensor {
+    FlexTensor::from_data(TensorData::new(values, dims.into()))
+}
+
+fn flex_forward(
+    x: &FlexTensor,
+    weight: &FlexTensor,
+    bias: &FlexTensor,
+    s: ConvShape,
+    slope: Option<f32>,
+) -> FlexTensor {
+    let (x, weight, bias) = (contiguous(x), contiguous(weight), contiguous(bias));
+    let epilogue = Epilogue {
+        bias: Some(values(&bias)),
+        negative_slope: slope,
+    };
+    let y = im2col::forward(&s, values(&x), values(&weight), epilogue);
+    tensor(y, [s.batch, s.out_channels, s.out_height(), s.out_width()])
 }
 
 #[derive(Debug)]
 struct ConvSquareBackward;
 
-impl Backward<Flex, 2> for ConvSquareBackward {
-    type State = (NodeId, NodeId, ConvShape);
+/// The inputs as checkpointed nodes, the output when the activation's derivative is read
+/// off it, the shape and the slope.
+type BackwardState = (NodeId, NodeId, Option<FlexTensor>, ConvShape, Option<f32>);
+
+impl Backward<Flex, 3> for ConvSquareBackward {
+    type State = BackwardState;
 
     fn backward(
         self,
-        ops: Ops<Self::State, 2>,
+        ops: Ops<Self::State, 3>,
         grads: &mut Gradients,
         checkpointer: &mut Checkpointer,
     ) {
-        let [node_x, node_weight] = ops.parents;
-        let out_grad = grads.consume::<Flex>(&ops.node);
-        let (x_state, weight_state, s) = ops.state;
-        let x: FlexTensor = checkpointer.retrieve_node_output(x_state);
-        let weight: FlexTensor = checkpointer.retrieve_node_output(weight_state);
+        let [node_x, node_weight, node_bias] = ops.parents;
+        let out_grad = contiguous(&grads.consume::<Flex>(&ops.node));
+        let (x_state, weight_state, output, s, slope) = ops.state;
+        let output = output.as_ref().map(contiguous);
+        let activation = output
+            .as_ref()
+            .zip(slope)
+            .map(|(y, slope)| (values(y), slope));
+        let (pre_activation, bias_grad) = im2col::epilogue_grad(&s, values(&out_grad), activation);
+        let grad = pre_activation.as_deref().unwrap_or(values(&out_grad));
+        if let Some(node) = node_bias {
+            grads.register::<Flex>(node.id, tensor(bias_grad, [s.out_channels]));
+        }
         if let Some(node) = node_x {
+            let weight = contiguous(&checkpointer.retrieve_node_output::<FlexTensor>(weight_state));
+            let dx = im2col::input_grad(&s, values(&weight), grad);
             let dims = [s.batch, s.in_channels, s.height, s.width];
-            let grad = with_slices(&weight, &out_grad, dims, |w, g| {
-                im2col::input_grad(&s, w, g)
-            });
-            grads.register::<Flex>(node.id, grad);
+            grads.register::<Flex>(node.id, tensor(dx, dims));
         }
         if let Some(node) = node_weight {
+            let x = contiguous(&checkpointer.retrieve_node_output::<FlexTensor>(x_state));
+            let dw = im2col::weight_grad(&s, values(&x), grad);
             let dims = [s.out_channels, s.in_channels, s.kernel, s.kernel];
-            let grad = with_slices(&x, &out_grad, dims, |x, g| im2col::weight_grad(&s, x, g));
-            grads.register::<Flex>(node.id, grad);
+            grads.register::<Flex>(node.id, tensor(dw, dims));
         }
     }
 }
@@ -133,18 +209,28 @@ impl Backward<Flex, 2> for ConvSquareBackward {
 fn tracked_forward(
     x: FloatTensor<Differentiable>,
     weight: FloatTensor<Differentiable>,
+    bias: FloatTensor<Differentiable>,
     shape: ConvShape,
+    slope: Option<f32>,
 ) -> FloatTensor<Differentiable> {
-    let output = flex_forward(x.primitive(), weight.primitive(), shape);
+    let output = flex_forward(
+        x.primitive(),
+        weight.primitive(),
+        bias.primitive(),
+        shape,
+        slope,
+    );
     match ConvSquareBackward
-        .prepare::<NoCheckpointing>([x.node(), weight.node()])
+        .prepare::<NoCheckpointing>([x.node(), weight.node(), bias.node()])
         .compute_bound()
         .stateful()
     {
         OpsKind::Tracked(mut prep) => {
             let x_state = prep.checkpoint(&x);
             let weight_state = prep.checkpoint(&weight);
-            prep.finish((x_state, weight_state, shape), output)
+            // Shares the output's buffer (flex tensors are reference counted).
+            let kept_output = slope.map(|_| output.clone());
+            prep.finish((x_state, weight_state, kept_output, shape, slope), output)
         }
         OpsKind::UnTracked(prep) => prep.finish(output),
     }

@@ -6,10 +6,14 @@ use burn::config::Config;
 use burn::module::Module;
 use burn::nn::Linear;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
-use burn::tensor::activation::{leaky_relu, relu};
+use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
+use crate::conv::Activation;
 use crate::spectral_norm::{SnConv2d, SnConv2dConfig};
+
+/// LeakyReLU's slope after each stride-2 convolution (the reference's 0.1).
+const NEGATIVE_SLOPE: f32 = 0.1;
 
 #[derive(Config, Debug)]
 pub struct EncoderConfig {
@@ -54,9 +58,9 @@ impl Encoder {
     pub fn forward(&self, images: Tensor<4>) -> Tensor<2> {
         let mut x = images;
         for conv in &self.convs {
-            x = leaky_relu(conv.forward(x), 0.1);
+            x = conv.forward(x, Activation::LeakyRelu(NEGATIVE_SLOPE));
         }
-        relu(self.fc.forward(self.last_as_matmul(x)))
+        relu(crate::linear::forward(&self.fc, self.last_as_matmul(x)))
     }
 
     /// The last convolution covers its whole 4×4 input (kernel 4, no padding), so it is one
@@ -72,9 +76,10 @@ impl Encoder {
             let [n, f, _, _] = y.dims();
             return y.reshape([n, f]);
         }
-        let y = x
-            .reshape([n, c * h * w])
-            .matmul(kernel.reshape([f, c * h * w]).transpose());
+        let y = crate::linear::matmul_transposed(
+            x.reshape([n, c * h * w]),
+            kernel.reshape([f, c * h * w]),
+        );
         match &self.last.bias {
             Some(bias) => y + bias.val().unsqueeze(),
             None => y,

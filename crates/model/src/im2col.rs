@@ -268,6 +268,18 @@ fn split_phases(s: &ConvShape, image: &[f32], phased: &mut Vec<f32>) {
         .chunks_exact(s.width)
         .zip(phased.chunks_exact_mut(stride * len))
     {
+        if stride == 2 {
+            // The encoder's stride: a plain deinterleave, which vectorises.
+            let (even, odd) = dst.split_at_mut(len);
+            for (pair, (e, o)) in src.chunks_exact(2).zip(even.iter_mut().zip(odd.iter_mut())) {
+                *e = pair[0];
+                *o = pair[1];
+            }
+            if s.width % 2 == 1 {
+                even[len - 1] = src[s.width - 1];
+            }
+            continue;
+        }
         for (phase, dst) in dst.chunks_exact_mut(len).enumerate() {
             for (d, value) in dst.iter_mut().zip(src[phase..].iter().step_by(stride)) {
                 *d = *value;
@@ -308,11 +320,14 @@ impl Tap {
 }
 
 impl ConvShape {
-    /// Every kernel tap with its row of the patch matrix: (channel, kernel row, kernel column)
-    /// in row-major order.
-    fn taps(&self) -> impl Iterator<Item = (usize, Tap)> + '_ {
+    /// Every kernel tap, indexed by its row of the patch matrix: (channel, kernel row, kernel
+    /// column) in row-major order. Computed once per pass: the divisions behind each tap cost
+    /// more than copying a short run, and every image of a batch shares them.
+    fn taps(&self) -> Vec<Tap> {
         let k = self.kernel;
-        (0..self.patch_len()).map(move |row| (row, self.tap(row / (k * k), row / k % k, row % k)))
+        (0..self.patch_len())
+            .map(|row| self.tap(row / (k * k), row / k % k, row % k))
+            .collect()
     }
 
     fn tap(&self, c: usize, ky: usize, kx: usize) -> Tap {
@@ -332,10 +347,47 @@ impl ConvShape {
     }
 }
 
+/// `dst = src` for the short runs of the deep layers (4 to 16 values), where a call to
+/// `memcpy` costs more than the copy.
+#[inline(always)]
+fn copy_run(dst: &mut [f32], src: &[f32]) {
+    let n = dst.len();
+    if n > 16 {
+        dst.copy_from_slice(src);
+        return;
+    }
+    // Fixed-size pieces compile to vector moves; a loop over the values would not.
+    let mut i = 0;
+    while i + 8 <= n {
+        dst[i..i + 8].copy_from_slice(&src[i..i + 8]);
+        i += 8;
+    }
+    if i + 4 <= n {
+        dst[i..i + 4].copy_from_slice(&src[i..i + 4]);
+        i += 4;
+    }
+    while i < n {
+        dst[i] = src[i];
+        i += 1;
+    }
+}
+
+#[inline(always)]
+fn zero_run(dst: &mut [f32]) {
+    if dst.len() <= 16 {
+        for d in dst {
+            *d = 0.0;
+        }
+    } else {
+        dst.fill(0.0);
+    }
+}
+
 /// Writes image `image`'s patches into columns `first_column..first_column + positions` of
 /// the patch matrix `patches` (patch_len rows, `columns` wide).
 fn unfold(
     s: &ConvShape,
+    taps: &[Tap],
     image: &[f32],
     scratch: &mut Vec<f32>,
     patches: &mut [f32],
@@ -349,17 +401,17 @@ fn unfold(
         scratch.as_slice()
     };
     let ow = s.out_width();
-    for (row, tap) in s.taps() {
+    for (row, tap) in taps.iter().enumerate() {
         let dst = &mut patches[row * columns + first_column..][..s.positions()];
         for (y, dst_row) in dst.chunks_exact_mut(ow).enumerate() {
             if !tap.rows.contains(&y) || tap.cols.is_empty() {
-                dst_row.fill(0.0);
+                zero_run(dst_row);
                 continue;
             }
             let src = &phased[tap.run_start(y)..][..tap.cols.len()];
-            dst_row[..tap.cols.start].fill(0.0);
-            dst_row[tap.cols.clone()].copy_from_slice(src);
-            dst_row[tap.cols.end..].fill(0.0);
+            zero_run(&mut dst_row[..tap.cols.start]);
+            copy_run(&mut dst_row[tap.cols.clone()], src);
+            zero_run(&mut dst_row[tap.cols.end..]);
         }
     }
 }
@@ -367,6 +419,7 @@ fn unfold(
 /// The transpose of [`unfold`]: adds each patch entry back onto the pixel it came from.
 fn fold_add(
     s: &ConvShape,
+    taps: &[Tap],
     patches: &[f32],
     columns: usize,
     first_column: usize,
@@ -381,7 +434,7 @@ fn fold_add(
         scratch.as_mut_slice()
     };
     let ow = s.out_width();
-    for (row, tap) in s.taps() {
+    for (row, tap) in taps.iter().enumerate() {
         if tap.cols.is_empty() {
             continue;
         }
@@ -398,7 +451,7 @@ fn fold_add(
 }
 
 /// The patch matrix of a chunk of images: patch_len × (images · positions).
-fn unfold_chunk(s: &ConvShape, images: &[f32]) -> (Scratch, usize) {
+fn unfold_chunk(s: &ConvShape, taps: &[Tap], images: &[f32]) -> (Scratch, usize) {
     let count = images.len() / s.image_len();
     let columns = count * s.positions();
     let mut patches = Scratch::new(s.patch_len() * columns);
@@ -406,6 +459,7 @@ fn unfold_chunk(s: &ConvShape, images: &[f32]) -> (Scratch, usize) {
     for (i, image) in images.chunks_exact(s.image_len()).enumerate() {
         unfold(
             s,
+            taps,
             image,
             &mut scratch,
             &mut patches,
@@ -445,20 +499,54 @@ fn scatter_channels(s: &ConvShape, channels: &[f32], outputs: &mut [f32]) {
 }
 
 /// Panics on slices of the wrong length: the callers build them from the shape.
-fn check_lengths(s: &ConvShape, lengths: [(usize, usize); 2], what: &str) {
-    for (got, want) in lengths {
+fn check_lengths(s: &ConvShape, lengths: &[(usize, usize)], what: &str) {
+    for &(got, want) in lengths {
         assert_eq!(got, want, "{what}: slice length does not match {s:?}");
     }
 }
 
-/// The convolution's output, [N, O, OH, OW].
-pub fn forward(s: &ConvShape, x: &[f32], weight: &[f32]) -> Vec<f32> {
+/// What the forward pass does to each value `v` of output channel `o` as it is written:
+/// `act(v + bias[o])`, with `act` the identity or a leaky ReLU. Applied while a chunk's product
+/// is still in cache, it saves the separate passes over the whole activation that an addition
+/// and an activation function cost (four of them forward and backward for burn's leaky ReLU).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Epilogue<'a> {
+    /// One value per output channel.
+    pub bias: Option<&'a [f32]>,
+    pub negative_slope: Option<f32>,
+}
+
+impl Epilogue<'_> {
+    /// Applies the epilogue to an O × `columns` matrix of products (one row per channel).
+    fn apply(&self, channels: &mut [f32], columns: usize) {
+        if self.bias.is_none() && self.negative_slope.is_none() {
+            return;
+        }
+        for (o, row) in channels.chunks_exact_mut(columns).enumerate() {
+            let bias = self.bias.map_or(0.0, |b| b[o]);
+            match self.negative_slope {
+                Some(slope) => row.iter_mut().for_each(|v| {
+                    let t = *v + bias;
+                    *v = if t < 0.0 { t * slope } else { t };
+                }),
+                None => row.iter_mut().for_each(|v| *v += bias),
+            }
+        }
+    }
+}
+
+/// The convolution's output with the epilogue applied, [N, O, OH, OW].
+pub fn forward(s: &ConvShape, x: &[f32], weight: &[f32], epilogue: Epilogue) -> Vec<f32> {
     check_lengths(
         s,
-        [(x.len(), s.input_len()), (weight.len(), s.weight_len())],
+        &[(x.len(), s.input_len()), (weight.len(), s.weight_len())],
         "forward",
     );
+    if let Some(bias) = epilogue.bias {
+        check_lengths(s, &[(bias.len(), s.out_channels)], "forward (bias)");
+    }
     let kernel = MatRef::new(weight, s.out_channels, s.patch_len());
+    let taps = s.taps();
     let chunk = s.images_per_chunk();
     let parallelism = s.gemm_parallelism();
     let mut output = vec![0.0; s.output_len()];
@@ -466,30 +554,82 @@ pub fn forward(s: &ConvShape, x: &[f32], weight: &[f32]) -> Vec<f32> {
         .par_chunks_mut(chunk * s.out_image_len())
         .zip(x.par_chunks(chunk * s.image_len()))
         .for_each(|(out, images)| {
-            let (patches, columns) = unfold_chunk(s, images);
+            let (patches, columns) = unfold_chunk(s, &taps, images);
             let patches = MatRef::new(&patches, s.patch_len(), columns);
             if columns == s.positions() {
                 matmul_into(out, kernel, patches, false, parallelism);
+                epilogue.apply(out, columns);
             } else {
                 let mut channels = Scratch::new(s.out_channels * columns);
                 matmul_into(&mut channels, kernel, patches, false, parallelism);
+                epilogue.apply(&mut channels, columns);
                 scatter_channels(s, &channels, out);
             }
         });
     output
 }
 
+/// The epilogue's backward pass, from the gradient at the output [N, O, OH, OW]: the gradient
+/// at the product (`None` when it is the output gradient itself, without an activation) and
+/// the bias gradient [O]. The leaky ReLU's derivative is read off its output
+/// (`activation = Some((output, slope))`): with a positive slope the output is negative
+/// exactly where the pre-activation was, so the pre-activation need not be kept.
+pub fn epilogue_grad(
+    s: &ConvShape,
+    out_grad: &[f32],
+    activation: Option<(&[f32], f32)>,
+) -> (Option<Vec<f32>>, Vec<f32>) {
+    check_lengths(s, &[(out_grad.len(), s.output_len())], "epilogue_grad");
+    let p = s.positions();
+    let channel_sums = |grad: &[f32]| -> Vec<f32> {
+        grad.chunks_exact(p)
+            .map(|channel| channel.iter().sum::<f32>())
+            .collect()
+    };
+    let add = |mut a: Vec<f32>, b: Vec<f32>| {
+        a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
+        a
+    };
+    let zeros = || vec![0.0; s.out_channels];
+    let image = s.out_image_len();
+    match activation {
+        None => {
+            let bias = out_grad
+                .par_chunks(image)
+                .map(channel_sums)
+                .reduce(zeros, add);
+            (None, bias)
+        }
+        Some((output, slope)) => {
+            check_lengths(s, &[(output.len(), s.output_len())], "epilogue_grad");
+            let mut pre = vec![0.0; s.output_len()];
+            let bias = pre
+                .par_chunks_mut(image)
+                .zip(out_grad.par_chunks(image).zip(output.par_chunks(image)))
+                .map(|(pre, (grad, output))| {
+                    for ((d, g), y) in pre.iter_mut().zip(grad).zip(output) {
+                        *d = if *y < 0.0 { g * slope } else { *g };
+                    }
+                    channel_sums(pre)
+                })
+                .reduce(zeros, add);
+            (Some(pre), bias)
+        }
+    }
+}
+
 /// The gradient with respect to the input, [N, C, H, W].
 pub fn input_grad(s: &ConvShape, weight: &[f32], out_grad: &[f32]) -> Vec<f32> {
     check_lengths(
         s,
-        [
+        &[
             (weight.len(), s.weight_len()),
             (out_grad.len(), s.output_len()),
         ],
         "input_grad",
     );
     let kernel_t = MatRef::new(weight, s.out_channels, s.patch_len()).transposed();
+    let taps = s.taps();
     let chunk = s.images_per_chunk();
     let parallelism = s.gemm_parallelism();
     let mut grad = vec![0.0; s.input_len()];
@@ -504,7 +644,15 @@ pub fn input_grad(s: &ConvShape, weight: &[f32], out_grad: &[f32]) -> Vec<f32> {
             matmul_into(&mut patches, kernel_t, channels, false, parallelism);
             let mut scratch = Scratch::new(0);
             for (i, image) in images.chunks_exact_mut(s.image_len()).enumerate() {
-                fold_add(s, &patches, columns, i * s.positions(), &mut scratch, image);
+                fold_add(
+                    s,
+                    &taps,
+                    &patches,
+                    columns,
+                    i * s.positions(),
+                    &mut scratch,
+                    image,
+                );
             }
         });
     grad
@@ -514,9 +662,10 @@ pub fn input_grad(s: &ConvShape, weight: &[f32], out_grad: &[f32]) -> Vec<f32> {
 pub fn weight_grad(s: &ConvShape, x: &[f32], out_grad: &[f32]) -> Vec<f32> {
     check_lengths(
         s,
-        [(x.len(), s.input_len()), (out_grad.len(), s.output_len())],
+        &[(x.len(), s.input_len()), (out_grad.len(), s.output_len())],
         "weight_grad",
     );
+    let taps = s.taps();
     let chunk = s.images_per_chunk();
     let parallelism = s.gemm_parallelism();
     x.par_chunks(chunk * s.image_len())
@@ -524,7 +673,7 @@ pub fn weight_grad(s: &ConvShape, x: &[f32], out_grad: &[f32]) -> Vec<f32> {
         .fold(
             || vec![0.0; s.weight_len()],
             |mut acc, (images, outputs)| {
-                let (patches, columns) = unfold_chunk(s, images);
+                let (patches, columns) = unfold_chunk(s, &taps, images);
                 let mut scratch = Scratch::new(0);
                 let channels = gather_channels(s, outputs, &mut scratch);
                 let channels = MatRef::new(channels, s.out_channels, columns);

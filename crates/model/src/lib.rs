@@ -11,6 +11,7 @@ pub mod encoder;
 pub mod error;
 pub mod im2col;
 pub mod init;
+pub mod linear;
 pub mod loss;
 pub mod network;
 pub mod spectral_norm;

@@ -12,7 +12,7 @@ use burn::config::Config;
 use burn::module::{Module, Param};
 use burn::tensor::{Device, Distribution, Tensor};
 
-use crate::conv::conv2d_square;
+use crate::conv::{Activation, conv2d_square};
 
 /// Power iterations run once at initialisation.
 pub const INIT_POWER_ITERATIONS: usize = 15;
@@ -120,27 +120,42 @@ impl SnConv2d {
         let w = self.matrix();
         let [o, n] = w.dims();
         let u = self.u.val().detach().reshape([1, o]);
-        let v = self.v.val().detach().reshape([n, 1]);
-        u.matmul(w).matmul(v).reshape([1])
+        let v = self.v.val().detach().reshape([1, n]);
+        // uᵀW is one row times the kernel: the few-row product when acting.
+        (crate::linear::matmul(u, w) * v).sum()
     }
 
-    /// conv(x, W / σ) + b. Convolution is linear in W, so this equals conv(x, W) / σ + b:
-    /// the division goes wherever it touches fewer numbers (the kernel for large batches,
-    /// the output for a decision's handful of images, where copying a 2-million-entry kernel
-    /// every call cost more than the convolution).
-    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+    /// activation(conv(x, W / σ) + b). Convolution is linear in W, so this equals
+    /// activation(conv(x, W) / σ + b): the division goes wherever it touches fewer numbers
+    /// (the kernel for large batches, where bias and activation run fused into the
+    /// convolution; the output for a decision's handful of images, where copying a
+    /// 2-million-entry kernel every call cost more than the convolution).
+    pub fn forward(&self, x: Tensor<4>, activation: Activation) -> Tensor<4> {
         let sigma = self.sigma().reshape([1, 1, 1, 1]);
-        let conv = |x, w| conv2d_square(x, w, self.stride, self.padding);
         let [n, _, h, w] = x.dims();
         let [o, _, kh, kw] = self.weight.val().dims();
         let out_side =
             |size: usize, k: usize| (size + 2 * self.padding).saturating_sub(k) / self.stride + 1;
         let output_len = n * o * out_side(h, kh) * out_side(w, kw);
-        let bias = self.bias.val().reshape([1, o, 1, 1]);
         if output_len < self.weight.val().shape().num_elements() {
-            conv(x, self.weight.val()) / sigma + bias
+            let y = conv2d_square(
+                x,
+                self.weight.val(),
+                None,
+                self.stride,
+                self.padding,
+                Activation::Identity,
+            );
+            activation.apply(y / sigma + self.bias.val().reshape([1, o, 1, 1]))
         } else {
-            conv(x, self.weight.val() / sigma) + bias
+            conv2d_square(
+                x,
+                self.weight.val() / sigma,
+                Some(self.bias.val()),
+                self.stride,
+                self.padding,
+                activation,
+            )
         }
     }
 }

@@ -1,12 +1,13 @@
 //! The encoder's im2col convolution against a float64 direct convolution and against burn's
-//! own `conv2d`: the forward pass, and both gradients (by the adjoint identities and through
-//! autodiff).
+//! own `conv2d`: the forward pass, both gradients (by the adjoint identities and through
+//! autodiff), and the fused bias and leaky ReLU with their gradients.
 
+use burn::tensor::activation::leaky_relu;
 use burn::tensor::module::conv2d;
 use burn::tensor::ops::ConvOptions;
 use burn::tensor::{Device, Distribution, Tensor, TensorData};
-use neonav_model::conv::conv2d_square;
-use neonav_model::im2col::{self, ConvShape};
+use neonav_model::conv::{Activation, conv2d_square};
+use neonav_model::im2col::{self, ConvShape, Epilogue};
 
 /// Shapes the encoder uses (stride 2, padding 1, 4×4) and others that exercise the edges:
 /// odd sizes, no padding, stride 1 and 3, a batch spread over several chunks, one image.
@@ -104,7 +105,7 @@ fn the_forward_pass_matches_a_direct_float64_convolution() {
         let x = values(s.input_len(), 1);
         let w = values(s.weight_len(), 2);
         assert_close(
-            &im2col::forward(&s, &x, &w),
+            &im2col::forward(&s, &x, &w, Epilogue::default()),
             &direct_forward(&s, &x, &w),
             &format!("{s:?}"),
         );
@@ -119,7 +120,7 @@ fn both_gradients_are_the_adjoints_of_the_forward_pass() {
         let x = values(s.input_len(), 3);
         let w = values(s.weight_len(), 4);
         let g = values(s.output_len(), 5);
-        let y = im2col::forward(&s, &x, &w);
+        let y = im2col::forward(&s, &x, &w, Epilogue::default());
         let forward_side = dot(&y, &g);
         let dx = im2col::input_grad(&s, &w, &g);
         let dw = im2col::weight_grad(&s, &x, &g);
@@ -151,15 +152,6 @@ fn an_invalid_shape_is_refused() {
     assert_eq!(s.checked(), None);
 }
 
-fn burn_reference(x: Tensor<4>, w: Tensor<4>, stride: usize, padding: usize) -> Tensor<4> {
-    conv2d(
-        x,
-        w,
-        None,
-        ConvOptions::new([stride; 2], [padding; 2], [1, 1], 1),
-    )
-}
-
 fn as_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data()
         .convert::<f32>()
@@ -167,51 +159,172 @@ fn as_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
         .expect("f32 data")
 }
 
+/// Both activations the encoder's layers use, and a slope the kernels refuse to fuse.
+const ACTIVATIONS: [Activation; 3] = [
+    Activation::Identity,
+    Activation::LeakyRelu(0.1),
+    Activation::LeakyRelu(0.0),
+];
+
+fn burn_reference_with(
+    x: Tensor<4>,
+    w: Tensor<4>,
+    b: Tensor<1>,
+    s: &ConvShape,
+    activation: Activation,
+) -> Tensor<4> {
+    let y = conv2d(
+        x,
+        w,
+        Some(b),
+        ConvOptions::new([s.stride; 2], [s.padding; 2], [1, 1], 1),
+    );
+    match activation {
+        Activation::Identity => y,
+        Activation::LeakyRelu(slope) => leaky_relu(y, f64::from(slope)),
+    }
+}
+
 #[test]
 fn the_operation_and_its_gradients_match_burns_conv2d_under_autodiff() {
     let dev = Device::flex().autodiff();
     for s in shapes() {
-        let tensor = |data: Vec<f32>, dims: [usize; 4]| {
-            Tensor::<4>::from_data(TensorData::new(data, dims), &dev).require_grad()
-        };
-        let x_dims = [s.batch, s.in_channels, s.height, s.width];
-        let w_dims = [s.out_channels, s.in_channels, s.kernel, s.kernel];
-        let (x, w) = (values(s.input_len(), 6), values(s.weight_len(), 7));
-        let out_dims = [s.batch, s.out_channels, s.out_height(), s.out_width()];
-        let weights = Tensor::<4>::random(out_dims, Distribution::Default, &dev);
+        for activation in ACTIVATIONS {
+            let what = format!("{s:?} {activation:?}");
+            let tensor = |data: Vec<f32>, dims: [usize; 4]| {
+                Tensor::<4>::from_data(TensorData::new(data, dims), &dev).require_grad()
+            };
+            let bias_tensor = |data: Vec<f32>| {
+                Tensor::<1>::from_data(TensorData::new(data, [s.out_channels]), &dev).require_grad()
+            };
+            let x_dims = [s.batch, s.in_channels, s.height, s.width];
+            let w_dims = [s.out_channels, s.in_channels, s.kernel, s.kernel];
+            let (x, w) = (values(s.input_len(), 6), values(s.weight_len(), 7));
+            // Of the products' size, so that the activation sees both signs.
+            let b = values(s.out_channels, 8);
+            let out_dims = [s.batch, s.out_channels, s.out_height(), s.out_width()];
+            let weights = Tensor::<4>::random(out_dims, Distribution::Default, &dev);
 
-        let ours = (tensor(x.clone(), x_dims), tensor(w.clone(), w_dims));
-        let y = conv2d_square(ours.0.clone(), ours.1.clone(), s.stride, s.padding);
-        let grads = (y.clone() * weights.clone()).sum().backward();
-        let ours_grads = (ours.0.grad(&grads), ours.1.grad(&grads));
+            // Fresh leaves through `op`, and the gradients of a weighted sum of its output.
+            let run = |op: &dyn Fn(Tensor<4>, Tensor<4>, Tensor<1>) -> Tensor<4>| {
+                let (xt, wt, bt) = (
+                    tensor(x.clone(), x_dims),
+                    tensor(w.clone(), w_dims),
+                    bias_tensor(b.clone()),
+                );
+                let y = op(xt.clone(), wt.clone(), bt.clone());
+                let grads = (y.clone() * weights.clone()).sum().backward();
+                (y, (xt.grad(&grads), wt.grad(&grads), bt.grad(&grads)))
+            };
+            let (y, ours_grads) =
+                run(&|x, w, b| conv2d_square(x, w, Some(b), s.stride, s.padding, activation));
+            let (y_ref, theirs_grads) =
+                run(&|x, w, b| burn_reference_with(x, w, b, &s, activation));
 
-        let theirs = (tensor(x.clone(), x_dims), tensor(w.clone(), w_dims));
-        let y_ref = burn_reference(theirs.0.clone(), theirs.1.clone(), s.stride, s.padding);
-        let grads = (y_ref.clone() * weights.clone()).sum().backward();
-        let theirs_grads = (theirs.0.grad(&grads), theirs.1.grad(&grads));
-
-        let widen = |v: Vec<f32>| v.into_iter().map(f64::from).collect::<Vec<_>>();
-        let y = as_vec(y);
-        assert_close(&y, &widen(as_vec(y_ref)), &format!("{s:?} output"));
-        let (Some(dx), Some(dw)) = ours_grads else {
-            panic!("{s:?}: no gradient reached the inputs");
-        };
-        // The same bits as the kernels themselves: the flex path was taken, not burn's.
-        let (dx, dw) = (as_vec(dx), as_vec(dw));
-        let g = as_vec(weights);
-        assert_eq!(
-            y,
-            im2col::forward(&s, &x, &w),
-            "{s:?}: output not from the kernels"
-        );
-        assert_eq!(dx, im2col::input_grad(&s, &w, &g), "{s:?}: input grad");
-        assert_eq!(dw, im2col::weight_grad(&s, &x, &g), "{s:?}: kernel grad");
-        let (Some(dx_ref), Some(dw_ref)) = theirs_grads else {
-            panic!("{s:?}: burn gave no gradient");
-        };
-        assert_close(&dx, &widen(as_vec(dx_ref)), &format!("{s:?} input grad"));
-        assert_close(&dw, &widen(as_vec(dw_ref)), &format!("{s:?} kernel grad"));
+            let widen = |v: Vec<f32>| v.into_iter().map(f64::from).collect::<Vec<_>>();
+            let y = as_vec(y);
+            let y_ref = as_vec(y_ref);
+            assert!(
+                y.iter().any(|v| *v <= 0.0) && y.iter().any(|v| *v > 0.0),
+                "{what}: the activation never saw one of the signs"
+            );
+            assert_close(&y, &widen(y_ref.clone()), &format!("{what} output"));
+            let (Some(dx), Some(dw), Some(db)) = ours_grads else {
+                panic!("{what}: no gradient reached the inputs");
+            };
+            let (dx, dw, db) = (as_vec(dx), as_vec(dw), as_vec(db));
+            let g = as_vec(weights);
+            let fused = match activation {
+                Activation::Identity => Some(None),
+                Activation::LeakyRelu(slope) if slope > 0.0 => Some(Some(slope)),
+                Activation::LeakyRelu(_) => None,
+            };
+            if let Some(slope) = fused {
+                // The same bits as the kernels themselves: the flex path was taken, not burn's.
+                let epilogue = Epilogue {
+                    bias: Some(&b),
+                    negative_slope: slope,
+                };
+                let kernels_y = im2col::forward(&s, &x, &w, epilogue);
+                assert_eq!(y, kernels_y, "{what}: output not from the kernels");
+                let (pre, db_kernels) =
+                    im2col::epilogue_grad(&s, &g, slope.map(|slope| (kernels_y.as_slice(), slope)));
+                let pre = pre.unwrap_or_else(|| g.clone());
+                assert_eq!(dx, im2col::input_grad(&s, &w, &pre), "{what}: input grad");
+                assert_eq!(dw, im2col::weight_grad(&s, &x, &pre), "{what}: kernel grad");
+                assert_eq!(db, db_kernels, "{what}: bias grad");
+            } else {
+                // Not fusable: burn's own operations, to the bit.
+                assert_eq!(y, y_ref, "{what}: not burn's result");
+            }
+            let (Some(dx_ref), Some(dw_ref), Some(db_ref)) = theirs_grads else {
+                panic!("{what}: burn gave no gradient");
+            };
+            assert_close(&dx, &widen(as_vec(dx_ref)), &format!("{what} input grad"));
+            assert_close(&dw, &widen(as_vec(dw_ref)), &format!("{what} kernel grad"));
+            assert_close(&db, &widen(as_vec(db_ref)), &format!("{what} bias grad"));
+        }
     }
+}
+
+#[test]
+fn the_epilogue_matches_a_direct_float64_computation() {
+    let s = shapes()[1];
+    let (x, w, b) = (
+        values(s.input_len(), 9),
+        values(s.weight_len(), 10),
+        values(s.out_channels, 11),
+    );
+    let slope = 0.25f32;
+    let epilogue = Epilogue {
+        bias: Some(&b),
+        negative_slope: Some(slope),
+    };
+    let y = im2col::forward(&s, &x, &w, epilogue);
+    let positions = s.out_height() * s.out_width();
+    let pre: Vec<f64> = direct_forward(&s, &x, &w)
+        .iter()
+        .enumerate()
+        .map(|(i, v)| v + f64::from(b[i / positions % s.out_channels]))
+        .collect();
+    let want: Vec<f64> = pre
+        .iter()
+        .map(|&v| if v < 0.0 { v * f64::from(slope) } else { v })
+        .collect();
+    assert_close(&y, &want, "leaky output");
+
+    // Backward: the pre-activation gradient is g where the pre-activation was non-negative
+    // and slope · g elsewhere; the bias gradient sums it over images and positions.
+    let g = values(s.output_len(), 12);
+    let (pre_grad, db) = im2col::epilogue_grad(&s, &g, Some((&y, slope)));
+    let pre_grad = pre_grad.expect("an activation has its own gradient");
+    let want_pre: Vec<f64> = g
+        .iter()
+        .zip(&pre)
+        .map(|(&g, &v)| {
+            if v < 0.0 {
+                f64::from(g * slope)
+            } else {
+                f64::from(g)
+            }
+        })
+        .collect();
+    assert_close(&pre_grad, &want_pre, "pre-activation grad");
+    let mut want_db = vec![0.0f64; s.out_channels];
+    for (i, v) in want_pre.iter().enumerate() {
+        want_db[i / positions % s.out_channels] += v;
+    }
+    assert_close(&db, &want_db, "bias grad");
+    let (none, db_identity) = im2col::epilogue_grad(&s, &g, None);
+    assert!(
+        none.is_none(),
+        "without an activation the output gradient is used as it is"
+    );
+    let mut want_db = vec![0.0f64; s.out_channels];
+    for (i, v) in g.iter().enumerate() {
+        want_db[i / positions % s.out_channels] += f64::from(*v);
+    }
+    assert_close(&db_identity, &want_db, "bias grad, identity");
 }
 
 #[test]
@@ -228,8 +341,17 @@ fn without_autodiff_the_operation_matches_burns_conv2d() {
         Distribution::Default,
         &dev,
     );
-    let ours = as_vec(conv2d_square(x.clone(), w.clone(), s.stride, s.padding));
-    let theirs = as_vec(burn_reference(x, w, s.stride, s.padding));
+    let b = Tensor::<1>::random([s.out_channels], Distribution::Default, &dev);
+    let activation = Activation::LeakyRelu(0.1);
+    let ours = as_vec(conv2d_square(
+        x.clone(),
+        w.clone(),
+        Some(b.clone()),
+        s.stride,
+        s.padding,
+        activation,
+    ));
+    let theirs = as_vec(burn_reference_with(x, w, b, &s, activation));
     let theirs: Vec<f64> = theirs.into_iter().map(f64::from).collect();
     assert_close(&ours, &theirs, "plain flex");
 }

@@ -205,14 +205,15 @@ fn the_encoder_shortcuts_give_the_plain_convolutions_results() {
                 Some(conv.bias.val()),
                 ConvOptions::new([2, 2], [1, 1], [1, 1], 1),
             );
-            let ours = conv.forward(x.clone());
-            for (a, b) in values(ours).iter().zip(values(plain.clone())) {
+            let activated = leaky_relu(plain, 0.1);
+            let ours = conv.forward(x.clone(), neonav_model::conv::Activation::LeakyRelu(0.1));
+            for (a, b) in values(ours).iter().zip(values(activated.clone())) {
                 assert!(
                     (a - b).abs() <= 1e-5 * (1.0 + b.abs()),
                     "batch {n}: {a} vs {b}"
                 );
             }
-            x = leaky_relu(plain, 0.1);
+            x = activated;
         }
         let last = phi.last.forward(x);
         let [_, f, _, _] = last.dims();
@@ -264,7 +265,7 @@ fn spectral_norm_matches_a_float64_power_iteration() {
     );
     // The normalised kernel has spectral norm 1: its output scales accordingly.
     let x = Tensor::<4>::random([1, 3, 8, 8], Distribution::Default, &dev);
-    let y = conv.forward(x);
+    let y = conv.forward(x, neonav_model::conv::Activation::Identity);
     assert_eq!(y.dims(), [1, 5, 6, 6]);
 }
 

@@ -85,10 +85,12 @@ fn bench_act(preset: &str, iters: usize, kind: DeviceKind, as_json: bool) -> Res
         let _ = read(logits);
         let _ = target_check.map(read);
     };
-    // The full decision runs every head, like the reference's forward.
+    // The full decision runs every head, like the reference's forward; as there, the
+    // inputs exist before the clock starts (drawing 40,000 random pixels costs burn's
+    // sampler several milliseconds, which is no part of a decision).
+    let images = Tensor::<4>::random([5, cfg.in_channels(), s, s], Distribution::Default, &dev);
     let full = || {
-        let images = Tensor::<4>::random([5, cfg.in_channels(), s, s], Distribution::Default, &dev);
-        let feats = model.phi.forward(images);
+        let feats = model.phi.forward(images.clone());
         let views = feats.clone().narrow(0, 0, 4).reshape([1, 4, f]);
         let target = feats.narrow(0, 4, 1);
         let out = model.heads(views, target, previous(), noise(), None);
