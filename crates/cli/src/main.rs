@@ -1,5 +1,6 @@
 //! `neonav`: one subcommand per job.
 
+mod allocator;
 mod commands;
 mod logging;
 mod plot;
@@ -66,6 +67,7 @@ struct EvalCommand {
 }
 
 fn main() -> std::process::ExitCode {
+    allocator::keep_freed_memory();
     let cli = Cli::parse();
     logging::init(cli.log_format);
     let result = match cli.command {
