@@ -60,7 +60,7 @@ impl Encoder {
         for conv in &self.convs {
             x = conv.forward(x, Activation::LeakyRelu(NEGATIVE_SLOPE));
         }
-        relu(crate::linear::forward(&self.fc, self.last_as_matmul(x)))
+        relu(self.fc.forward(self.last_as_matmul(x)))
     }
 
     /// The last convolution covers its whole 4×4 input (kernel 4, no padding), so it is one

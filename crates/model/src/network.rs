@@ -48,7 +48,7 @@ impl Mlp {
         let n = self.layers.len();
         let mut x = x;
         for (i, layer) in self.layers.iter().enumerate() {
-            x = crate::linear::forward(layer, x);
+            x = layer.forward(x);
             if i + 1 < n || self.relu_last {
                 x = relu(x);
             }
@@ -77,10 +77,7 @@ impl GaussianHead {
 
     fn forward(&self, x: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
         let h = self.body.forward(x);
-        (
-            crate::linear::forward(&self.mu, h.clone()),
-            softplus(crate::linear::forward(&self.s, h), 1.0),
-        )
+        (self.mu.forward(h.clone()), softplus(self.s.forward(h), 1.0))
     }
 }
 
@@ -176,7 +173,7 @@ impl NeoNav {
         let [b, n, f] = views.dims();
         let target = target.reshape([b, 1, f]).expand([b, n, f]);
         let x = Tensor::cat(vec![views, target], 2).reshape([b * n, 2 * f]);
-        self.fuse_after_first_layer(crate::linear::forward(&self.fuse1, x).reshape([b, n, f]))
+        self.fuse_after_first_layer(self.fuse1.forward(x).reshape([b, n, f]))
     }
 
     /// fc1 of the fusion split in its view and target halves: fc1([v, g]) = view_part(v) +
@@ -199,11 +196,7 @@ impl NeoNav {
     /// The rest of the fusion from fc1's output [B, 4, F] (before its ReLU).
     fn fuse_after_first_layer(&self, first: Tensor<3>) -> Tensor<2> {
         let [b, n, f] = first.dims();
-        let h = relu(crate::linear::forward(
-            &self.fuse2,
-            relu(first.reshape([b * n, f])),
-        ))
-        .reshape([b, n, f]);
+        let h = relu(self.fuse2.forward(relu(first.reshape([b * n, f])))).reshape([b, n, f]);
         let rotated = Tensor::cat(vec![h.clone().narrow(1, 1, n - 1), h.narrow(1, 0, 1)], 1);
         rotated.reshape([b, n * f])
     }
@@ -273,7 +266,7 @@ impl NeoNav {
         let previous = self
             .previous_embedding
             .as_ref()
-            .map(|e| relu(crate::linear::forward(e, previous)));
+            .map(|e| relu(e.forward(previous)));
         let controller_input = match (&self.posterior, &self.decoder, &self.fused_projection) {
             (Some(posterior), Some(decoder), _) => {
                 let (mu_q, s_q) = posterior.forward(xx);
@@ -281,10 +274,7 @@ impl NeoNav {
                 if let (Some(prior), Some(embed), Some((label, eps_prior))) =
                     (&self.prior, &self.action_embedding, label)
                 {
-                    let p_in = Tensor::cat(
-                        vec![current.clone(), relu(crate::linear::forward(embed, label))],
-                        1,
-                    );
+                    let p_in = Tensor::cat(vec![current.clone(), relu(embed.forward(label))], 1);
                     let (mu_p, s_p) = prior.forward(p_in);
                     out.neo_prior =
                         Some(decoder.forward(sample(mu_p.clone(), s_p.clone(), eps_prior)));
@@ -306,7 +296,7 @@ impl NeoNav {
             (_, _, Some(projection)) => Tensor::cat(
                 vec![
                     current,
-                    relu(crate::linear::forward(projection, xx)),
+                    relu(projection.forward(xx)),
                     previous.expect("no-vg embeds the previous action"),
                 ],
                 1,
