@@ -3,7 +3,7 @@
 //! A training step allocates and frees the same activation-sized buffers (up to about 100 MB
 //! for the `paper` preset) again and again. glibc serves blocks that large with fresh
 //! mappings and unmaps them on free, so every step paid page faults, page zeroing and TLB
-//! shootdowns for memory it had just released: about a tenth of a `paper` training step
+//! shootdowns for memory it had just released: about 8% of a `paper` training step
 //! under perf on the 2-core development machine. Keeping freed memory in the heap costs
 //! resident memory up to the peak of one step, which the process reaches anyway.
 
