@@ -130,12 +130,8 @@ fn on_flex(
     }
 }
 
-/// A tensor's values as one contiguous f32 buffer: free for the contiguous tensors the
-/// encoder passes, a copy for a strided gradient.
-fn contiguous(t: &FlexTensor) -> FlexTensor {
-    t.to_contiguous()
-}
-
+/// A contiguous tensor's f32 values (`to_contiguous` is free for the contiguous tensors the
+/// encoder passes, a copy for a strided gradient).
 fn values(t: &FlexTensor) -> &[f32] {
     // The dtype was checked before the operation was entered, and gradients keep it.
     t.as_slice::<f32>()
@@ -153,7 +149,11 @@ fn flex_forward(
     s: ConvShape,
     slope: Option<f32>,
 ) -> FlexTensor {
-    let (x, weight, bias) = (contiguous(x), contiguous(weight), contiguous(bias));
+    let (x, weight, bias) = (
+        x.to_contiguous(),
+        weight.to_contiguous(),
+        bias.to_contiguous(),
+    );
     let epilogue = Epilogue {
         bias: Some(values(&bias)),
         negative_slope: slope,
@@ -179,9 +179,9 @@ impl Backward<Flex, 3> for ConvSquareBackward {
         checkpointer: &mut Checkpointer,
     ) {
         let [node_x, node_weight, node_bias] = ops.parents;
-        let out_grad = contiguous(&grads.consume::<Flex>(&ops.node));
+        let out_grad = grads.consume::<Flex>(&ops.node).to_contiguous();
         let (x_state, weight_state, output, s, slope) = ops.state;
-        let output = output.as_ref().map(contiguous);
+        let output = output.as_ref().map(FlexTensor::to_contiguous);
         let activation = output
             .as_ref()
             .zip(slope)
@@ -192,13 +192,17 @@ impl Backward<Flex, 3> for ConvSquareBackward {
             grads.register::<Flex>(node.id, tensor(bias_grad, [s.out_channels]));
         }
         if let Some(node) = node_x {
-            let weight = contiguous(&checkpointer.retrieve_node_output::<FlexTensor>(weight_state));
+            let weight = checkpointer
+                .retrieve_node_output::<FlexTensor>(weight_state)
+                .to_contiguous();
             let dx = im2col::input_grad(&s, values(&weight), grad);
             let dims = [s.batch, s.in_channels, s.height, s.width];
             grads.register::<Flex>(node.id, tensor(dx, dims));
         }
         if let Some(node) = node_weight {
-            let x = contiguous(&checkpointer.retrieve_node_output::<FlexTensor>(x_state));
+            let x = checkpointer
+                .retrieve_node_output::<FlexTensor>(x_state)
+                .to_contiguous();
             let dw = im2col::weight_grad(&s, values(&x), grad);
             let dims = [s.out_channels, s.in_channels, s.kernel, s.kernel];
             grads.register::<Flex>(node.id, tensor(dw, dims));

@@ -23,7 +23,7 @@ const FEW_ROWS: usize = 8;
 /// the pool costs tens of microseconds here, more than reading a smaller matrix on one
 /// thread, and on one thread burn's routine is as fast: measured, the `small` preset's cached
 /// decision took 0.37 ms with every layer in the direct form against 0.17 ms with none.
-pub const PARALLEL_WEIGHTS: usize = 1 << 20;
+const PARALLEL_WEIGHTS: usize = 1 << 20;
 
 /// Whether a product of `rows` rows with an `inputs` × `outputs` weight takes the direct form
 /// (given flex without autodiff and f32).
