@@ -101,10 +101,7 @@ impl Runner {
                 meta.network.modality,
                 &pairs,
                 &remaining,
-                Acting {
-                    seed: job.spec.seed,
-                    greedy: job.spec.greedy,
-                },
+                Acting::new(job.spec.seed, job.spec.greedy),
                 |results| {
                     metrics::counter!("neonav_evaluator_episodes_total")
                         .increment(results.len() as u64);

@@ -122,6 +122,9 @@ pub struct LossConfig {
     pub stop_weight: f64,
 }
 
+/// The stop-class weight of `balanced` (`--stop-weight` in training overrides it).
+pub const BALANCED_STOP_WEIGHT: f64 = 10.0;
+
 impl LossConfig {
     /// The reference code's weights.
     pub fn reference() -> Self {
@@ -133,12 +136,7 @@ impl LossConfig {
     }
     /// The reference weights with the target checker's classes balanced.
     pub fn balanced() -> Self {
-        Self::new().with_stop_weight(
-            std::env::var("NEONAV_STOPW")
-                .ok()
-                .and_then(|v| v.parse().ok())
-                .unwrap_or(10.0),
-        )
+        Self::new().with_stop_weight(BALANCED_STOP_WEIGHT)
     }
     pub fn named(name: &str) -> Result<Self> {
         match name {

@@ -11,13 +11,38 @@ use neonav_env::tasks::Task;
 
 use crate::error::{ModelError, Result};
 use crate::network::NeoNav;
-use crate::policy::Agent;
+use crate::policy::{Agent, DEFAULT_STOP_THRESHOLD};
 
-/// How episodes pick actions: the sampling seed, and argmax instead of sampling.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+/// How episodes pick actions: the sampling seed, argmax instead of sampling, and the
+/// target checker's probability above which the agent stops.
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Acting {
     pub seed: u64,
     pub greedy: bool,
+    pub stop_threshold: f32,
+}
+
+impl Acting {
+    pub fn new(seed: u64, greedy: bool) -> Self {
+        Self {
+            seed,
+            greedy,
+            stop_threshold: DEFAULT_STOP_THRESHOLD,
+        }
+    }
+
+    pub fn with_stop_threshold(self, stop_threshold: f32) -> Self {
+        Self {
+            stop_threshold,
+            ..self
+        }
+    }
+}
+
+impl Default for Acting {
+    fn default() -> Self {
+        Self::new(0, false)
+    }
 }
 
 /// Runs every task with the network (an inference copy on `device`).
@@ -28,14 +53,25 @@ pub fn evaluate_model(
     scenes: &[(&Scene, &SceneExperts)],
     tasks: &[Task],
     acting: Acting,
+    progress: impl FnMut(usize, usize),
+) -> Result<Vec<EpisodeResult>> {
+    let plan = Agent::plan_for(model, device)?;
+    let agent = Agent::with_plan(model, device, modality, acting.seed, acting.greedy, plan);
+    run_tasks(agent, scenes, tasks, acting, progress)
+}
+
+fn run_tasks(
+    mut agent: Agent<'_>,
+    scenes: &[(&Scene, &SceneExperts)],
+    tasks: &[Task],
+    acting: Acting,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<Vec<EpisodeResult>> {
-    let Acting { seed, greedy } = acting;
-    let mut agent = Agent::new(model, device, modality, seed, greedy);
+    agent.set_stop_threshold(acting.stop_threshold)?;
     let mut results = Vec::with_capacity(tasks.len());
     for (i, task) in tasks.iter().enumerate() {
         let (scene, experts) = find(scenes, task)?;
-        agent.reseed(mix_seed(&[seed, task.id as u64]));
+        agent.reseed(mix_seed(&[acting.seed, task.id as u64]));
         let expert = experts.target(task.target);
         results.push(run_episode(scene, expert, task, &mut agent, MAX_ACTIONS));
         progress(i + 1, tasks.len());
@@ -60,10 +96,19 @@ pub fn evaluate_model_parallel(
     on_chunk: impl Fn(&[EpisodeResult]) -> Result<()> + Sync,
 ) -> Result<Vec<EpisodeResult>> {
     use rayon::prelude::*;
+    let plan = Agent::plan_for(model, device)?;
     let parts: Vec<Result<Vec<EpisodeResult>>> = tasks
         .par_chunks(PARALLEL_CHUNK)
         .map(|part| {
-            let results = evaluate_model(model, device, modality, scenes, part, acting, |_, _| {})?;
+            let agent = Agent::with_plan(
+                model,
+                device,
+                modality,
+                acting.seed,
+                acting.greedy,
+                plan.clone(),
+            );
+            let results = run_tasks(agent, scenes, part, acting, |_, _| {})?;
             on_chunk(&results)?;
             Ok(results)
         })

@@ -22,6 +22,7 @@ pub use network::NeoNav;
 pub mod batch;
 pub mod checkpoint;
 pub mod data;
+pub mod decision;
 pub mod diagnose;
 pub mod evaluate;
 pub mod policy;

@@ -6,9 +6,9 @@
 //! per layer). Here, on flex without autodiff (how an agent runs), they take a direct form
 //! instead that reads the matrix once, contiguously, split over the threads, and (for x·w)
 //! skips the rows of w whose input is zero in every row of x. Smaller matrices, and training,
-//! go through burn's own operations: waking the thread pool costs more than it saves there
-//! (measured on the MLP layers of a decision from cached features, which therefore keep
-//! burn's `Linear`).
+//! go through burn's own operations: waking the thread pool for each product costs more
+//! than it saves there. A decision from cached features uses the same one-row products
+//! through `crate::decision`, which hands the whole decision to the pool at once.
 
 use burn::backend::Flex;
 use burn::backend::flex::FlexTensor;
@@ -96,6 +96,17 @@ pub fn few_rows_product_transposed(
     w: &[f32],
     [rows, inputs, outputs]: [usize; 3],
 ) -> Vec<f32> {
+    let parallel = threads_for(inputs * outputs) > 1;
+    transposed_product(x, w, [rows, inputs, outputs], parallel)
+}
+
+/// `few_rows_product_transposed` with the caller's choice of splitting over the threads.
+pub(crate) fn transposed_product(
+    x: &[f32],
+    w: &[f32],
+    [rows, inputs, outputs]: [usize; 3],
+    parallel: bool,
+) -> Vec<f32> {
     assert!(
         x.len() == rows * inputs && w.len() == inputs * outputs,
         "few_rows_product_transposed: operands do not match [{rows}, {inputs}] · [{outputs}, {inputs}]ᵀ"
@@ -103,13 +114,22 @@ pub fn few_rows_product_transposed(
     if rows == 0 || outputs == 0 {
         return Vec::new();
     }
-    // outputs × rows, transposed into place at the end.
     let dots = |w_row: &[f32]| {
         x.chunks_exact(inputs.max(1))
             .map(|x_row| dot(x_row, w_row))
             .collect::<Vec<_>>()
     };
-    let per_output: Vec<f32> = if threads_for(inputs * outputs) > 1 {
+    if rows == 1 {
+        return if parallel {
+            w.par_chunks(inputs.max(1))
+                .map(|w_row| dot(x, w_row))
+                .collect()
+        } else {
+            w.chunks(inputs.max(1)).map(|w_row| dot(x, w_row)).collect()
+        };
+    }
+    // outputs × rows, transposed into place at the end.
+    let per_output: Vec<f32> = if parallel {
         w.par_chunks(inputs.max(1)).flat_map_iter(dots).collect()
     } else {
         w.chunks(inputs.max(1)).flat_map(dots).collect()
@@ -123,11 +143,32 @@ pub fn few_rows_product_transposed(
     y
 }
 
-/// Σ a·b with sixteen independent partial sums, so that it vectorises (a single running sum
-/// would fix the order of every addition and keep it scalar).
+/// Σ a·b. On x86-64 with AVX2 (detected at run time) the same loop is compiled for it: the
+/// baseline build has only SSE2, half the width, and a decision's products are bounded by
+/// how fast the weights stream through.
 fn dot(a: &[f32], b: &[f32]) -> f32 {
-    let mut partial = [0.0f32; 16];
-    let (a_chunks, b_chunks) = (a.chunks_exact(16), b.chunks_exact(16));
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2, checked just above.
+        return unsafe { dot_avx2(a, b) };
+    }
+    dot_portable(a, b)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn dot_avx2(a: &[f32], b: &[f32]) -> f32 {
+    dot_portable(a, b)
+}
+
+/// Thirty-two independent partial sums, so that the loop vectorises and its additions do
+/// not wait on each other (a single running sum fixes the order of every addition and keeps
+/// it scalar).
+#[inline(always)]
+fn dot_portable(a: &[f32], b: &[f32]) -> f32 {
+    const LANES: usize = 32;
+    let mut partial = [0.0f32; LANES];
+    let (a_chunks, b_chunks) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
     let tail: f32 = a_chunks
         .remainder()
         .iter()
@@ -135,7 +176,7 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
         .map(|(x, y)| x * y)
         .sum();
     for (a, b) in a_chunks.zip(b_chunks) {
-        for i in 0..16 {
+        for i in 0..LANES {
             partial[i] += a[i] * b[i];
         }
     }

@@ -193,6 +193,16 @@ impl NeoNav {
         targets.matmul(self.fuse1.weight.val().narrow(0, f, f))
     }
 
+    /// The current view's part of the controller's first layer (no bias), for the variants
+    /// whose controller takes [φ(current), …, previous]: an agent caches it per view.
+    pub fn controller_view_part(&self, views: Tensor<2>) -> Option<Tensor<2>> {
+        if self.variant == Variant::TdA3cIl {
+            return None;
+        }
+        let first = self.controller.layers.first()?;
+        Some(views.matmul(first.weight.val().narrow(0, 0, self.feature)))
+    }
+
     /// The rest of the fusion from fc1's output [B, 4, F] (before its ReLU).
     fn fuse_after_first_layer(&self, first: Tensor<3>) -> Tensor<2> {
         let [b, n, f] = first.dims();

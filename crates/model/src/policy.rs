@@ -1,12 +1,17 @@
 //! The trained network as a policy. CNN features of every view are computed once per
 //! model and cached, so each decision is an MLP call over cached features.
 //!
-//! Acting: with a target checker, stop when it says the goal is reached (p > 0.5), else
+//! Acting: with a target checker, stop when it says the goal is reached (p above the
+//! stop threshold, 0.5 unless set), else
 //! sample among the six moves from the controller's softmax; without one (`no-tc`,
 //! `neonav`), sample among all seven actions. `greedy` takes the argmax instead, with the
 //! latent at the posterior mean.
+//!
+//! On the CPU (flex) a decision runs through a `DecisionPlan`, the heads packed for one-row
+//! products; elsewhere through the network's tensor operations. Both give the same numbers.
 
 use std::collections::HashMap;
+use std::sync::Arc;
 
 use burn::tensor::{Device, Tensor, TensorData};
 use neonav_env::episode::{Policy, StepInput};
@@ -16,18 +21,24 @@ use neonav_env::{Action, NUM_ACTIONS, NUM_MOVES};
 
 use crate::batch::one_hot;
 use crate::data::Actor;
+use crate::decision::DecisionPlan;
 use crate::error::{ModelError, Result};
 use crate::network::NeoNav;
+
+/// The target checker's probability above which an agent stops, unless set otherwise.
+pub const DEFAULT_STOP_THRESHOLD: f32 = 0.5;
 
 /// Images per CNN call when filling the cache.
 const FEATURE_BATCH: usize = 128;
 
-/// One view's cached features: φ, and its two contributions to the fusion's first layer
-/// (as one of the four views, and as the target).
+/// One view's cached features: φ, its two contributions to the fusion's first layer (as one
+/// of the four views, and as the target) and, with a decision plan, its part of the
+/// controller's first layer as the current view.
 struct CachedView {
     phi: Vec<f32>,
     view_part: Vec<f32>,
     target_part: Vec<f32>,
+    controller_part: Vec<f32>,
 }
 
 pub struct Agent<'m> {
@@ -38,16 +49,43 @@ pub struct Agent<'m> {
     cache: HashMap<String, HashMap<u32, CachedView>>,
     rng: Rng,
     pub greedy: bool,
+    stop_threshold: f32,
+    /// The packed heads, on flex; `None` runs decisions through the tensor operations.
+    plan: Option<Arc<DecisionPlan>>,
 }
 
 impl<'m> Agent<'m> {
-    /// `model` should be an inference copy (`Module::valid`) on `device`.
+    /// `model` should be an inference copy (`Module::valid`) on `device`. On the CPU the
+    /// heads are packed into a decision plan here (see `with_plan` to share one).
     pub fn new(
         model: &'m NeoNav,
         device: &Device,
         modality: Modality,
         seed: u64,
         greedy: bool,
+    ) -> Result<Self> {
+        let plan = Self::plan_for(model, device)?;
+        Ok(Self::with_plan(model, device, modality, seed, greedy, plan))
+    }
+
+    /// The decision plan an agent on `device` uses: one for flex, none elsewhere (and none
+    /// while the model records gradients).
+    pub fn plan_for(model: &NeoNav, device: &Device) -> Result<Option<Arc<DecisionPlan>>> {
+        if *device != Device::flex() {
+            return Ok(None);
+        }
+        Ok(Some(Arc::new(DecisionPlan::new(model)?)))
+    }
+
+    /// An agent with a plan packed from this `model` (by `plan_for`), so that agents of one
+    /// model share it.
+    pub fn with_plan(
+        model: &'m NeoNav,
+        device: &Device,
+        modality: Modality,
+        seed: u64,
+        greedy: bool,
+        plan: Option<Arc<DecisionPlan>>,
     ) -> Self {
         Self {
             model,
@@ -56,7 +94,20 @@ impl<'m> Agent<'m> {
             cache: HashMap::new(),
             rng: Rng::new(seed),
             greedy,
+            stop_threshold: DEFAULT_STOP_THRESHOLD,
+            plan,
         }
+    }
+
+    /// The target checker's probability above which the agent stops, in [0, 1).
+    pub fn set_stop_threshold(&mut self, threshold: f32) -> Result<()> {
+        if !(0.0..1.0).contains(&threshold) {
+            return Err(ModelError::Config(format!(
+                "stop_threshold must be in [0, 1), got {threshold}"
+            )));
+        }
+        self.stop_threshold = threshold;
+        Ok(())
     }
 
     /// Reseeds the action sampling (per episode, for results independent of order).
@@ -67,6 +118,11 @@ impl<'m> Agent<'m> {
     /// Drops cached features (after the weights changed).
     pub fn clear_cache(&mut self) {
         self.cache.clear();
+    }
+
+    /// Whether decisions run through a decision plan.
+    pub fn has_plan(&self) -> bool {
+        self.plan.is_some()
     }
 
     /// Computes φ for the given views of a scene that are not cached yet.
@@ -108,7 +164,18 @@ impl<'m> Agent<'m> {
             };
             let view_parts = read(self.model.fuse_view_part(feats.clone()))?;
             let target_parts = read(self.model.fuse_target_part(feats.clone()))?;
+            let controller_parts = match self.plan.as_deref() {
+                Some(plan) if plan.uses_controller_view_part() => self
+                    .model
+                    .controller_view_part(feats.clone())
+                    .map(read)
+                    .transpose()?,
+                _ => None,
+            };
             let phis = read(feats)?;
+            let width = controller_parts
+                .as_ref()
+                .map_or(0, |parts| parts.len() / chunk.len().max(1));
             for (i, &v) in chunk.iter().enumerate() {
                 let row = i * f..(i + 1) * f;
                 entry.insert(
@@ -117,6 +184,10 @@ impl<'m> Agent<'m> {
                         phi: phis[row.clone()].to_vec(),
                         view_part: view_parts[row.clone()].to_vec(),
                         target_part: target_parts[row].to_vec(),
+                        controller_part: controller_parts
+                            .as_ref()
+                            .map(|parts| parts[i * width..(i + 1) * width].to_vec())
+                            .unwrap_or_default(),
                     },
                 );
             }
@@ -155,6 +226,18 @@ impl<'m> Agent<'m> {
             let view_part = &entry[v].view_part;
             first_layer.extend(view_part.iter().zip(target_part).map(|(a, b)| a + b));
         }
+        // Greedy acting uses the posterior mean (ε = 0), so it depends on no seed.
+        let eps: Vec<f32> = if self.greedy {
+            vec![0.0; f]
+        } else {
+            (0..f).map(|_| self.rng.normal() as f32).collect()
+        };
+        if let Some(plan) = &self.plan {
+            let current = &entry[&panorama[0]].controller_part;
+            let decision = plan.decide(&first_layer, current, previous.map(|a| a.id()), &eps)?;
+            let stop = decision.target_check.map(|t| stop_probability(&t));
+            return Ok((decision.logits, stop));
+        }
         let first_layer =
             Tensor::<3>::from_data(TensorData::new(first_layer, [1, 4, f]), &self.device);
         let current = Tensor::<2>::from_data(
@@ -162,12 +245,6 @@ impl<'m> Agent<'m> {
             &self.device,
         );
         let prev = one_hot(std::iter::once(previous.map(|a| a.id())), &self.device);
-        // Greedy acting uses the posterior mean (ε = 0), so it depends on no seed.
-        let eps: Vec<f32> = if self.greedy {
-            vec![0.0; f]
-        } else {
-            (0..f).map(|_| self.rng.normal() as f32).collect()
-        };
         let eps = Tensor::<2>::from_data(TensorData::new(eps, [1, f]), &self.device);
         let (logits, target_check) = self.model.act_from_parts(current, first_layer, prev, eps);
         let read = |t: Tensor<2>| {
@@ -177,10 +254,7 @@ impl<'m> Agent<'m> {
         };
         let logits = read(logits)?;
         let stop = match target_check {
-            Some(t) => {
-                let v = read(t)?;
-                Some(1.0 / (1.0 + (-v[1]).exp()))
-            }
+            Some(t) => Some(stop_probability(&read(t)?)),
             None => None,
         };
         Ok((logits, stop))
@@ -195,7 +269,7 @@ impl<'m> Agent<'m> {
     ) -> Result<Action> {
         let (logits, stop) = self.evaluate(scene, panorama, target_view, previous)?;
         if let Some(p) = stop
-            && p > 0.5
+            && p > self.stop_threshold
         {
             return Ok(Action::Stop);
         }
@@ -213,6 +287,12 @@ impl<'m> Agent<'m> {
         };
         Ok(Action::from_id(choice).unwrap_or(Action::Stop))
     }
+}
+
+/// σ of the target checker's "reached" logit (its second).
+fn stop_probability(target_check: &[f32]) -> f32 {
+    let reached = target_check.get(1).copied().unwrap_or(f32::NEG_INFINITY);
+    1.0 / (1.0 + (-reached).exp())
 }
 
 /// An index drawn from the softmax over `logits`.

@@ -39,6 +39,9 @@ pub struct TrainOptions {
     /// Stop gradients through the reconstruction target (see `LossConfig`).
     #[serde(default)]
     pub detach_neo_target: bool,
+    /// Overrides the loss weights' stop-class weight in the target checker's BCE.
+    #[serde(default)]
+    pub stop_weight: Option<f64>,
     /// Train until this many updates in total (a resumed run counts its earlier ones).
     pub steps: u64,
     pub checkpoint_every: u64,
@@ -61,6 +64,7 @@ impl TrainOptions {
             modality: neonav_env::Modality::Depth,
             loss: "reference".into(),
             detach_neo_target: false,
+            stop_weight: None,
             steps: 1000,
             checkpoint_every: 100,
             keep_checkpoints: 3,
@@ -114,10 +118,7 @@ pub fn quick_eval(
         modality,
         scenes,
         tasks,
-        Acting {
-            seed,
-            greedy: false,
-        },
+        Acting::new(seed, false),
         |_| Ok(()),
     )?;
     Ok(Summary::of(&results).overall)
@@ -194,12 +195,7 @@ pub fn train(
                 dir.display()
             )));
         }
-        (_, None) => Trainer::new(
-            network.clone(),
-            LossConfig::named(&opts.loss)?.with_detach_neo_target(opts.detach_neo_target),
-            opts.optim,
-            device,
-        )?,
+        (_, None) => Trainer::new(network.clone(), loss_weights(opts)?, opts.optim, device)?,
     };
     device.seed(mix_seed(&[opts.seed, trainer.step]));
     // Rollout streams are seeded by the step, so a resumed run draws fresh tasks.
@@ -231,7 +227,7 @@ pub fn train(
                 modality,
                 mix_seed(&[opts.seed, trainer.step, 2]),
                 false,
-            );
+            )?;
             collector.collect(&mut agent)?
         };
         let steps: Vec<&Step> = segments.iter().flat_map(|s| s.steps.iter()).collect();
@@ -290,4 +286,18 @@ pub fn train(
         });
     }
     Ok(trainer)
+}
+
+/// The named loss weights with the run's overrides.
+fn loss_weights(opts: &TrainOptions) -> Result<LossConfig> {
+    let mut weights = LossConfig::named(&opts.loss)?.with_detach_neo_target(opts.detach_neo_target);
+    if let Some(w) = opts.stop_weight {
+        if !(w.is_finite() && w > 0.0) {
+            return Err(ModelError::Config(format!(
+                "stop_weight must be a positive number, got {w}"
+            )));
+        }
+        weights.stop_weight = w;
+    }
+    Ok(weights)
 }

@@ -159,6 +159,88 @@ fn corridor_tasks(
     (scene, experts, tasks)
 }
 
+/// A tiny generated dataset with `tasks` tasks, an empty run directory and tiny-preset
+/// options for them (the directories live as long as the guards).
+fn tiny_run(tasks: usize) -> (tempfile::TempDir, tempfile::TempDir, TrainOptions) {
+    let data = tempfile::tempdir().unwrap();
+    neonav_env::testing::tiny_dataset(data.path(), tasks).unwrap();
+    let run = tempfile::tempdir().unwrap();
+    let mut o = TrainOptions::new(data.path().to_path_buf(), run.path().to_path_buf());
+    o.preset = "tiny".into();
+    (data, run, o)
+}
+
+#[test]
+fn a_run_takes_the_stop_weight_it_is_given_and_refuses_a_bad_one() {
+    let (_data, run, mut o) = tiny_run(10);
+    let dev = Device::flex().autodiff();
+    o.loss = "balanced".into();
+    o.steps = 1;
+    o.checkpoint_every = 1;
+    o.eval_every = 0;
+    o.rollout.segments = 1;
+    o.rollout.segment_len = 2;
+    o.stop_weight = Some(0.0);
+    let err = train(&o, &dev, |_| {}).err().expect("refused").to_string();
+    assert!(err.contains("stop_weight"), "{err}");
+    o.stop_weight = Some(3.0);
+    train(&o, &dev, |_| {}).unwrap();
+    let (_, meta) = checkpoint::latest_valid(&checkpoints_dir(run.path()))
+        .unwrap()
+        .unwrap();
+    assert_eq!(meta.loss.stop_weight, 3.0);
+    assert_eq!(
+        LossConfig::named("balanced").unwrap().stop_weight,
+        neonav_model::config::BALANCED_STOP_WEIGHT
+    );
+}
+
+/// `evaluate_model` on depth input, without progress reports.
+fn evaluate_depth(
+    model: &neonav_model::NeoNav,
+    dev: &Device,
+    pairs: &[(&neonav_env::Scene, &SceneExperts)],
+    tasks: &[neonav_env::tasks::Task],
+    acting: Acting,
+) -> neonav_model::Result<Vec<neonav_env::episode::EpisodeResult>> {
+    evaluate_model(
+        model,
+        dev,
+        neonav_env::Modality::Depth,
+        pairs,
+        tasks,
+        acting,
+        |_, _| {},
+    )
+}
+
+#[test]
+fn the_stop_threshold_decides_when_the_agent_stops() {
+    let dev = Device::flex();
+    let (scene, experts, tasks) = corridor_tasks(6);
+    let model = NetworkConfig::preset("tiny").unwrap().init(&dev).unwrap();
+    let pairs = [(&scene, &experts)];
+    let run = |threshold| {
+        evaluate_depth(
+            &model,
+            &dev,
+            &pairs,
+            &tasks,
+            Acting::new(1, false).with_stop_threshold(threshold),
+        )
+    };
+    // Any probability exceeds 0: every episode is a single stop.
+    let eager = run(0.0).unwrap();
+    assert!(
+        eager.iter().all(|r| r.stopped && r.actions == 1),
+        "{eager:?}"
+    );
+    for bad in [1.0, -0.1, f32::NAN] {
+        let err = run(bad).unwrap_err().to_string();
+        assert!(err.contains("stop_threshold"), "{err}");
+    }
+}
+
 #[test]
 fn evaluation_with_a_fixed_seed_is_deterministic() {
     let dev = Device::flex();
@@ -166,17 +248,7 @@ fn evaluation_with_a_fixed_seed_is_deterministic() {
     let model = NetworkConfig::preset("tiny").unwrap().init(&dev).unwrap();
     let pairs = [(&scene, &experts)];
     let run = |seed, greedy| {
-        let acting = Acting { seed, greedy };
-        evaluate_model(
-            &model,
-            &dev,
-            neonav_env::Modality::Depth,
-            &pairs,
-            &tasks,
-            acting,
-            |_, _| {},
-        )
-        .unwrap()
+        evaluate_depth(&model, &dev, &pairs, &tasks, Acting::new(seed, greedy)).unwrap()
     };
     let a = run(3, false);
     assert_eq!(a.len(), 12);
@@ -193,10 +265,7 @@ fn evaluation_with_a_fixed_seed_is_deterministic() {
         neonav_env::Modality::Depth,
         &pairs,
         &tasks,
-        Acting {
-            seed: 3,
-            greedy: false,
-        },
+        Acting::new(3, false),
         |_| {
             chunks.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
             Ok(())
@@ -215,7 +284,7 @@ fn the_rollout_probe_counts_entries_into_the_success_region() {
     let (scene, experts, tasks) = corridor_tasks(6);
     let model = NetworkConfig::preset("tiny").unwrap().init(&dev).unwrap();
     let pairs = [(&scene, &experts)];
-    let mut agent = Agent::new(&model, &dev, neonav_env::Modality::Depth, 0, false);
+    let mut agent = Agent::new(&model, &dev, neonav_env::Modality::Depth, 0, false).unwrap();
 
     let probe = probe_rollouts(&mut agent, &pairs, &tasks, 5).unwrap();
     assert_eq!(probe.episodes, 6);
@@ -250,12 +319,8 @@ fn the_rollout_probe_counts_entries_into_the_success_region() {
 
 #[test]
 fn a_killed_run_resumes_with_its_step_and_optimiser_state() {
-    let data = tempfile::tempdir().unwrap();
-    neonav_env::testing::tiny_dataset(data.path(), 20).unwrap();
-    let run = tempfile::tempdir().unwrap();
+    let (_data, run, mut o) = tiny_run(20);
     let dev = Device::flex().autodiff();
-    let mut o = TrainOptions::new(data.path().to_path_buf(), run.path().to_path_buf());
-    o.preset = "tiny".into();
     o.steps = 4;
     o.checkpoint_every = 2;
     o.eval_every = 4;
@@ -380,7 +445,7 @@ fn the_goal_blind_comparison_sees_a_controller_that_ignores_the_target() {
     let dev = Device::flex();
     let mut model = NetworkConfig::preset("tiny").unwrap().init(&dev).unwrap();
     let probe = |model: &neonav_model::network::NeoNav| {
-        let mut agent = Agent::new(model, &dev, neonav_env::Modality::Depth, 0, true);
+        let mut agent = Agent::new(model, &dev, neonav_env::Modality::Depth, 0, true).unwrap();
         diagnose(&mut agent, &pairs, 5).unwrap()
     };
 

@@ -119,7 +119,7 @@ fn rollout_thread(
             modality,
             mix_seed(&[seed, round]),
             false,
-        );
+        )?;
         tracing::debug!(thread, version = policy.version, "acting with a new policy");
         while !shared.stop.load(Ordering::Relaxed) {
             round += 1;

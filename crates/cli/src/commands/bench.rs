@@ -11,6 +11,7 @@ use serde_json::json;
 
 use burn::tensor::{Distribution, Tensor};
 use neonav_model::batch::random_batch;
+use neonav_model::policy::Agent;
 use neonav_model::train::{OptimConfig, Trainer};
 use neonav_model::{LossConfig, NetworkConfig};
 
@@ -120,16 +121,53 @@ fn bench_act(preset: &str, iters: usize, kind: DeviceKind, as_json: bool) -> Res
         decide(c, v, tp);
         cached_times.push(t.elapsed().as_secs_f64() * 1000.0);
     }
-    let (full_ms, cached_ms) = (median(full_times), median(cached_times));
+    let cached_tensor_ms = median(cached_times);
+    // What an agent on the CPU runs: the same decision through its packed plan, the noise
+    // drawn as the agent draws it.
+    let plan_ms = match Agent::plan_for(&model, &dev)? {
+        Some(plan) => {
+            let vector = |t: Tensor<2>| -> Result<Vec<f32>> {
+                t.into_data()
+                    .try_into_vec::<f32>()
+                    .map_err(|e| anyhow::anyhow!("reading features: {e:?}"))
+            };
+            let first_layer =
+                vector((view_parts.clone() + target_part.clone()).reshape([1, 4 * f]))?;
+            let controller_part = model
+                .controller_view_part(current.clone())
+                .map(vector)
+                .transpose()?
+                .unwrap_or_default();
+            let mut rng = neonav_env::rng::Rng::new(0);
+            let mut decide_planned = || -> Result<()> {
+                let eps: Vec<f32> = (0..f).map(|_| rng.normal() as f32).collect();
+                plan.decide(&first_layer, &controller_part, None, &eps)?;
+                Ok(())
+            };
+            decide_planned()?;
+            let mut times = Vec::new();
+            for _ in 0..200 {
+                let t = Instant::now();
+                decide_planned()?;
+                times.push(t.elapsed().as_secs_f64() * 1000.0);
+            }
+            Some(median(times))
+        }
+        None => None,
+    };
+    let full_ms = median(full_times);
+    let cached_ms = plan_ms.unwrap_or(cached_tensor_ms);
     if !as_json {
         println!(
-            "preset {preset}, {:?}: full decision {full_ms:.3} ms, cached {cached_ms:.4} ms",
+            "preset {preset}, {:?}: full decision {full_ms:.3} ms, cached {cached_ms:.4} ms \
+             (through the tensor operations {cached_tensor_ms:.4} ms)",
             kind
         );
     }
+    let round = |ms: f64| (ms * 10000.0).round() / 10000.0;
     println!(
         "{}",
-        json!({"impl": "neonav", "preset": preset, "device": format!("{kind:?}").to_lowercase(), "threads": rayon::current_num_threads(), "decision_ms": (full_ms * 1000.0).round() / 1000.0, "decision_cached_ms": (cached_ms * 10000.0).round() / 10000.0})
+        json!({"impl": "neonav", "preset": preset, "device": format!("{kind:?}").to_lowercase(), "threads": rayon::current_num_threads(), "decision_ms": (full_ms * 1000.0).round() / 1000.0, "decision_cached_ms": round(cached_ms), "decision_cached_tensor_ms": round(cached_tensor_ms)})
     );
     Ok(())
 }

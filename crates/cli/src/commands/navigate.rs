@@ -74,7 +74,7 @@ pub fn run_navigate(args: NavigateArgs) -> Result<()> {
         meta.network.modality,
         mix_seed(&[args.seed, task.id as u64]),
         args.greedy,
-    );
+    )?;
     let result = run_episode(
         scene,
         experts.target(task.target),

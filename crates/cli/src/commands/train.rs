@@ -71,6 +71,10 @@ pub struct TrainArgs {
     /// Stop gradients through the reconstruction target φ(x_{t+1}).
     #[arg(long)]
     detach_neo_target: bool,
+    /// Weight of steps inside the success region in the target checker's loss (overrides
+    /// the one of --loss: 1 for reference and paper, 10 for balanced).
+    #[arg(long)]
+    stop_weight: Option<f64>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     #[arg(long, value_enum, default_value_t = DeviceKind::Cpu)]
@@ -103,6 +107,7 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
     opts.modality = args.modality.into();
     opts.loss = args.loss.clone();
     opts.detach_neo_target = args.detach_neo_target;
+    opts.stop_weight = args.stop_weight;
     opts.steps = args.steps;
     opts.resume = args.resume;
     opts.checkpoint_every = args.checkpoint_every;
@@ -190,6 +195,9 @@ pub struct EvalArgs {
     /// Take the most likely action instead of sampling.
     #[arg(long)]
     greedy: bool,
+    /// Stop when the target checker's probability of the goal being reached exceeds this.
+    #[arg(long, default_value_t = neonav_model::policy::DEFAULT_STOP_THRESHOLD)]
+    stop_threshold: f32,
     #[arg(long)]
     json: bool,
     /// Write per-episode rows (scene, task, success, spl, …) to this CSV file.
@@ -250,10 +258,7 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
                 meta.network.modality,
                 &pairs,
                 tasks,
-                Acting {
-                    seed: args.seed,
-                    greedy: args.greedy,
-                },
+                Acting::new(args.seed, args.greedy).with_stop_threshold(args.stop_threshold),
                 |chunk| {
                     bar.inc(chunk.len() as u64);
                     Ok(())
@@ -293,6 +298,7 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
         let mut v = serde_json::to_value(&summary)?;
         v["policy"] = json!(label);
         v["split"] = json!(args.split);
+        v["stop_threshold"] = json!(args.stop_threshold);
         println!("{}", serde_json::to_string(&v)?);
     } else {
         println!(
@@ -352,7 +358,7 @@ pub fn run_diagnose(args: DiagnoseArgs) -> Result<()> {
     let dev = device(args.device)?;
     let (model, meta) =
         checkpoint::load_model(&dir, &dev).with_context(|| format!("loading {}", dir.display()))?;
-    let mut agent = neonav_model::policy::Agent::new(&model, &dev, meta.network.modality, 0, true);
+    let mut agent = neonav_model::policy::Agent::new(&model, &dev, meta.network.modality, 0, true)?;
     let d = neonav_model::diagnose::diagnose(&mut agent, &pairs, args.stride)?;
     let rollouts = if args.tasks > 0 {
         let file = dataset.load_tasks(&args.split, &scenes)?;
