@@ -71,7 +71,8 @@ impl<'m> Agent<'m> {
     /// The decision plan an agent on `device` uses: one for flex, none elsewhere (and none
     /// while the model records gradients).
     pub fn plan_for(model: &NeoNav, device: &Device) -> Result<Option<Arc<DecisionPlan>>> {
-        if *device != Device::flex() {
+        // Device equality ignores autodiff, so that is asked separately.
+        if *device != Device::flex() || device.is_autodiff() {
             return Ok(None);
         }
         Ok(Some(Arc::new(DecisionPlan::new(model)?)))

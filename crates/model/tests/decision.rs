@@ -8,6 +8,7 @@ use neonav_model::batch::one_hot;
 use neonav_model::config::{NetworkConfig, Variant};
 use neonav_model::decision::DecisionPlan;
 use neonav_model::network::NeoNav;
+use neonav_model::policy::Agent;
 
 /// Adds noise to every float parameter, so that biases are not the initial zeros.
 struct Perturb;
@@ -122,4 +123,15 @@ fn a_decision_with_inputs_of_the_wrong_size_is_refused() {
         plan.decide(&vec![0.0; 4 * f], &view_part, Some(6), &vec![0.0; f])
             .is_ok()
     );
+}
+
+#[test]
+fn an_agent_plans_on_flex_and_nowhere_else() {
+    let dev = Device::flex();
+    let model = NetworkConfig::preset("tiny").unwrap().init(&dev).unwrap();
+    assert!(Agent::plan_for(&model, &dev).unwrap().is_some());
+    // A training run's inference device is its autodiff device without autodiff.
+    let inference = dev.clone().autodiff().without_autodiff();
+    assert!(Agent::plan_for(&model, &inference).unwrap().is_some());
+    assert!(Agent::plan_for(&model, &dev.autodiff()).unwrap().is_none());
 }
