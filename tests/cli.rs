@@ -311,6 +311,43 @@ fn train_eval_navigate_and_resume_on_the_tiny_preset() {
     let csv = std::fs::read_to_string(tmp.path().join("e.csv")).unwrap();
     assert_eq!(csv.lines().count(), 7, "{csv}");
     assert!(csv.starts_with("scene,task,success,spl"));
+    // At threshold 0 the agent stops at its first step: one action per episode.
+    let eager: serde_json::Value = serde_json::from_str(&ok(&[
+        "eval",
+        "--checkpoint",
+        r,
+        "--data",
+        d,
+        "--tasks",
+        "6",
+        "--stop-threshold",
+        "0",
+        "--json",
+        "--csv",
+        tmp.path().join("eager.csv").to_str().unwrap(),
+    ]))
+    .unwrap();
+    assert_eq!(eager["stop_threshold"], 0.0);
+    let eager_csv = std::fs::read_to_string(tmp.path().join("eager.csv")).unwrap();
+    assert!(
+        eager_csv
+            .lines()
+            .skip(1)
+            .all(|l| l.split(',').nth(5) == Some("1")),
+        "{eager_csv}"
+    );
+    let err = fails(&[
+        "eval",
+        "--checkpoint",
+        r,
+        "--data",
+        d,
+        "--stop-threshold",
+        "1.5",
+    ]);
+    assert!(err.contains("stop_threshold"), "{err}");
+    let err = fails(&as_refs(&train("4", &["--resume", "--stop-weight", "0"])));
+    assert!(err.contains("stop_weight"), "{err}");
     let random: serde_json::Value = serde_json::from_str(&ok(&[
         "eval",
         "--variant",
@@ -341,6 +378,8 @@ fn train_eval_navigate_and_resume_on_the_tiny_preset() {
         &id,
         "--out",
         picture.to_str().unwrap(),
+        "--stop-threshold",
+        "0.9",
     ]);
     assert!(png_size(&picture).0 > 100);
 

@@ -184,6 +184,8 @@ pub fn train(
     let test_pairs: Vec<(&Scene, &SceneExperts)> = test_scenes.iter().zip(&test_experts).collect();
     let eval_tasks = &test_file.tasks[..opts.eval_tasks.min(test_file.tasks.len())];
 
+    // Checked before anything is written; a resumed run keeps its checkpoint's weights.
+    let weights = loss_weights(opts)?;
     let ckpt_root = checkpoints_dir(&opts.run);
     std::fs::create_dir_all(&opts.run).map_err(|e| ModelError::io(&opts.run, e))?;
     let mut trainer = match (opts.resume, checkpoint::latest_valid(&ckpt_root)?) {
@@ -195,7 +197,7 @@ pub fn train(
                 dir.display()
             )));
         }
-        (_, None) => Trainer::new(network.clone(), loss_weights(opts)?, opts.optim, device)?,
+        (_, None) => Trainer::new(network.clone(), weights, opts.optim, device)?,
     };
     device.seed(mix_seed(&[opts.seed, trainer.step]));
     // Rollout streams are seeded by the step, so a resumed run draws fresh tasks.

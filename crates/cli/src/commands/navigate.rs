@@ -35,6 +35,9 @@ pub struct NavigateArgs {
     seed: u64,
     #[arg(long)]
     greedy: bool,
+    /// Stop when the target checker's probability of the goal being reached exceeds this.
+    #[arg(long, default_value_t = neonav_model::policy::DEFAULT_STOP_THRESHOLD)]
+    stop_threshold: f32,
     #[arg(long, value_enum, default_value_t = DeviceKind::Cpu)]
     device: DeviceKind,
 }
@@ -75,6 +78,7 @@ pub fn run_navigate(args: NavigateArgs) -> Result<()> {
         mix_seed(&[args.seed, task.id as u64]),
         args.greedy,
     )?;
+    agent.set_stop_threshold(args.stop_threshold)?;
     let result = run_episode(
         scene,
         experts.target(task.target),

@@ -72,7 +72,8 @@ pub struct TrainArgs {
     #[arg(long)]
     detach_neo_target: bool,
     /// Weight of steps inside the success region in the target checker's loss (overrides
-    /// the one of --loss: 1 for reference and paper, 10 for balanced).
+    /// the one of --loss: 1 for reference and paper, 10 for balanced). Like --loss, it is
+    /// the checkpoint's in a resumed run.
     #[arg(long)]
     stop_weight: Option<f64>,
     #[arg(long, default_value_t = 0)]
