@@ -34,14 +34,7 @@ struct Dense {
     inputs: usize,
 }
 
-fn values(t: Tensor<2>) -> Result<Vec<f32>> {
-    t.into_data()
-        .convert::<f32>()
-        .try_into_vec::<f32>()
-        .map_err(|e| ModelError::Data(format!("reading weights: {e:?}")))
-}
-
-fn vector(t: Tensor<1>) -> Result<Vec<f32>> {
+fn values<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>> {
     t.into_data()
         .convert::<f32>()
         .try_into_vec::<f32>()
@@ -66,7 +59,7 @@ impl Dense {
             }
         }
         let bias = match (&layer.bias, with_bias) {
-            (Some(b), true) => vector(b.val())?,
+            (Some(b), true) => values(b.val())?,
             _ => vec![0.0; outputs],
         };
         Ok(Self {
@@ -111,10 +104,9 @@ struct Chain {
 }
 
 impl Chain {
-    fn from_mlp(mlp: &Mlp, relu_last: bool) -> Result<Self> {
+    fn from_layers(layers: &[Linear], relu_last: bool) -> Result<Self> {
         Ok(Self {
-            layers: mlp
-                .layers
+            layers: layers
                 .iter()
                 .map(Dense::from_linear)
                 .collect::<Result<_>>()?,
@@ -122,13 +114,13 @@ impl Chain {
         })
     }
 
-    fn forward(&self, x: &[f32]) -> Vec<f32> {
-        self.forward_from(0, x.to_vec())
+    fn from_mlp(mlp: &Mlp, relu_last: bool) -> Result<Self> {
+        Self::from_layers(&mlp.layers, relu_last)
     }
 
-    fn forward_from(&self, first: usize, mut x: Vec<f32>) -> Vec<f32> {
+    fn forward(&self, mut x: Vec<f32>) -> Vec<f32> {
         let n = self.layers.len();
-        for (i, layer) in self.layers.iter().enumerate().skip(first) {
+        for (i, layer) in self.layers.iter().enumerate() {
             x = layer.forward(&x, i + 1 < n || self.relu_last);
         }
         x
@@ -175,6 +167,8 @@ pub struct DecisionPlan {
     largest_layer: usize,
     fuse2: Dense,
     input: ControllerInput,
+    /// The controller's layers after what `input` holds of its first one (all of them for
+    /// `td-a3c-il`).
     controller: Chain,
     target_check: Option<Chain>,
 }
@@ -190,7 +184,6 @@ impl DecisionPlan {
     /// Packs `model`'s heads (weights read once; call again after they change).
     pub fn new(model: &NeoNav) -> Result<Self> {
         let f = model.feature;
-        let controller = Chain::from_mlp(&model.controller, false)?;
         let input = match model.variant {
             Variant::TdA3cIl => ControllerInput::Fused,
             _ => {
@@ -242,6 +235,11 @@ impl DecisionPlan {
                 }
             }
         };
+        let controller_layers = match input {
+            ControllerInput::Fused => &model.controller.layers[..],
+            ControllerInput::Split { .. } => &model.controller.layers[1..],
+        };
+        let controller = Chain::from_layers(controller_layers, false)?;
         let target_check = model
             .target_check
             .as_ref()
@@ -309,7 +307,11 @@ impl DecisionPlan {
             let mut xx = Vec::with_capacity(4 * f);
             xx.extend_from_slice(&h[f..]);
             xx.extend_from_slice(&h[..f]);
-            let target_check = || self.target_check.as_ref().map(|chain| chain.forward(&xx));
+            let target_check = || {
+                self.target_check
+                    .as_ref()
+                    .map(|chain| chain.forward(xx.clone()))
+            };
             let logits = || self.controller_logits(&xx, controller_view_part, previous, eps);
             let (target_check, logits) = if self.parallel() {
                 rayon::join(target_check, logits)
@@ -348,11 +350,11 @@ impl DecisionPlan {
             previous_rows,
         } = &self.input
         else {
-            return Ok(self.controller.forward(xx));
+            return Ok(self.controller.forward(xx.to_vec()));
         };
         let middle = match middle.as_ref() {
             ControllerMiddle::Imagined(im) => {
-                let q = im.body.forward(xx);
+                let q = im.body.forward(xx.to_vec());
                 let mu = im.mu.forward(&q, false);
                 let s = im.s.forward(&q, false);
                 let z: Vec<f32> = mu
@@ -361,7 +363,7 @@ impl DecisionPlan {
                     .zip(eps)
                     .map(|((m, s), e)| m + (softplus(*s) / 2.0).exp() * e)
                     .collect();
-                im.decoder.forward(&z)
+                im.decoder.forward(z)
             }
             ControllerMiddle::Projected(projection) => projection.forward(xx, true),
         };
@@ -380,7 +382,7 @@ impl DecisionPlan {
         for ((v, c), p) in first.iter_mut().zip(view_part).zip(previous_part) {
             *v = (*v + c + p).max(0.0);
         }
-        Ok(self.controller.forward_from(1, first))
+        Ok(self.controller.forward(first))
     }
 }
 

@@ -121,11 +121,6 @@ impl<'m> Agent<'m> {
         self.cache.clear();
     }
 
-    /// Whether decisions run through a decision plan.
-    pub fn has_plan(&self) -> bool {
-        self.plan.is_some()
-    }
-
     /// Computes φ for the given views of a scene that are not cached yet.
     pub fn cache_views(&mut self, scene: &Scene, views: &[u32]) -> Result<()> {
         let entry = self.cache.entry(scene.name().to_string()).or_default();

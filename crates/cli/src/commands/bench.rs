@@ -64,6 +64,21 @@ fn bench_train(
     Ok(())
 }
 
+/// Decisions timed from cached features.
+const DECISIONS: usize = 200;
+
+/// Median wall time of `runs` calls of `f` in milliseconds, after one untimed warm-up call.
+fn median_ms(runs: usize, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
+    f()?;
+    let mut times = Vec::with_capacity(runs);
+    for _ in 0..runs {
+        let t = Instant::now();
+        f()?;
+        times.push(t.elapsed().as_secs_f64() * 1000.0);
+    }
+    Ok(median(times))
+}
+
 fn bench_act(preset: &str, iters: usize, kind: DeviceKind, as_json: bool) -> Result<()> {
     if iters == 0 {
         anyhow::bail!("--iters must be positive");
@@ -90,7 +105,7 @@ fn bench_act(preset: &str, iters: usize, kind: DeviceKind, as_json: bool) -> Res
     // inputs exist before the clock starts (drawing 40,000 random pixels costs burn's
     // sampler several milliseconds, which is no part of a decision).
     let images = Tensor::<4>::random([5, cfg.in_channels(), s, s], Distribution::Default, &dev);
-    let full = || {
+    let full_ms = median_ms(iters.max(20), || {
         let feats = model.phi.forward(images.clone());
         let views = feats.clone().narrow(0, 0, 4).reshape([1, 4, f]);
         let target = feats.narrow(0, 4, 1);
@@ -98,30 +113,17 @@ fn bench_act(preset: &str, iters: usize, kind: DeviceKind, as_json: bool) -> Res
         let _ = read(out.logits);
         let _ = out.target_check.map(read);
         let _ = out.collision.map(read);
-    };
-    full();
-    let mut full_times = Vec::new();
-    for _ in 0..iters.max(20) {
-        let t = Instant::now();
-        full();
-        full_times.push(t.elapsed().as_secs_f64() * 1000.0);
-    }
+        Ok(())
+    })?;
     // What an agent's cache holds for 4 views and a target.
     let views = Tensor::<2>::random([4, f], Distribution::Default, &dev);
     let current = views.clone().narrow(0, 0, 1);
     let view_parts = model.fuse_view_part(views);
     let target_part = model.fuse_target_part(Tensor::random([1, f], Distribution::Default, &dev));
-    let cached = || (current.clone(), view_parts.clone(), target_part.clone());
-    let (c, v, t) = cached();
-    decide(c, v, t);
-    let mut cached_times = Vec::new();
-    for _ in 0..200 {
-        let (c, v, tp) = cached();
-        let t = Instant::now();
-        decide(c, v, tp);
-        cached_times.push(t.elapsed().as_secs_f64() * 1000.0);
-    }
-    let cached_tensor_ms = median(cached_times);
+    let cached_tensor_ms = median_ms(DECISIONS, || {
+        decide(current.clone(), view_parts.clone(), target_part.clone());
+        Ok(())
+    })?;
     // What an agent on the CPU runs: the same decision through its packed plan, the noise
     // drawn as the agent draws it.
     let plan_ms = match Agent::plan_for(&model, &dev)? {
@@ -139,23 +141,14 @@ fn bench_act(preset: &str, iters: usize, kind: DeviceKind, as_json: bool) -> Res
                 .transpose()?
                 .unwrap_or_default();
             let mut rng = neonav_env::rng::Rng::new(0);
-            let mut decide_planned = || -> Result<()> {
+            Some(median_ms(DECISIONS, || {
                 let eps: Vec<f32> = (0..f).map(|_| rng.normal() as f32).collect();
                 plan.decide(&first_layer, &controller_part, None, &eps)?;
                 Ok(())
-            };
-            decide_planned()?;
-            let mut times = Vec::new();
-            for _ in 0..200 {
-                let t = Instant::now();
-                decide_planned()?;
-                times.push(t.elapsed().as_secs_f64() * 1000.0);
-            }
-            Some(median(times))
+            })?)
         }
         None => None,
     };
-    let full_ms = median(full_times);
     let cached_ms = plan_ms.unwrap_or(cached_tensor_ms);
     if !as_json {
         println!(
