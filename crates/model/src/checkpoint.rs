@@ -318,7 +318,7 @@ pub fn resume_matching(
 ) -> Result<Trainer> {
     if &meta.network != network {
         return Err(ModelError::Config(format!(
-            "{} was trained with another network ({} / {}); continue it with the same --preset, --variant and --modality",
+            "{} was trained with another network ({} / {}); continue it with the same --preset, --variant, --modality and --latent-std",
             dir.display(),
             meta.preset,
             meta.variant

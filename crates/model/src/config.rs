@@ -166,6 +166,34 @@ pub struct NetworkConfig {
     pub modality: Modality,
     #[config(default = "Variant::Ours")]
     pub variant: Variant,
+    /// How the Gaussian heads sample the latent code (absent: the reference code's way).
+    pub latent_std: Option<LatentStd>,
+}
+
+/// How a Gaussian head's s = softplus(·) becomes the standard deviation it samples with.
+///
+/// The reference code samples z = μ + exp(s/2)·ε, reading s as a log-variance, while its
+/// KL term reads s as a standard deviation. With s ≥ 0 the first can never sample with a
+/// standard deviation under 1, which in trained models is larger than the part of μ that
+/// varies with the input; the second lets the noise shrink where the loss wants it to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum LatentStd {
+    /// σ = exp(s/2): the reference code's sampling.
+    #[default]
+    ExpHalf,
+    /// σ = s, the standard deviation the KL term assumes.
+    Softplus,
+}
+
+impl LatentStd {
+    /// The standard deviation for a head's s.
+    pub fn std(self, s: f32) -> f32 {
+        match self {
+            Self::ExpHalf => (s / 2.0).exp(),
+            Self::Softplus => s,
+        }
+    }
 }
 
 impl NetworkConfig {

@@ -17,7 +17,7 @@ use burn::nn::Linear;
 use burn::tensor::Tensor;
 use neonav_env::NUM_ACTIONS;
 
-use crate::config::Variant;
+use crate::config::{LatentStd, Variant};
 use crate::error::{ModelError, Result};
 use crate::linear::transposed_product;
 use crate::network::{Mlp, NeoNav};
@@ -134,6 +134,7 @@ struct Imagination {
     mu: Dense,
     s: Dense,
     decoder: Chain,
+    latent_std: LatentStd,
 }
 
 /// What the controller's first layer takes besides the current view's part.
@@ -199,6 +200,7 @@ impl DecisionPlan {
                             mu: Dense::from_linear(&posterior.mu)?,
                             s: Dense::from_linear(&posterior.s)?,
                             decoder: Chain::from_mlp(decoder, true)?,
+                            latent_std: model.latent_std,
                         })
                     }
                     (_, _, Some(projection)) => {
@@ -361,7 +363,7 @@ impl DecisionPlan {
                     .iter()
                     .zip(&s)
                     .zip(eps)
-                    .map(|((m, s), e)| m + (softplus(*s) / 2.0).exp() * e)
+                    .map(|((m, s), e)| m + im.latent_std.std(softplus(*s)) * e)
                     .collect();
                 im.decoder.forward(z)
             }

@@ -16,7 +16,7 @@ pub mod loss;
 pub mod network;
 pub mod spectral_norm;
 
-pub use config::{LossConfig, NetworkConfig, Variant};
+pub use config::{LatentStd, LossConfig, NetworkConfig, Variant};
 pub use error::{ModelError, Result};
 pub use network::NeoNav;
 pub mod batch;

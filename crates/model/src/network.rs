@@ -10,7 +10,7 @@ use burn::tensor::activation::{relu, softplus};
 use burn::tensor::{Device, Tensor};
 use neonav_env::NUM_ACTIONS;
 
-use crate::config::{NetworkConfig, Variant};
+use crate::config::{LatentStd, NetworkConfig, Variant};
 use crate::encoder::{Encoder, EncoderConfig};
 use crate::error::Result;
 
@@ -81,9 +81,13 @@ impl GaussianHead {
     }
 }
 
-/// Reparameterised sample as the reference code draws it: z = μ + exp(s/2)·ε.
-fn sample(mu: Tensor<2>, s: Tensor<2>, eps: Tensor<2>) -> Tensor<2> {
-    mu + (s / 2.0).exp() * eps
+/// Reparameterised sample z = μ + σ·ε, with σ from s as `latent_std` says.
+fn sample(latent_std: LatentStd, mu: Tensor<2>, s: Tensor<2>, eps: Tensor<2>) -> Tensor<2> {
+    let std = match latent_std {
+        LatentStd::ExpHalf => (s / 2.0).exp(),
+        LatentStd::Softplus => s,
+    };
+    mu + std * eps
 }
 
 #[derive(Module, Debug)]
@@ -105,6 +109,8 @@ pub struct NeoNav {
     pub variant: Variant,
     #[module(skip)]
     pub feature: usize,
+    #[module(skip)]
+    pub latent_std: LatentStd,
 }
 
 /// Everything the heads produce for a batch.
@@ -162,6 +168,7 @@ impl NetworkConfig {
                 .then(|| MlpConfig::new(vec![4 * f, 2 * f, f, 2]).init(device)),
             variant: v,
             feature: f,
+            latent_std: self.latent_std.unwrap_or_default(),
         })
     }
 }
@@ -280,14 +287,18 @@ impl NeoNav {
         let controller_input = match (&self.posterior, &self.decoder, &self.fused_projection) {
             (Some(posterior), Some(decoder), _) => {
                 let (mu_q, s_q) = posterior.forward(xx);
-                let neo = decoder.forward(sample(mu_q.clone(), s_q.clone(), eps));
+                let neo = decoder.forward(sample(self.latent_std, mu_q.clone(), s_q.clone(), eps));
                 if let (Some(prior), Some(embed), Some((label, eps_prior))) =
                     (&self.prior, &self.action_embedding, label)
                 {
                     let p_in = Tensor::cat(vec![current.clone(), relu(embed.forward(label))], 1);
                     let (mu_p, s_p) = prior.forward(p_in);
-                    out.neo_prior =
-                        Some(decoder.forward(sample(mu_p.clone(), s_p.clone(), eps_prior)));
+                    out.neo_prior = Some(decoder.forward(sample(
+                        self.latent_std,
+                        mu_p.clone(),
+                        s_p.clone(),
+                        eps_prior,
+                    )));
                     out.mu_p = Some(mu_p);
                     out.s_p = Some(s_p);
                 }

@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::batch::make_batch;
 use crate::checkpoint;
-use crate::config::{LossConfig, NetworkConfig, Variant};
+use crate::config::{LatentStd, LossConfig, NetworkConfig, Variant};
 use crate::data::{Collector, RolloutConfig, Step};
 use crate::error::{ModelError, Result};
 use crate::evaluate::{Acting, evaluate_model_parallel};
@@ -42,6 +42,9 @@ pub struct TrainOptions {
     /// Overrides the loss weights' stop-class weight in the target checker's BCE.
     #[serde(default)]
     pub stop_weight: Option<f64>,
+    /// How the Gaussian heads sample (absent: the reference code's σ = exp(s/2)).
+    #[serde(default)]
+    pub latent_std: Option<LatentStd>,
     /// Train until this many updates in total (a resumed run counts its earlier ones).
     pub steps: u64,
     pub checkpoint_every: u64,
@@ -65,6 +68,7 @@ impl TrainOptions {
             loss: "reference".into(),
             detach_neo_target: false,
             stop_weight: None,
+            latent_std: None,
             steps: 1000,
             checkpoint_every: 100,
             keep_checkpoints: 3,
@@ -172,9 +176,12 @@ pub fn train(
     let train_scenes = dataset.load_split("train")?;
     let test_scenes = dataset.load_split("test")?;
     let test_file = dataset.load_tasks("test", &test_scenes)?;
+    // The reference sampling is recorded as absent, as checkpoints from before the switch
+    // have it, so that either resumes the other.
     let network = NetworkConfig::preset(&opts.preset)?
         .with_variant(opts.variant)
-        .with_modality(opts.modality);
+        .with_modality(opts.modality)
+        .with_latent_std(opts.latent_std.filter(|s| *s != LatentStd::ExpHalf));
     check_dataset_fits(&dataset, &opts.preset, &network)?;
     check_modality(train_scenes.iter().chain(&test_scenes), opts.modality)?;
     let train_experts: Vec<SceneExperts> = dataset.experts(&train_scenes);

@@ -5,7 +5,7 @@
 use burn::module::{Module, ModuleMapper, Param};
 use burn::tensor::{Device, Distribution, Tensor};
 use neonav_model::batch::one_hot;
-use neonav_model::config::{NetworkConfig, Variant};
+use neonav_model::config::{LatentStd, NetworkConfig, Variant};
 use neonav_model::decision::DecisionPlan;
 use neonav_model::network::NeoNav;
 use neonav_model::policy::Agent;
@@ -60,7 +60,10 @@ fn compare(model: &NeoNav, dev: &Device, previous: Option<usize>) {
     let decision = plan
         .decide(&values(first_layer), &view_part, previous, &values(eps))
         .unwrap();
-    let what = format!("{} (F = {f}, previous {previous:?})", model.variant);
+    let what = format!(
+        "{} (F = {f}, previous {previous:?}, latent {:?})",
+        model.variant, model.latent_std
+    );
     assert_close(&decision.logits, &values(logits), &format!("{what} logits"));
     match (decision.target_check, target_check) {
         (Some(planned), Some(reference)) => assert_close(
@@ -84,13 +87,16 @@ fn the_plan_decides_as_the_heads_do_for_every_variant() {
     // layers (768 × 384) split over the threads.
     for feature in [16, 192] {
         for variant in Variant::ALL.into_iter().filter(|v| *v != Variant::Random) {
-            let cfg = NetworkConfig::preset("tiny")
-                .unwrap()
-                .with_feature(feature)
-                .with_variant(variant);
-            let model = cfg.init(&dev).unwrap().map(&mut Perturb);
-            for previous in [None, Some(0), Some(6)] {
-                compare(&model, &dev, previous);
+            for latent_std in [None, Some(LatentStd::Softplus)] {
+                let cfg = NetworkConfig::preset("tiny")
+                    .unwrap()
+                    .with_feature(feature)
+                    .with_variant(variant)
+                    .with_latent_std(latent_std);
+                let model = cfg.init(&dev).unwrap().map(&mut Perturb);
+                for previous in [None, Some(0), Some(6)] {
+                    compare(&model, &dev, previous);
+                }
             }
         }
     }

@@ -2,7 +2,7 @@
 //! norm against a float64 reference.
 
 use burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
-use neonav_model::config::{NetworkConfig, Variant};
+use neonav_model::config::{LatentStd, NetworkConfig, Variant};
 use neonav_model::loss::{bce_with_logits, cross_entropy, kl_prior_posterior, mse};
 use neonav_model::spectral_norm::SnConv2dConfig;
 
@@ -52,6 +52,51 @@ fn every_variant_has_the_right_output_shapes() {
             variant.generative().then_some([b, f]),
             "{variant}"
         );
+    }
+}
+
+#[test]
+fn the_latent_code_is_sampled_with_the_standard_deviation_the_config_names() {
+    let dev = Device::flex();
+    for (latent_std, expected) in [
+        (None, LatentStd::ExpHalf),
+        (Some(LatentStd::ExpHalf), LatentStd::ExpHalf),
+        (Some(LatentStd::Softplus), LatentStd::Softplus),
+    ] {
+        let cfg = NetworkConfig::preset("tiny")
+            .unwrap()
+            .with_latent_std(latent_std);
+        let model = cfg.init(&dev).unwrap();
+        assert_eq!(model.latent_std, expected);
+        let f = cfg.feature;
+        let b = 2;
+        let views = Tensor::<3>::random([b, 4, f], Distribution::Default, &dev);
+        let target = Tensor::<2>::random([b, f], Distribution::Default, &dev);
+        let prev = Tensor::<2>::zeros([b, 7], &dev);
+        let eps = Tensor::<2>::random([b, f], Distribution::Normal(0.0, 1.0), &dev);
+        let out = model.heads(views, target, prev, eps.clone(), None);
+        let (mu, s) = (values(out.mu_q.unwrap()), values(out.s_q.unwrap()));
+        let z: Vec<f32> = mu
+            .iter()
+            .zip(&s)
+            .zip(values(eps))
+            .map(|((m, s), e)| {
+                let std = match expected {
+                    LatentStd::ExpHalf => (s / 2.0).exp(),
+                    LatentStd::Softplus => *s,
+                };
+                m + std * e
+            })
+            .collect();
+        let z = Tensor::<2>::from_data(TensorData::new(z, [b, f]), &dev);
+        let by_hand = values(model.decoder.as_ref().unwrap().forward(z));
+        let neo = values(out.neo.unwrap());
+        for (a, h) in neo.iter().zip(&by_hand) {
+            assert!(
+                (a - h).abs() <= 1e-5 * (1.0 + h.abs()),
+                "{latent_std:?}: {a} vs {h}"
+            );
+        }
     }
 }
 

@@ -10,7 +10,7 @@ use neonav_env::metrics::Summary;
 use neonav_env::tasks::{SamplerConfig, TaskSampler};
 use neonav_env::testing::corridor_with_images;
 use neonav_model::checkpoint::{self, OPTIMIZER, WEIGHTS};
-use neonav_model::config::{LossConfig, NetworkConfig};
+use neonav_model::config::{LatentStd, LossConfig, NetworkConfig};
 use neonav_model::data::relabel;
 use neonav_model::evaluate::{Acting, evaluate_model};
 use neonav_model::run::{TrainOptions, checkpoints_dir, train};
@@ -192,6 +192,43 @@ fn a_run_takes_the_stop_weight_it_is_given_and_refuses_a_bad_one() {
     assert_eq!(
         LossConfig::named("balanced").unwrap().stop_weight,
         neonav_model::config::BALANCED_STOP_WEIGHT
+    );
+}
+
+#[test]
+fn a_run_keeps_its_latent_std_and_older_checkpoints_read_as_the_reference() {
+    let (_data, run, mut o) = tiny_run(10);
+    let dev = Device::flex().autodiff();
+    o.steps = 1;
+    o.checkpoint_every = 1;
+    o.eval_every = 0;
+    o.rollout.segments = 1;
+    o.rollout.segment_len = 2;
+    o.latent_std = Some(LatentStd::Softplus);
+    train(&o, &dev, |_| {}).unwrap();
+    let (dir, meta) = checkpoint::latest_valid(&checkpoints_dir(run.path()))
+        .unwrap()
+        .unwrap();
+    assert_eq!(meta.network.latent_std, Some(LatentStd::Softplus));
+    let (model, _) = checkpoint::load_model(&dir, &dev).unwrap();
+    assert_eq!(model.latent_std, LatentStd::Softplus);
+    // Resuming with the other sampling is another network.
+    o.resume = true;
+    o.steps = 2;
+    o.latent_std = Some(LatentStd::ExpHalf);
+    let err = train(&o, &dev, |_| {}).err().expect("refused").to_string();
+    assert!(err.contains("--latent-std"), "{err}");
+    o.latent_std = Some(LatentStd::Softplus);
+    assert_eq!(train(&o, &dev, |_| {}).unwrap().step, 2);
+
+    // A network config written before the switch existed has no such field.
+    let mut json = serde_json::to_value(NetworkConfig::preset("small").unwrap()).unwrap();
+    json.as_object_mut().unwrap().remove("latent_std");
+    let old: NetworkConfig = serde_json::from_value(json).unwrap();
+    assert_eq!(old.latent_std, None);
+    assert_eq!(
+        old.init(&Device::flex()).unwrap().latent_std,
+        LatentStd::ExpHalf
     );
 }
 

@@ -8,12 +8,12 @@ use neonav_env::dataset::Dataset;
 use neonav_env::expert::SceneExperts;
 use neonav_env::metrics::Summary;
 use neonav_env::scene::Scene;
-use neonav_model::Variant;
 use neonav_model::checkpoint;
 use neonav_model::data::RolloutConfig;
 use neonav_model::evaluate::{Acting, evaluate_model_parallel, evaluate_random};
 use neonav_model::run::{TrainOptions, checkpoints_dir, train};
 use neonav_model::train::OptimConfig;
+use neonav_model::{LatentStd, Variant};
 use serde_json::json;
 
 use crate::commands::device::{DeviceKind, device};
@@ -76,6 +76,11 @@ pub struct TrainArgs {
     /// the checkpoint's in a resumed run.
     #[arg(long)]
     stop_weight: Option<f64>,
+    /// How the posterior and prior sample the latent code: `exp-half` (σ = exp(s/2), the
+    /// reference code's) or `softplus` (σ = s, as the KL term reads it). Part of the
+    /// network: a resumed run must name the same.
+    #[arg(long, value_enum, default_value_t = LatentStdArg::ExpHalf)]
+    latent_std: LatentStdArg,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     #[arg(long, value_enum, default_value_t = DeviceKind::Cpu)]
@@ -88,6 +93,21 @@ enum ModalityArg {
     Rgb,
     #[value(name = "rgb-d")]
     RgbD,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum LatentStdArg {
+    ExpHalf,
+    Softplus,
+}
+
+impl From<LatentStdArg> for LatentStd {
+    fn from(s: LatentStdArg) -> Self {
+        match s {
+            LatentStdArg::ExpHalf => LatentStd::ExpHalf,
+            LatentStdArg::Softplus => LatentStd::Softplus,
+        }
+    }
 }
 
 impl From<ModalityArg> for neonav_env::Modality {
@@ -109,6 +129,7 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
     opts.loss = args.loss.clone();
     opts.detach_neo_target = args.detach_neo_target;
     opts.stop_weight = args.stop_weight;
+    opts.latent_std = Some(args.latent_std.into());
     opts.steps = args.steps;
     opts.resume = args.resume;
     opts.checkpoint_every = args.checkpoint_every;
