@@ -268,7 +268,58 @@ fn two_workers_train_a_learner_and_a_checkpoint_downloads_verified() {
         .unwrap();
     assert!(show.status.success());
     assert_eq!(std::fs::read_to_string(&csv).unwrap().lines().count(), 13);
+    assert_eq!(e["stop_threshold"], 0.5, "the default threshold: {e}");
+    // At threshold 0 the target checker always says stop: every episode is one action.
+    let at_zero = succeeds(Command::new(BIN).args([
+        "eval",
+        "request",
+        "--wait",
+        "--json",
+        "--tasks",
+        "12",
+        "--stop-threshold",
+        "0",
+        "--evaluator",
+        &eval_url,
+    ]));
+    let z: serde_json::Value = serde_json::from_slice(&at_zero.stdout).unwrap();
+    assert_eq!(z["state"], "done", "{z}");
+    assert_eq!(z["stop_threshold"], 0.0, "{z}");
+    let zero_csv = tmp.path().join("at_zero.csv");
+    succeeds(
+        Command::new(BIN)
+            .args([
+                "eval",
+                "show",
+                "--evaluator",
+                &eval_url,
+                z["job_id"].as_str().unwrap(),
+                "--csv",
+            ])
+            .arg(&zero_csv),
+    );
+    let zero_rows = std::fs::read_to_string(&zero_csv).unwrap();
+    assert_eq!(zero_rows.lines().count(), 13);
+    for line in zero_rows.lines().skip(1) {
+        assert_eq!(line.split(',').nth(5), Some("1"), "{line}");
+    }
     // A bad request names its field.
+    let bad_threshold = Command::new(BIN)
+        .args([
+            "eval",
+            "request",
+            "--tasks",
+            "12",
+            "--stop-threshold",
+            "1.5",
+            "--evaluator",
+            &eval_url,
+        ])
+        .output()
+        .unwrap();
+    assert!(!bad_threshold.status.success());
+    let err = String::from_utf8_lossy(&bad_threshold.stderr);
+    assert!(err.contains("stop_threshold"), "{err}");
     let bad = Command::new(BIN)
         .args([
             "eval",

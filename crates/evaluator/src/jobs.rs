@@ -101,7 +101,8 @@ impl Runner {
                 meta.network.modality,
                 &pairs,
                 &remaining,
-                Acting::new(job.spec.seed, job.spec.greedy),
+                Acting::new(job.spec.seed, job.spec.greedy)
+                    .with_stop_threshold(job.spec.stop_threshold),
                 |results| {
                     metrics::counter!("neonav_evaluator_episodes_total")
                         .increment(results.len() as u64);

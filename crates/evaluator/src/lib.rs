@@ -78,6 +78,7 @@ async fn follow(service: EvaluatorService, follow: Follow) {
                     tasks: follow.tasks,
                     seed: follow.seed,
                     greedy: false,
+                    stop_threshold: neonav_model::policy::DEFAULT_STOP_THRESHOLD,
                 };
                 match service.submit(spec).await {
                     Ok(job) => {

@@ -7,6 +7,7 @@ use std::time::Duration;
 
 use neonav_env::metrics::{Metrics as EpisodeMetrics, Summary};
 use neonav_model::checkpoint;
+use neonav_model::policy::DEFAULT_STOP_THRESHOLD;
 use neonav_proto::v1::evaluator_server::Evaluator;
 use neonav_proto::v1::{
     EpisodeRow, Evaluation, EvaluationProgress, GetEvaluationRequest, JobState,
@@ -67,6 +68,7 @@ pub fn evaluation(
         tasks: job.spec.tasks,
         seed: job.spec.seed,
         greedy: job.spec.greedy,
+        stop_threshold: job.spec.stop_threshold,
         state: job_state(job.state) as i32,
         episodes_done: job.episodes_done,
         episodes_total: job.episodes_total,
@@ -159,6 +161,12 @@ impl Evaluator for EvaluatorService {
                 r.tasks
             )));
         }
+        let stop_threshold = r.stop_threshold.unwrap_or(DEFAULT_STOP_THRESHOLD);
+        if !(0.0..1.0).contains(&stop_threshold) {
+            return Err(Status::invalid_argument(format!(
+                "stop_threshold: {stop_threshold} is outside [0, 1)"
+            )));
+        }
         let checkpoint = self
             .resolve(if r.checkpoint.is_empty() {
                 "latest"
@@ -173,6 +181,7 @@ impl Evaluator for EvaluatorService {
                 tasks: r.tasks,
                 seed: r.seed,
                 greedy: r.greedy,
+                stop_threshold,
             })
             .await?;
         metrics::counter!("neonav_evaluator_requests_total").increment(1);

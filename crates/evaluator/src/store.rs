@@ -43,13 +43,15 @@ impl State {
 }
 
 /// What was asked for.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct JobSpec {
     pub checkpoint: String,
     pub split: String,
     pub tasks: u32,
     pub seed: u64,
     pub greedy: bool,
+    /// The target checker's probability above which the agent stops.
+    pub stop_threshold: f32,
 }
 
 /// A job as stored.
@@ -166,7 +168,8 @@ CREATE TABLE IF NOT EXISTS jobs (
     variant TEXT NOT NULL DEFAULT '',
     total INTEGER NOT NULL DEFAULT 0,
     error TEXT NOT NULL DEFAULT '',
-    created INTEGER NOT NULL
+    created INTEGER NOT NULL,
+    stop_threshold REAL NOT NULL DEFAULT 0.5
 );
 CREATE TABLE IF NOT EXISTS episodes (
     job TEXT NOT NULL,
@@ -181,7 +184,27 @@ CREATE TABLE IF NOT EXISTS episodes (
 );
 ";
 
-const JOB_COLUMNS: &str = "id, checkpoint, split, tasks, seed, greedy, state, step, variant, total, error, created, (SELECT COUNT(*) FROM episodes e WHERE e.job = jobs.id)";
+/// Columns added after the first schema, with the definition that gives a store written
+/// before them its old behaviour (0.5 is `DEFAULT_STOP_THRESHOLD`, the only threshold
+/// there was).
+const ADDED_JOB_COLUMNS: [(&str, &str); 1] = [("stop_threshold", "REAL NOT NULL DEFAULT 0.5")];
+
+/// Adds to an existing `jobs` table the columns its schema predates.
+fn add_missing_columns(conn: &Connection) -> rusqlite::Result<()> {
+    let mut stmt = conn.prepare("SELECT name FROM pragma_table_info('jobs')")?;
+    let present = stmt
+        .query_map([], |r| r.get::<_, String>(0))?
+        .collect::<rusqlite::Result<BTreeSet<String>>>()?;
+    for (name, definition) in ADDED_JOB_COLUMNS {
+        if !present.contains(name) {
+            conn.execute_batch(&format!("ALTER TABLE jobs ADD COLUMN {name} {definition}"))?;
+            tracing::info!(column = name, "results store: column added");
+        }
+    }
+    Ok(())
+}
+
+const JOB_COLUMNS: &str = "id, checkpoint, split, tasks, seed, greedy, state, step, variant, total, error, created, (SELECT COUNT(*) FROM episodes e WHERE e.job = jobs.id), stop_threshold";
 
 fn job_from_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<Job> {
     Ok(Job {
@@ -192,6 +215,7 @@ fn job_from_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<Job> {
             tasks: r.get(3)?,
             seed: r.get::<_, i64>(4)? as u64,
             greedy: r.get::<_, i64>(5)? != 0,
+            stop_threshold: r.get::<_, f64>(13)? as f32,
         },
         state: State::from_code(r.get(6)?),
         step: r.get::<_, i64>(7)? as u64,
@@ -221,8 +245,8 @@ impl Store {
             .map(|d| d.as_secs() as i64)
             .unwrap_or(0);
         self.conn.execute(
-            "INSERT INTO jobs (id, checkpoint, split, tasks, seed, greedy, state, created) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
-            params![id, spec.checkpoint, spec.split, spec.tasks, spec.seed as i64, spec.greedy as i64, State::Queued.code(), created],
+            "INSERT INTO jobs (id, checkpoint, split, tasks, seed, greedy, state, created, stop_threshold) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
+            params![id, spec.checkpoint, spec.split, spec.tasks, spec.seed as i64, spec.greedy as i64, State::Queued.code(), created, f64::from(spec.stop_threshold)],
         )?;
         self.job(&id)?.ok_or(rusqlite::Error::QueryReturnedNoRows)
     }
@@ -408,6 +432,7 @@ impl StoreHandle {
         conn.execute_batch("PRAGMA journal_mode = WAL; PRAGMA synchronous = NORMAL;")
             .map_err(db_err(path))?;
         conn.execute_batch(SCHEMA).map_err(db_err(path))?;
+        add_missing_columns(&conn).map_err(db_err(path))?;
         let mut store = Store {
             conn,
             path: path.to_path_buf(),

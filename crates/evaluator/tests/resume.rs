@@ -48,6 +48,7 @@ async fn an_interrupted_job_resumes_with_its_stored_episodes() {
                 tasks: 20,
                 seed: 3,
                 greedy: false,
+                stop_threshold: neonav_model::policy::DEFAULT_STOP_THRESHOLD,
             })
             .await
             .unwrap();

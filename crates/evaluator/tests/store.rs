@@ -11,6 +11,7 @@ fn spec(checkpoint: &str) -> JobSpec {
         tasks: 10,
         seed: 0,
         greedy: false,
+        stop_threshold: neonav_model::policy::DEFAULT_STOP_THRESHOLD,
     }
 }
 
@@ -89,4 +90,49 @@ async fn listed_metrics_equal_those_of_the_stored_rows() {
         "a job without episodes lists no scenes"
     );
     assert_eq!(listed[2].1["test_000"].collisions, 1.5);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_store_written_before_the_stop_threshold_reads_its_jobs_at_the_default() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("results.sqlite");
+    {
+        // The jobs table as the first schema had it.
+        let conn = rusqlite::Connection::open(&path).unwrap();
+        conn.execute_batch(
+            "CREATE TABLE jobs (
+                seq INTEGER PRIMARY KEY AUTOINCREMENT,
+                id TEXT NOT NULL UNIQUE,
+                checkpoint TEXT NOT NULL,
+                split TEXT NOT NULL,
+                tasks INTEGER NOT NULL,
+                seed INTEGER NOT NULL,
+                greedy INTEGER NOT NULL,
+                state INTEGER NOT NULL,
+                step INTEGER NOT NULL DEFAULT 0,
+                variant TEXT NOT NULL DEFAULT '',
+                total INTEGER NOT NULL DEFAULT 0,
+                error TEXT NOT NULL DEFAULT '',
+                created INTEGER NOT NULL
+            );
+            INSERT INTO jobs (id, checkpoint, split, tasks, seed, greedy, state, created)
+                VALUES ('eval-000001', 'step-0000000100', 'test', 10, 0, 0, 3, 0);",
+        )
+        .unwrap();
+    }
+    let store = StoreHandle::open(&path).unwrap();
+    let old = store.job("eval-000001").await.unwrap().unwrap();
+    assert_eq!(
+        old.spec.stop_threshold,
+        neonav_model::policy::DEFAULT_STOP_THRESHOLD
+    );
+    let mut asked = spec("step-0000000200");
+    asked.stop_threshold = 0.3;
+    let new = store.create(asked.clone()).await.unwrap();
+    assert_eq!(new.id, "eval-000002");
+    assert_eq!(new.spec, asked);
+    drop(store);
+    // Opening again finds the column and leaves the rows as they are.
+    let store = StoreHandle::open(&path).unwrap();
+    assert_eq!(store.job(&new.id).await.unwrap().unwrap().spec, asked);
 }

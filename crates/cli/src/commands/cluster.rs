@@ -291,6 +291,7 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
                 tasks: args.eval_tasks,
                 seed: 0,
                 greedy: false,
+                stop_threshold: None,
             })
             .await
             .map_err(|s| anyhow::anyhow!("{}: {}", s.code(), s.message()))?

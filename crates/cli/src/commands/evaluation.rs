@@ -100,6 +100,10 @@ pub enum RemoteEval {
         seed: u64,
         #[arg(long)]
         greedy: bool,
+        /// Stop when the target checker's probability of the goal being reached exceeds
+        /// this, in [0, 1) (the evaluator's default: 0.5).
+        #[arg(long)]
+        stop_threshold: Option<f32>,
         /// Follow the job to its end and print the results.
         #[arg(long)]
         wait: bool,
@@ -158,6 +162,7 @@ pub fn evaluation_json(e: &Evaluation, with_rows: bool) -> serde_json::Value {
     let mut v = serde_json::json!({
         "job_id": e.job_id, "checkpoint": e.checkpoint, "step": e.step, "variant": e.variant,
         "split": e.split, "tasks": e.tasks, "seed": e.seed, "greedy": e.greedy,
+        "stop_threshold": e.stop_threshold,
         "state": state_name(e.state), "episodes_done": e.episodes_done,
         "episodes_total": e.episodes_total, "error": e.error, "created": e.created,
         "overall": m(e.overall),
@@ -176,13 +181,14 @@ pub fn evaluation_json(e: &Evaluation, with_rows: bool) -> serde_json::Value {
 pub fn print_evaluation(e: &Evaluation) {
     let o = e.overall.unwrap_or_default();
     println!(
-        "{} {} of {} (step {}, {}), split {}: {} of {} episodes",
+        "{} {} of {} (step {}, {}), split {}, stop threshold {}: {} of {} episodes",
         e.job_id,
         state_name(e.state),
         e.checkpoint,
         e.step,
         e.variant,
         e.split,
+        e.stop_threshold,
         e.episodes_done,
         e.episodes_total
     );
@@ -238,6 +244,7 @@ pub fn run_remote(cmd: RemoteEval) -> Result<()> {
                 tasks,
                 seed,
                 greedy,
+                stop_threshold,
                 wait,
                 json,
                 auth,
@@ -250,6 +257,7 @@ pub fn run_remote(cmd: RemoteEval) -> Result<()> {
                         tasks,
                         seed,
                         greedy,
+                        stop_threshold,
                     })
                     .await
                     .map_err(status_error)?
