@@ -388,6 +388,101 @@ impl DecisionPlan {
     }
 }
 
+/// What a decision from fresh CNN features runs around a [`DecisionPlan`]: the fusion's
+/// first layer over the four views and the target, the current view's part of the
+/// controller's first layer, and the collision head. An agent with a cache has the first two
+/// per view already and skips the collision head; a robot that sees new images at every
+/// step has no cache, and the reference's forward (what `bench act` times as a full
+/// decision) runs every head.
+#[derive(Debug, Clone)]
+pub struct FeatureHeads {
+    feature: usize,
+    /// fc1 of the fusion, [φ(view), φ(target)] 2F → F, before its ReLU.
+    fuse1: Dense,
+    /// The controller's first layer on φ(current) F → 2F, without bias (none for
+    /// `td-a3c-il`).
+    controller_view: Option<Dense>,
+    collision: Option<Chain>,
+}
+
+/// A decision from CNN features, with the collision head's logits [7] where the variant
+/// has one.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FullDecision {
+    pub decision: Decision,
+    pub collision: Option<Vec<f32>>,
+}
+
+impl FeatureHeads {
+    /// Packs `model`'s layers that `DecisionPlan` leaves to an agent's cache.
+    pub fn new(model: &NeoNav) -> Result<Self> {
+        let f = model.feature;
+        let controller_view = match model.variant {
+            Variant::TdA3cIl => None,
+            _ => {
+                let first = model
+                    .controller
+                    .layers
+                    .first()
+                    .ok_or_else(|| ModelError::Config("the controller has no layers".into()))?;
+                Some(Dense::from_linear_rows(first, 0..f, false)?)
+            }
+        };
+        Ok(Self {
+            feature: f,
+            fuse1: Dense::from_linear(&model.fuse1)?,
+            controller_view,
+            collision: model
+                .collision
+                .as_ref()
+                .map(|m| Chain::from_mlp(m, false))
+                .transpose()?,
+        })
+    }
+
+    /// One decision from φ of the four views [4F] (0°, 90°, 180°, 270°: the first is the
+    /// current view) and of the target [F], through `plan` (packed from the same model).
+    pub fn decide(
+        &self,
+        plan: &DecisionPlan,
+        views: &[f32],
+        target: &[f32],
+        previous: Option<usize>,
+        eps: &[f32],
+    ) -> Result<FullDecision> {
+        let f = self.feature;
+        if views.len() != 4 * f || target.len() != f || plan.feature != f {
+            return Err(ModelError::Data(format!(
+                "a decision from features takes 4×{f} view values and {f} target values for a plan of F = {}, got {} and {}",
+                plan.feature,
+                views.len(),
+                target.len()
+            )));
+        }
+        let fusion_input: Vec<f32> = views
+            .chunks_exact(f)
+            .flat_map(|view| view.iter().chain(target).copied())
+            .collect();
+        let first_layer = self.fuse1.forward(&fusion_input, false);
+        let controller_part = self
+            .controller_view
+            .as_ref()
+            .map(|dense| dense.forward(&views[..f], false))
+            .unwrap_or_default();
+        let collision = || self.collision.as_ref().map(|c| c.forward(views.to_vec()));
+        let decision = || plan.decide(&first_layer, &controller_part, previous, eps);
+        let (collision, decision) = if plan.parallel() {
+            rayon::join(collision, decision)
+        } else {
+            (collision(), decision())
+        };
+        Ok(FullDecision {
+            decision: decision?,
+            collision,
+        })
+    }
+}
+
 /// burn's softplus with β = 1: ln(1 + eˣ), linear above 20 as torch's.
 fn softplus(x: f32) -> f32 {
     if x > 20.0 { x } else { x.exp().ln_1p() }

@@ -1,12 +1,13 @@
 //! The packed decision plan against the network's own heads: same logits and target-checker
 //! outputs for every variant, with and without a previous action, on layers small enough
-//! for one thread and large enough to be split over the threads.
+//! for one thread and large enough to be split over the threads; from fresh CNN features
+//! (`FeatureHeads`), the collision head too.
 
 use burn::module::{Module, ModuleMapper, Param};
 use burn::tensor::{Device, Distribution, Tensor};
 use neonav_model::batch::one_hot;
 use neonav_model::config::{LatentStd, NetworkConfig, Variant};
-use neonav_model::decision::DecisionPlan;
+use neonav_model::decision::{DecisionPlan, FeatureHeads};
 use neonav_model::network::NeoNav;
 use neonav_model::policy::Agent;
 
@@ -65,19 +66,11 @@ fn compare(model: &NeoNav, dev: &Device, previous: Option<usize>) {
         model.variant, model.latent_std
     );
     assert_close(&decision.logits, &values(logits), &format!("{what} logits"));
-    match (decision.target_check, target_check) {
-        (Some(planned), Some(reference)) => assert_close(
-            &planned,
-            &values(reference),
-            &format!("{what} target check"),
-        ),
-        (None, None) => {}
-        (planned, reference) => panic!(
-            "{what}: plan has a target checker {}, heads {}",
-            planned.is_some(),
-            reference.is_some()
-        ),
-    }
+    assert_same_head(
+        decision.target_check,
+        target_check,
+        &format!("{what} target check"),
+    );
 }
 
 #[test]
@@ -98,6 +91,70 @@ fn the_plan_decides_as_the_heads_do_for_every_variant() {
                     compare(&model, &dev, previous);
                 }
             }
+        }
+    }
+}
+
+fn assert_same_head(planned: Option<Vec<f32>>, reference: Option<Tensor<2>>, what: &str) {
+    match (planned, reference) {
+        (Some(planned), Some(reference)) => assert_close(&planned, &values(reference), what),
+        (None, None) => {}
+        (planned, reference) => panic!(
+            "{what}: plan has it {}, heads {}",
+            planned.is_some(),
+            reference.is_some()
+        ),
+    }
+}
+
+#[test]
+fn a_decision_from_features_gives_what_every_head_gives() {
+    let dev = Device::flex();
+    for feature in [16, 192] {
+        for variant in Variant::ALL.into_iter().filter(|v| *v != Variant::Random) {
+            let cfg = NetworkConfig::preset("tiny")
+                .unwrap()
+                .with_feature(feature)
+                .with_variant(variant);
+            let model = cfg.init(&dev).unwrap().map(&mut Perturb);
+            let plan = DecisionPlan::new(&model).unwrap();
+            let heads = FeatureHeads::new(&model).unwrap();
+            let f = feature;
+            let views = Tensor::<2>::random([4, f], Distribution::Normal(0.0, 1.0), &dev);
+            let target = Tensor::<2>::random([1, f], Distribution::Normal(0.0, 1.0), &dev);
+            let eps = Tensor::<2>::random([1, f], Distribution::Normal(0.0, 1.0), &dev);
+            for previous in [None, Some(3)] {
+                let out = model.heads(
+                    views.clone().reshape([1, 4, f]),
+                    target.clone(),
+                    one_hot(std::iter::once(previous), &dev),
+                    eps.clone(),
+                    None,
+                );
+                let full = heads
+                    .decide(
+                        &plan,
+                        &values(views.clone()),
+                        &values(target.clone()),
+                        previous,
+                        &values(eps.clone()),
+                    )
+                    .unwrap();
+                let what = format!("{variant} (F = {f}, previous {previous:?})");
+                assert_close(
+                    &full.decision.logits,
+                    &values(out.logits),
+                    &format!("{what} logits"),
+                );
+                assert_same_head(
+                    full.decision.target_check,
+                    out.target_check,
+                    &format!("{what} target check"),
+                );
+                assert_same_head(full.collision, out.collision, &format!("{what} collision"));
+            }
+            let short = heads.decide(&plan, &vec![0.0; 3 * f], &vec![0.0; f], None, &vec![0.0; f]);
+            assert!(short.is_err(), "{variant}: three views refused");
         }
     }
 }

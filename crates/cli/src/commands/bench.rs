@@ -11,6 +11,7 @@ use serde_json::json;
 
 use burn::tensor::{Distribution, Tensor};
 use neonav_model::batch::random_batch;
+use neonav_model::decision::FeatureHeads;
 use neonav_model::policy::Agent;
 use neonav_model::train::{OptimConfig, Trainer};
 use neonav_model::{LossConfig, NetworkConfig};
@@ -105,7 +106,7 @@ fn bench_act(preset: &str, iters: usize, kind: DeviceKind, as_json: bool) -> Res
     // inputs exist before the clock starts (drawing 40,000 random pixels costs burn's
     // sampler several milliseconds, which is no part of a decision).
     let images = Tensor::<4>::random([5, cfg.in_channels(), s, s], Distribution::Default, &dev);
-    let full_ms = median_ms(iters.max(20), || {
+    let full_tensor_ms = median_ms(iters.max(20), || {
         let feats = model.phi.forward(images.clone());
         let views = feats.clone().narrow(0, 0, 4).reshape([1, 4, f]);
         let target = feats.narrow(0, 4, 1);
@@ -126,13 +127,14 @@ fn bench_act(preset: &str, iters: usize, kind: DeviceKind, as_json: bool) -> Res
     })?;
     // What an agent on the CPU runs: the same decision through its packed plan, the noise
     // drawn as the agent draws it.
-    let plan_ms = match Agent::plan_for(&model, &dev)? {
+    let vector = |t: Tensor<2>| -> Result<Vec<f32>> {
+        t.into_data()
+            .try_into_vec::<f32>()
+            .map_err(|e| anyhow::anyhow!("reading features: {e:?}"))
+    };
+    let plan = Agent::plan_for(&model, &dev)?;
+    let plan_ms = match &plan {
         Some(plan) => {
-            let vector = |t: Tensor<2>| -> Result<Vec<f32>> {
-                t.into_data()
-                    .try_into_vec::<f32>()
-                    .map_err(|e| anyhow::anyhow!("reading features: {e:?}"))
-            };
             let first_layer =
                 vector((view_parts.clone() + target_part.clone()).reshape([1, 4 * f]))?;
             let controller_part = model
@@ -149,18 +151,35 @@ fn bench_act(preset: &str, iters: usize, kind: DeviceKind, as_json: bool) -> Res
         }
         None => None,
     };
+    // The full decision as a CPU agent without a cache would make it: the CNN through burn,
+    // then every head (the collision head too, as above) through the plan.
+    let full_plan_ms = match &plan {
+        Some(plan) => {
+            let heads = FeatureHeads::new(&model)?;
+            let mut rng = neonav_env::rng::Rng::new(0);
+            Some(median_ms(iters.max(20), || {
+                let feats = vector(model.phi.forward(images.clone()))?;
+                let eps: Vec<f32> = (0..f).map(|_| rng.normal() as f32).collect();
+                heads.decide(plan, &feats[..4 * f], &feats[4 * f..], None, &eps)?;
+                Ok(())
+            })?)
+        }
+        None => None,
+    };
     let cached_ms = plan_ms.unwrap_or(cached_tensor_ms);
+    let full_ms = full_plan_ms.unwrap_or(full_tensor_ms);
     if !as_json {
         println!(
-            "preset {preset}, {:?}: full decision {full_ms:.3} ms, cached {cached_ms:.4} ms \
-             (through the tensor operations {cached_tensor_ms:.4} ms)",
+            "preset {preset}, {:?}: full decision {full_ms:.3} ms (through the tensor \
+             operations {full_tensor_ms:.3} ms), cached {cached_ms:.4} ms (through the tensor \
+             operations {cached_tensor_ms:.4} ms)",
             kind
         );
     }
     let round = |ms: f64| (ms * 10000.0).round() / 10000.0;
     println!(
         "{}",
-        json!({"impl": "neonav", "preset": preset, "device": format!("{kind:?}").to_lowercase(), "threads": rayon::current_num_threads(), "decision_ms": (full_ms * 1000.0).round() / 1000.0, "decision_cached_ms": round(cached_ms), "decision_cached_tensor_ms": round(cached_tensor_ms)})
+        json!({"impl": "neonav", "preset": preset, "device": format!("{kind:?}").to_lowercase(), "threads": rayon::current_num_threads(), "decision_ms": round(full_ms), "decision_tensor_ms": round(full_tensor_ms), "decision_cached_ms": round(cached_ms), "decision_cached_tensor_ms": round(cached_tensor_ms)})
     );
     Ok(())
 }
