@@ -20,6 +20,9 @@ use rayon::prelude::*;
 /// `paper` preset's layers). 128 to 2,048 measured alike within noise; 256 was a little ahead.
 const TARGET_COLUMNS: usize = 256;
 
+/// Batches up to this many images (a decision's five) are split one image per chunk.
+const SMALL_BATCH: usize = 8;
+
 thread_local! {
     /// Buffers a thread has used and may reuse: a training step runs the same shapes again and
     /// again, and a fresh multi-megabyte buffer costs page faults and zeroing every time.
@@ -140,6 +143,12 @@ impl ConvShape {
     }
 
     fn images_per_chunk(&self) -> usize {
+        // A decision's five images go one per chunk: chunks of several (four and one at
+        // 8×8, all five at 4×4 with the GEMM split over the threads) kept the threads less
+        // busy. Measured on the `paper` encoder, batch 5, 2 threads: 0.85–0.92× the time.
+        if self.batch <= SMALL_BATCH {
+            return 1;
+        }
         (TARGET_COLUMNS / self.positions()).clamp(1, self.batch)
     }
 
