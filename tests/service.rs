@@ -400,6 +400,54 @@ fn a_damaged_checkpoint_is_refused_on_download() {
 }
 
 #[test]
+fn a_learner_keeps_the_latent_sampling_it_was_started_with() {
+    let (_tmp, data, run) = fixture();
+    {
+        let (_learner, url) = learner(
+            &data,
+            &run,
+            &[
+                "--latent-std",
+                "softplus",
+                "--checkpoint-every",
+                "2",
+                "--steps",
+                "2",
+            ],
+        );
+        // Workers act with the policy snapshots of that network.
+        let w = worker(&url, &data, "w", &["--max-shards", "30"]);
+        worker_counters(w);
+        wait_for("a checkpoint", Duration::from_secs(60), || {
+            checkpoint_ids(&run).contains(&"step-0000000002".to_string())
+        });
+    }
+    let meta: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(run.join("checkpoints/step-0000000002/meta.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(meta["network"]["latent_std"], "softplus", "{meta}");
+    // Restarted with the reference sampling, it refuses the run instead of mixing the two.
+    let restarted = Command::new(BIN)
+        .args([
+            "learner",
+            "--listen",
+            "127.0.0.1:0",
+            "--preset",
+            "tiny",
+            "--data",
+        ])
+        .arg(&data)
+        .arg("--run")
+        .arg(&run)
+        .output()
+        .unwrap();
+    assert!(!restarted.status.success());
+    let err = String::from_utf8_lossy(&restarted.stderr);
+    assert!(err.contains("--latent-std"), "{err}");
+}
+
+#[test]
 fn a_learner_killed_and_restarted_resumes_and_workers_reconnect() {
     let (_tmp, data, run) = fixture();
     let (mut first, url) = learner(&data, &run, &["--checkpoint-every", "4"]);

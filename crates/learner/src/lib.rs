@@ -23,7 +23,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use burn::tensor::Device;
 use neonav_env::dataset::Dataset;
 use neonav_model::checkpoint;
-use neonav_model::config::{LossConfig, NetworkConfig, Variant};
+use neonav_model::config::{LatentStd, LossConfig, NetworkConfig, Variant};
 use neonav_model::run::{check_dataset_fits, checkpoints_dir};
 use neonav_model::train::{OptimConfig, Trainer};
 use neonav_proto::MAX_MESSAGE_BYTES;
@@ -47,6 +47,9 @@ pub struct LearnerConfig {
     pub loss: String,
     /// Stop gradients through the reconstruction target (see `LossConfig`).
     pub detach_neo_target: bool,
+    /// How the Gaussian heads sample (absent: the reference code's σ = exp(s/2)).
+    #[serde(default)]
+    pub latent_std: Option<LatentStd>,
     pub optim: OptimConfig,
     pub replay: ReplayConfig,
     pub trainer: TrainerSettings,
@@ -71,6 +74,7 @@ impl LearnerConfig {
             variant: Variant::Ours,
             loss: "reference".into(),
             detach_neo_target: false,
+            latent_std: None,
             optim: OptimConfig::default(),
             replay: ReplayConfig::default(),
             trainer: TrainerSettings::default(),
@@ -137,7 +141,9 @@ pub async fn serve(
         ));
     }
     let dataset = Dataset::open(&config.data)?;
-    let network = NetworkConfig::preset(&config.preset)?.with_variant(config.variant);
+    let network = NetworkConfig::preset(&config.preset)?
+        .with_variant(config.variant)
+        .with_latent_std(LatentStd::recorded(config.latent_std));
     check_dataset_fits(&dataset, &config.preset, &network)?;
     std::fs::create_dir_all(&config.run).map_err(|source| LearnerError::Io {
         path: config.run.clone(),

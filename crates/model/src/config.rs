@@ -187,6 +187,12 @@ pub enum LatentStd {
 }
 
 impl LatentStd {
+    /// What a `NetworkConfig` records for `chosen`: the reference sampling as absent, as
+    /// checkpoints from before the switch have it, so that either resumes the other.
+    pub fn recorded(chosen: Option<Self>) -> Option<Self> {
+        chosen.filter(|s| *s != Self::ExpHalf)
+    }
+
     /// The standard deviation for a head's s.
     pub fn std(self, s: f32) -> f32 {
         match self {

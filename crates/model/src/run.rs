@@ -176,12 +176,10 @@ pub fn train(
     let train_scenes = dataset.load_split("train")?;
     let test_scenes = dataset.load_split("test")?;
     let test_file = dataset.load_tasks("test", &test_scenes)?;
-    // The reference sampling is recorded as absent, as checkpoints from before the switch
-    // have it, so that either resumes the other.
     let network = NetworkConfig::preset(&opts.preset)?
         .with_variant(opts.variant)
         .with_modality(opts.modality)
-        .with_latent_std(opts.latent_std.filter(|s| *s != LatentStd::ExpHalf));
+        .with_latent_std(LatentStd::recorded(opts.latent_std));
     check_dataset_fits(&dataset, &opts.preset, &network)?;
     check_modality(train_scenes.iter().chain(&test_scenes), opts.modality)?;
     let train_experts: Vec<SceneExperts> = dataset.experts(&train_scenes);

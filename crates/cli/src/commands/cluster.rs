@@ -15,6 +15,7 @@ use neonav_proto::v1::{GetStatusRequest, RequestEvaluationRequest};
 
 use crate::commands::evaluation::{evaluator_client, print_evaluation, wait_for};
 use crate::commands::service::{Auth, runtime};
+use crate::commands::train::LatentStdArg;
 use crate::progress;
 
 #[derive(Subcommand)]
@@ -52,6 +53,9 @@ pub struct LocalArgs {
     /// Stop gradients through the reconstruction target φ(x_{t+1}).
     #[arg(long)]
     detach_neo_target: bool,
+    /// How the latent code is sampled: exp-half (the reference's) or softplus (σ = s).
+    #[arg(long, value_enum, default_value_t = LatentStdArg::ExpHalf)]
+    latent_std: LatentStdArg,
     /// Test tasks in the final evaluation.
     #[arg(long, default_value_t = 100)]
     eval_tasks: u32,
@@ -174,6 +178,8 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
         s(args.steps),
         s("--checkpoint-every"),
         s((args.steps / 4).max(1)),
+        s("--latent-std"),
+        s(args.latent_std.name()),
     ];
     if args.detach_neo_target {
         learner_args.push(s("--detach-neo-target"));

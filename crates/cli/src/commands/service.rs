@@ -15,6 +15,7 @@ use neonav_proto::v1::{GetStatusRequest, ListCheckpointsRequest};
 use neonav_worker::WorkerConfig;
 
 use crate::commands::device::{DeviceKind, device};
+use crate::commands::train::LatentStdArg;
 
 pub fn runtime() -> Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_multi_thread()
@@ -143,6 +144,11 @@ pub struct LearnerArgs {
     /// Stop gradients through the reconstruction target φ(x_{t+1}).
     #[arg(long)]
     detach_neo_target: bool,
+    /// How the posterior and prior sample the latent code: exp-half (σ = exp(s/2), the
+    /// reference's) or softplus (σ = s, as the KL term reads it). A restarted learner must
+    /// name the same as its checkpoints.
+    #[arg(long, value_enum, default_value_t = LatentStdArg::ExpHalf)]
+    latent_std: LatentStdArg,
     #[arg(long, default_value_t = 1e-4)]
     lr: f64,
     /// Stop training after this many updates in total (the learner keeps serving).
@@ -183,6 +189,7 @@ pub fn run_learner(args: LearnerArgs) -> Result<()> {
     config.variant = Variant::parse(&args.variant)?;
     config.loss = args.loss;
     config.detach_neo_target = args.detach_neo_target;
+    config.latent_std = Some(args.latent_std.into());
     config.optim = OptimConfig {
         learning_rate: args.lr,
         ..OptimConfig::default()

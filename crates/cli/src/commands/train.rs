@@ -95,10 +95,21 @@ enum ModalityArg {
     RgbD,
 }
 
+/// `--latent-std` of the commands that train.
 #[derive(Clone, Copy, clap::ValueEnum)]
-enum LatentStdArg {
+pub enum LatentStdArg {
     ExpHalf,
     Softplus,
+}
+
+impl LatentStdArg {
+    /// The value as written on a command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::ExpHalf => "exp-half",
+            Self::Softplus => "softplus",
+        }
+    }
 }
 
 impl From<LatentStdArg> for LatentStd {
