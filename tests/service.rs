@@ -400,6 +400,62 @@ fn a_damaged_checkpoint_is_refused_on_download() {
 }
 
 #[test]
+fn an_evaluator_in_follow_mode_evaluates_new_checkpoints_at_its_stop_threshold() {
+    let (tmp, data, run) = fixture();
+    let (_learner, url) = learner(&data, &run, &["--checkpoint-every", "2", "--steps", "2"]);
+    let w = worker(&url, &data, "w", &["--max-shards", "30"]);
+    worker_counters(w);
+    wait_for("a checkpoint", Duration::from_secs(60), || {
+        checkpoint_ids(&run).contains(&"step-0000000002".to_string())
+    });
+    let evaluator_args = |threshold: &str| {
+        let mut cmd = Command::new(BIN);
+        cmd.args(["evaluator", "--listen", "127.0.0.1:0", "--learner", &url])
+            .args(["--follow", "--follow-tasks", "6", "--follow-every", "1"])
+            .args(["--follow-stop-threshold", threshold, "--data"])
+            .arg(&data)
+            .arg("--store")
+            .arg(tmp.path().join("store"));
+        cmd
+    };
+    let refused = evaluator_args("1.5").output().unwrap();
+    assert!(!refused.status.success());
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(err.contains("stop threshold"), "{err}");
+
+    let (_evaluator, eval_url) = announced(evaluator_args("0"), "evaluator");
+    let mut followed: Option<serde_json::Value> = None;
+    wait_for("a followed evaluation", Duration::from_secs(120), || {
+        let list = Command::new(BIN)
+            .args(["eval", "list", "--json", "--evaluator", &eval_url])
+            .output()
+            .unwrap();
+        followed = String::from_utf8_lossy(&list.stdout)
+            .lines()
+            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+            .find(|e| e["state"] == "done");
+        followed.is_some()
+    });
+    let e = followed.unwrap();
+    assert_eq!(e["stop_threshold"], 0.0, "{e}");
+    assert_eq!(e["overall"]["episodes"], 6, "{e}");
+    // At threshold 0 every episode stops at its first action.
+    let csv = tmp.path().join("followed.csv");
+    succeeds(
+        Command::new(BIN)
+            .args(["eval", "show", "--evaluator", &eval_url])
+            .arg(e["job_id"].as_str().unwrap())
+            .arg("--csv")
+            .arg(&csv),
+    );
+    let rows = std::fs::read_to_string(&csv).unwrap();
+    assert_eq!(rows.lines().count(), 7);
+    for line in rows.lines().skip(1) {
+        assert_eq!(line.split(',').nth(5), Some("1"), "{line}");
+    }
+}
+
+#[test]
 fn a_learner_keeps_the_latent_sampling_it_was_started_with() {
     let (_tmp, data, run) = fixture();
     {

@@ -21,6 +21,7 @@ use std::time::Duration;
 
 use burn::tensor::Device;
 use neonav_env::dataset::Dataset;
+use neonav_model::policy::DEFAULT_STOP_THRESHOLD;
 use neonav_proto::MAX_MESSAGE_BYTES;
 use neonav_proto::v1::ListCheckpointsRequest;
 use neonav_proto::v1::evaluator_server::EvaluatorServer;
@@ -40,6 +41,13 @@ pub struct Follow {
     pub tasks: u32,
     pub seed: u64,
     pub every: Duration,
+    /// The target checker's probability above which the agent stops, in [0, 1).
+    #[serde(default = "default_stop_threshold")]
+    pub stop_threshold: f32,
+}
+
+fn default_stop_threshold() -> f32 {
+    DEFAULT_STOP_THRESHOLD
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -78,7 +86,7 @@ async fn follow(service: EvaluatorService, follow: Follow) {
                     tasks: follow.tasks,
                     seed: follow.seed,
                     greedy: false,
-                    stop_threshold: neonav_model::policy::DEFAULT_STOP_THRESHOLD,
+                    stop_threshold: follow.stop_threshold,
                 };
                 match service.submit(spec).await {
                     Ok(job) => {
@@ -100,6 +108,16 @@ pub async fn serve(
     device: Device,
     shutdown: impl Future<Output = ()> + Send,
 ) -> Result<()> {
+    if let Some(f) = config
+        .follow
+        .as_ref()
+        .filter(|f| !(0.0..1.0).contains(&f.stop_threshold))
+    {
+        return Err(EvaluatorError::Config(format!(
+            "follow mode's stop threshold must be in [0, 1), got {}",
+            f.stop_threshold
+        )));
+    }
     let dataset = Dataset::open(&config.data)?;
     // Only the task counts, to check requests: reading the task files is enough (a job
     // loads its split's scenes and validates the tasks against them when it runs).

@@ -41,6 +41,9 @@ pub struct EvaluatorArgs {
     /// Seconds between looks at the learner's checkpoints.
     #[arg(long, default_value_t = 10)]
     follow_every: u64,
+    /// The stop threshold of follow mode's evaluations, in [0, 1).
+    #[arg(long, default_value_t = neonav_model::policy::DEFAULT_STOP_THRESHOLD)]
+    follow_stop_threshold: f32,
     #[command(flatten)]
     auth: Auth,
     #[command(flatten)]
@@ -62,6 +65,7 @@ pub fn run_evaluator(args: EvaluatorArgs) -> Result<()> {
             tasks: args.follow_tasks,
             seed: 0,
             every: Duration::from_secs(args.follow_every.max(1)),
+            stop_threshold: args.follow_stop_threshold,
         }),
     };
     let dev = device(DeviceKind::Cpu)?;
