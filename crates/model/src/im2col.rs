@@ -603,11 +603,8 @@ pub fn epilogue_grad(
     let image = s.out_image_len();
     match activation {
         None => {
-            let bias = out_grad
-                .par_chunks(image)
-                .map(channel_sums)
-                .reduce(zeros, add);
-            (None, bias)
+            let per_image: Vec<Vec<f32>> = out_grad.par_chunks(image).map(channel_sums).collect();
+            (None, per_image.into_iter().fold(zeros(), add))
         }
         Some((output, slope)) => {
             check_lengths(s, &[(output.len(), s.output_len())], "epilogue_grad");
@@ -621,7 +618,9 @@ pub fn epilogue_grad(
                     }
                     channel_sums(pre)
                 })
-                .reduce(zeros, add);
+                .collect::<Vec<_>>()
+                .into_iter()
+                .fold(zeros(), add);
             (Some(pre), bias)
         }
     }
@@ -677,25 +676,35 @@ pub fn weight_grad(s: &ConvShape, x: &[f32], out_grad: &[f32]) -> Vec<f32> {
     let taps = s.taps();
     let chunk = s.images_per_chunk();
     let parallelism = s.gemm_parallelism();
-    x.par_chunks(chunk * s.image_len())
-        .zip(out_grad.par_chunks(chunk * s.out_image_len()))
-        .fold(
-            || vec![0.0; s.weight_len()],
-            |mut acc, (images, outputs)| {
+    // One contiguous group of chunks per thread, each summed in order and the groups added
+    // in order: the same additions on every run with the same threads, where rayon's
+    // adaptive splitting of a fold and reduce changes them from run to run.
+    let chunks = s.batch.div_ceil(chunk);
+    let group = chunks.div_ceil(rayon::current_num_threads().max(1)).max(1) * chunk;
+    let per_group: Vec<Vec<f32>> = x
+        .par_chunks(group * s.image_len())
+        .zip(out_grad.par_chunks(group * s.out_image_len()))
+        .map(|(group_images, group_outputs)| {
+            let mut acc = vec![0.0; s.weight_len()];
+            let pieces = group_images
+                .chunks(chunk * s.image_len())
+                .zip(group_outputs.chunks(chunk * s.out_image_len()));
+            for (images, outputs) in pieces {
                 let (patches, columns) = unfold_chunk(s, &taps, images);
                 let mut scratch = Scratch::new(0);
                 let channels = gather_channels(s, outputs, &mut scratch);
                 let channels = MatRef::new(channels, s.out_channels, columns);
                 let patches_t = MatRef::new(&patches, s.patch_len(), columns).transposed();
                 matmul_into(&mut acc, channels, patches_t, true, parallelism);
-                acc
-            },
-        )
-        .reduce(
-            || vec![0.0; s.weight_len()],
-            |mut a, b| {
-                a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
-                a
-            },
-        )
+            }
+            acc
+        })
+        .collect();
+    per_group
+        .into_iter()
+        .reduce(|mut a, b| {
+            a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
+            a
+        })
+        .unwrap_or_else(|| vec![0.0; s.weight_len()])
 }
