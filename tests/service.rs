@@ -106,6 +106,21 @@ fn evaluator(learner: &str, data: &Path, store: &Path) -> (Proc, String) {
     announced(cmd, "evaluator")
 }
 
+/// Writes a job's episode rows to `csv` and checks that there are `episodes` of them, each
+/// one action long (what a stop threshold of 0 gives).
+fn assert_every_episode_stopped_at_once(eval_url: &str, job: &str, csv: &Path, episodes: usize) {
+    succeeds(
+        Command::new(BIN)
+            .args(["eval", "show", "--evaluator", eval_url, job, "--csv"])
+            .arg(csv),
+    );
+    let rows = std::fs::read_to_string(csv).unwrap();
+    assert_eq!(rows.lines().count(), episodes + 1, "{rows}");
+    for line in rows.lines().skip(1) {
+        assert_eq!(line.split(',').nth(5), Some("1"), "{line}");
+    }
+}
+
 /// Runs a finished command line and checks that it succeeded.
 fn succeeds(cmd: &mut Command) -> std::process::Output {
     let out = cmd.output().unwrap();
@@ -285,24 +300,12 @@ fn two_workers_train_a_learner_and_a_checkpoint_downloads_verified() {
     let z: serde_json::Value = serde_json::from_slice(&at_zero.stdout).unwrap();
     assert_eq!(z["state"], "done", "{z}");
     assert_eq!(z["stop_threshold"], 0.0, "{z}");
-    let zero_csv = tmp.path().join("at_zero.csv");
-    succeeds(
-        Command::new(BIN)
-            .args([
-                "eval",
-                "show",
-                "--evaluator",
-                &eval_url,
-                z["job_id"].as_str().unwrap(),
-                "--csv",
-            ])
-            .arg(&zero_csv),
+    assert_every_episode_stopped_at_once(
+        &eval_url,
+        z["job_id"].as_str().unwrap(),
+        &tmp.path().join("at_zero.csv"),
+        12,
     );
-    let zero_rows = std::fs::read_to_string(&zero_csv).unwrap();
-    assert_eq!(zero_rows.lines().count(), 13);
-    for line in zero_rows.lines().skip(1) {
-        assert_eq!(line.split(',').nth(5), Some("1"), "{line}");
-    }
     // A bad request names its field.
     let bad_threshold = Command::new(BIN)
         .args([
@@ -440,19 +443,12 @@ fn an_evaluator_in_follow_mode_evaluates_new_checkpoints_at_its_stop_threshold()
     assert_eq!(e["stop_threshold"], 0.0, "{e}");
     assert_eq!(e["overall"]["episodes"], 6, "{e}");
     // At threshold 0 every episode stops at its first action.
-    let csv = tmp.path().join("followed.csv");
-    succeeds(
-        Command::new(BIN)
-            .args(["eval", "show", "--evaluator", &eval_url])
-            .arg(e["job_id"].as_str().unwrap())
-            .arg("--csv")
-            .arg(&csv),
+    assert_every_episode_stopped_at_once(
+        &eval_url,
+        e["job_id"].as_str().unwrap(),
+        &tmp.path().join("followed.csv"),
+        6,
     );
-    let rows = std::fs::read_to_string(&csv).unwrap();
-    assert_eq!(rows.lines().count(), 7);
-    for line in rows.lines().skip(1) {
-        assert_eq!(line.split(',').nth(5), Some("1"), "{line}");
-    }
 }
 
 #[test]

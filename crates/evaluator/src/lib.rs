@@ -21,7 +21,7 @@ use std::time::Duration;
 
 use burn::tensor::Device;
 use neonav_env::dataset::Dataset;
-use neonav_model::policy::DEFAULT_STOP_THRESHOLD;
+use neonav_model::policy::{DEFAULT_STOP_THRESHOLD, check_stop_threshold};
 use neonav_proto::MAX_MESSAGE_BYTES;
 use neonav_proto::v1::ListCheckpointsRequest;
 use neonav_proto::v1::evaluator_server::EvaluatorServer;
@@ -108,15 +108,9 @@ pub async fn serve(
     device: Device,
     shutdown: impl Future<Output = ()> + Send,
 ) -> Result<()> {
-    if let Some(f) = config
-        .follow
-        .as_ref()
-        .filter(|f| !(0.0..1.0).contains(&f.stop_threshold))
-    {
-        return Err(EvaluatorError::Config(format!(
-            "follow mode's stop threshold must be in [0, 1), got {}",
-            f.stop_threshold
-        )));
+    if let Some(f) = &config.follow {
+        check_stop_threshold(f.stop_threshold)
+            .map_err(|e| EvaluatorError::Config(format!("follow mode's stop threshold: {e}")))?;
     }
     let dataset = Dataset::open(&config.data)?;
     // Only the task counts, to check requests: reading the task files is enough (a job

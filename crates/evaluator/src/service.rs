@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use neonav_env::metrics::{Metrics as EpisodeMetrics, Summary};
 use neonav_model::checkpoint;
-use neonav_model::policy::DEFAULT_STOP_THRESHOLD;
+use neonav_model::policy::{DEFAULT_STOP_THRESHOLD, check_stop_threshold};
 use neonav_proto::v1::evaluator_server::Evaluator;
 use neonav_proto::v1::{
     EpisodeRow, Evaluation, EvaluationProgress, GetEvaluationRequest, JobState,
@@ -162,11 +162,8 @@ impl Evaluator for EvaluatorService {
             )));
         }
         let stop_threshold = r.stop_threshold.unwrap_or(DEFAULT_STOP_THRESHOLD);
-        if !(0.0..1.0).contains(&stop_threshold) {
-            return Err(Status::invalid_argument(format!(
-                "stop_threshold: {stop_threshold} is outside [0, 1)"
-            )));
-        }
+        check_stop_threshold(stop_threshold)
+            .map_err(|e| Status::invalid_argument(format!("stop_threshold: {e}")))?;
         let checkpoint = self
             .resolve(if r.checkpoint.is_empty() {
                 "latest"

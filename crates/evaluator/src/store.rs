@@ -168,8 +168,7 @@ CREATE TABLE IF NOT EXISTS jobs (
     variant TEXT NOT NULL DEFAULT '',
     total INTEGER NOT NULL DEFAULT 0,
     error TEXT NOT NULL DEFAULT '',
-    created INTEGER NOT NULL,
-    stop_threshold REAL NOT NULL DEFAULT 0.5
+    created INTEGER NOT NULL
 );
 CREATE TABLE IF NOT EXISTS episodes (
     job TEXT NOT NULL,
@@ -184,12 +183,12 @@ CREATE TABLE IF NOT EXISTS episodes (
 );
 ";
 
-/// Columns added after the first schema, with the definition that gives a store written
-/// before them its old behaviour (0.5 is `DEFAULT_STOP_THRESHOLD`, the only threshold
-/// there was).
+/// Columns added after the first schema (`SCHEMA`), with the definition that gives a store
+/// written before them its old behaviour (0.5 is `DEFAULT_STOP_THRESHOLD`, the only
+/// threshold there was). A new store gets them the same way.
 const ADDED_JOB_COLUMNS: [(&str, &str); 1] = [("stop_threshold", "REAL NOT NULL DEFAULT 0.5")];
 
-/// Adds to an existing `jobs` table the columns its schema predates.
+/// Adds to the `jobs` table the columns it lacks.
 fn add_missing_columns(conn: &Connection) -> rusqlite::Result<()> {
     let mut stmt = conn.prepare("SELECT name FROM pragma_table_info('jobs')")?;
     let present = stmt
@@ -198,7 +197,7 @@ fn add_missing_columns(conn: &Connection) -> rusqlite::Result<()> {
     for (name, definition) in ADDED_JOB_COLUMNS {
         if !present.contains(name) {
             conn.execute_batch(&format!("ALTER TABLE jobs ADD COLUMN {name} {definition}"))?;
-            tracing::info!(column = name, "results store: column added");
+            tracing::debug!(column = name, "results store: column added");
         }
     }
     Ok(())

@@ -315,11 +315,7 @@ impl DecisionPlan {
                     .map(|chain| chain.forward(xx.clone()))
             };
             let logits = || self.controller_logits(&xx, controller_view_part, previous, eps);
-            let (target_check, logits) = if self.parallel() {
-                rayon::join(target_check, logits)
-            } else {
-                (target_check(), logits())
-            };
+            let (target_check, logits) = both(self.parallel(), target_check, logits);
             Ok(Decision {
                 logits: logits?,
                 target_check,
@@ -471,15 +467,24 @@ impl FeatureHeads {
             .unwrap_or_default();
         let collision = || self.collision.as_ref().map(|c| c.forward(views.to_vec()));
         let decision = || plan.decide(&first_layer, &controller_part, previous, eps);
-        let (collision, decision) = if plan.parallel() {
-            rayon::join(collision, decision)
-        } else {
-            (collision(), decision())
-        };
+        let (collision, decision) = both(plan.parallel(), collision, decision);
         Ok(FullDecision {
             decision: decision?,
             collision,
         })
+    }
+}
+
+/// Runs `a` and `b`, side by side on the pool when `parallel`.
+fn both<A: Send, B: Send>(
+    parallel: bool,
+    a: impl FnOnce() -> A + Send,
+    b: impl FnOnce() -> B + Send,
+) -> (A, B) {
+    if parallel {
+        rayon::join(a, b)
+    } else {
+        (a(), b())
     }
 }
 

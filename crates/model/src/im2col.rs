@@ -145,7 +145,8 @@ impl ConvShape {
     fn images_per_chunk(&self) -> usize {
         // A decision's five images go one per chunk: chunks of several (four and one at
         // 8×8, all five at 4×4 with the GEMM split over the threads) kept the threads less
-        // busy. Measured on the `paper` encoder, batch 5, 2 threads: 0.85–0.92× the time.
+        // busy. Measured on the `paper` encoder, batch 5, 2 threads: faster in 14 of 15
+        // paired runs, median 0.89× the time.
         if self.batch <= SMALL_BATCH {
             return 1;
         }

@@ -28,6 +28,17 @@ use crate::network::NeoNav;
 /// The target checker's probability above which an agent stops, unless set otherwise.
 pub const DEFAULT_STOP_THRESHOLD: f32 = 0.5;
 
+/// A stop threshold is a probability the target checker can exceed: in [0, 1).
+pub fn check_stop_threshold(threshold: f32) -> Result<()> {
+    if (0.0..1.0).contains(&threshold) {
+        Ok(())
+    } else {
+        Err(ModelError::Config(format!(
+            "stop_threshold must be in [0, 1), got {threshold}"
+        )))
+    }
+}
+
 /// Images per CNN call when filling the cache.
 const FEATURE_BATCH: usize = 128;
 
@@ -102,11 +113,7 @@ impl<'m> Agent<'m> {
 
     /// The target checker's probability above which the agent stops, in [0, 1).
     pub fn set_stop_threshold(&mut self, threshold: f32) -> Result<()> {
-        if !(0.0..1.0).contains(&threshold) {
-            return Err(ModelError::Config(format!(
-                "stop_threshold must be in [0, 1), got {threshold}"
-            )));
-        }
+        check_stop_threshold(threshold)?;
         self.stop_threshold = threshold;
         Ok(())
     }
