@@ -273,7 +273,7 @@ fn train_eval_navigate_and_resume_on_the_tiny_preset() {
         args.extend_from_slice(extra);
         args.into_iter().map(String::from).collect::<Vec<_>>()
     };
-    let first = train("2", &[]);
+    let first = train("2", &["--max-grad-norm", "none"]);
     let out = ok(&as_refs(&first));
     assert!(out.contains("trained 2 updates"), "{out}");
     let metrics = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap();
@@ -291,6 +291,12 @@ fn train_eval_navigate_and_resume_on_the_tiny_preset() {
     assert!(err.contains("--resume"), "{err}");
     let out = ok(&as_refs(&train("3", &["--resume"])));
     assert!(out.contains("trained 3 updates"), "{out}");
+    // The resumed run keeps its own optimiser settings: no gradient clip.
+    let meta: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(run.join("checkpoints/step-0000000003/meta.json")).unwrap(),
+    )
+    .unwrap();
+    assert!(meta["optim"]["max_grad_norm"].is_null(), "{meta}");
 
     let eval: serde_json::Value = serde_json::from_str(&ok(&[
         "eval",
@@ -348,6 +354,11 @@ fn train_eval_navigate_and_resume_on_the_tiny_preset() {
     assert!(err.contains("stop_threshold"), "{err}");
     let err = fails(&as_refs(&train("4", &["--resume", "--stop-weight", "0"])));
     assert!(err.contains("stop_weight"), "{err}");
+    let err = fails(&as_refs(&train("4", &["--resume", "--max-grad-norm", "0"])));
+    assert!(
+        err.contains("--max-grad-norm") && err.contains("none"),
+        "{err}"
+    );
     let random: serde_json::Value = serde_json::from_str(&ok(&[
         "eval",
         "--variant",

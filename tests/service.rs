@@ -452,7 +452,7 @@ fn an_evaluator_in_follow_mode_evaluates_new_checkpoints_at_its_stop_threshold()
 }
 
 #[test]
-fn a_learner_keeps_the_latent_sampling_it_was_started_with() {
+fn a_learner_keeps_the_latent_sampling_and_optimiser_it_was_started_with() {
     let (_tmp, data, run) = fixture();
     {
         let (_learner, url) = learner(
@@ -461,6 +461,10 @@ fn a_learner_keeps_the_latent_sampling_it_was_started_with() {
             &[
                 "--latent-std",
                 "softplus",
+                "--lr",
+                "0.0003",
+                "--max-grad-norm",
+                "none",
                 "--checkpoint-every",
                 "2",
                 "--steps",
@@ -479,6 +483,8 @@ fn a_learner_keeps_the_latent_sampling_it_was_started_with() {
     )
     .unwrap();
     assert_eq!(meta["network"]["latent_std"], "softplus", "{meta}");
+    assert_eq!(meta["optim"]["learning_rate"], 0.0003, "{meta}");
+    assert!(meta["optim"]["max_grad_norm"].is_null(), "{meta}");
     // Restarted with the reference sampling, it refuses the run instead of mixing the two.
     let restarted = Command::new(BIN)
         .args([

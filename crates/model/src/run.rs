@@ -191,6 +191,7 @@ pub fn train(
 
     // Checked before anything is written; a resumed run keeps its checkpoint's weights.
     let weights = loss_weights(opts)?;
+    opts.optim.check()?;
     let ckpt_root = checkpoints_dir(&opts.run);
     std::fs::create_dir_all(&opts.run).map_err(|e| ModelError::io(&opts.run, e))?;
     let mut trainer = match (opts.resume, checkpoint::latest_valid(&ckpt_root)?) {
@@ -204,6 +205,14 @@ pub fn train(
         }
         (_, None) => Trainer::new(network.clone(), weights, opts.optim, device)?,
     };
+    if trainer.optim_config != opts.optim {
+        // The optimiser's state belongs to its settings; a resumed run keeps both.
+        tracing::warn!(
+            checkpoint = ?trainer.optim_config,
+            asked = ?opts.optim,
+            "resuming with the checkpoint's optimiser settings, not the ones asked for"
+        );
+    }
     device.seed(mix_seed(&[opts.seed, trainer.step]));
     // Rollout streams are seeded by the step, so a resumed run draws fresh tasks.
     let mut collector = Collector::new(

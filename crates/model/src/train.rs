@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::batch::Batch;
 use crate::config::{LossConfig, NetworkConfig};
-use crate::error::Result;
+use crate::error::{ModelError, Result};
 use crate::loss::{LossTerms, loss};
 use crate::network::{NeoNav, Outputs};
 
@@ -19,8 +19,10 @@ pub struct OptimConfig {
     pub learning_rate: f64,
     pub alpha: f64,
     pub epsilon: f64,
-    /// Global gradient-norm clip.
-    pub max_grad_norm: f64,
+    /// Global gradient-norm clip (the paper's 0.5); `None` leaves gradients as they are.
+    /// Clipping scales every gradient down by the same factor, and RMSprop's ε then weighs
+    /// more against the parameters whose gradients were small already.
+    pub max_grad_norm: Option<f64>,
 }
 
 impl Default for OptimConfig {
@@ -29,8 +31,35 @@ impl Default for OptimConfig {
             learning_rate: 1e-4,
             alpha: 0.99,
             epsilon: 1e-5,
-            max_grad_norm: 0.5,
+            max_grad_norm: Some(0.5),
         }
+    }
+}
+
+impl OptimConfig {
+    /// Refuses settings RMSprop cannot run with, naming the field.
+    pub fn check(&self) -> Result<()> {
+        let positive = |name: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(ModelError::Config(format!(
+                    "{name} must be a positive number, got {v}"
+                )))
+            }
+        };
+        positive("learning_rate", self.learning_rate)?;
+        positive("epsilon", self.epsilon)?;
+        if !(self.alpha > 0.0 && self.alpha < 1.0) {
+            return Err(ModelError::Config(format!(
+                "alpha must lie in (0, 1), got {}",
+                self.alpha
+            )));
+        }
+        if let Some(m) = self.max_grad_norm {
+            positive("max_grad_norm", m)?;
+        }
+        Ok(())
     }
 }
 
@@ -144,6 +173,7 @@ impl Trainer {
         optim_config: OptimConfig,
         device: &Device,
     ) -> Result<Self> {
+        optim_config.check()?;
         let model = network.init(device)?;
         Ok(Self {
             model,
@@ -168,7 +198,8 @@ impl Trainer {
         let (total, terms) = loss(&self.loss, &out, next, &batch.labels);
         let grads = total.backward();
         let mut grads = GradientsParams::from_grads(grads, &self.model);
-        let grad_norm = clip_global_norm(&self.model, &mut grads, self.optim_config.max_grad_norm);
+        let max_norm = self.optim_config.max_grad_norm.unwrap_or(f64::INFINITY);
+        let grad_norm = clip_global_norm(&self.model, &mut grads, max_norm);
         self.model = self
             .optim
             .step(self.optim_config.learning_rate, self.model.clone(), grads);

@@ -337,3 +337,96 @@ fn a_gradient_step_lowers_the_loss_on_a_fixed_batch() {
     assert!(last < first * 0.8, "loss went from {first} to {last}");
     assert_eq!(trainer.step, 31);
 }
+
+/// Every trainable weight of `model`, in name order (the spectral norm's u and v, which the
+/// power iteration moves on its own, left out).
+fn flat_weights(model: &neonav_model::NeoNav) -> Vec<f32> {
+    let bytes = neonav_model::checkpoint::weights_bytes(model, std::path::Path::new("x")).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let mut tensors = st.tensors();
+    tensors.retain(|(name, _)| !(name.ends_with(".u") || name.ends_with(".v")));
+    tensors.sort_by(|a, b| a.0.cmp(&b.0));
+    tensors
+        .iter()
+        .flat_map(|(_, t)| {
+            t.data()
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect::<Vec<_>>()
+        })
+        .collect()
+}
+
+#[test]
+fn a_tight_gradient_clip_shrinks_an_update_and_no_clip_leaves_it_whole() {
+    use neonav_model::batch::random_batch;
+    use neonav_model::config::LossConfig;
+    use neonav_model::train::{OptimConfig, Trainer};
+    let dev = device();
+    let cfg = NetworkConfig::preset("tiny").unwrap();
+    // One update from the same weights on the same batch: its pre-clip norm and how far it
+    // moves the weights.
+    let update = |max_grad_norm| {
+        dev.seed(7);
+        let optim = OptimConfig {
+            max_grad_norm,
+            ..OptimConfig::default()
+        };
+        let mut trainer = Trainer::new(cfg.clone(), LossConfig::reference(), optim, &dev).unwrap();
+        let batch = random_batch(&trainer.network, 12, &dev);
+        let before = flat_weights(&trainer.model);
+        let norm = trainer.update(&batch).grad_norm;
+        let after = flat_weights(&trainer.model);
+        assert_eq!(before.len(), after.len());
+        let moved = before
+            .iter()
+            .zip(&after)
+            .map(|(a, b)| ((a - b) as f64).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        (norm, moved)
+    };
+    let (free_norm, free) = update(None);
+    let (clipped_norm, clipped) = update(Some(1e-4));
+    // The reported norm is the one before clipping, the same either way.
+    assert!(
+        (free_norm - clipped_norm).abs() <= 1e-6 * free_norm && free_norm > 1e-2,
+        "{free_norm} vs {clipped_norm}"
+    );
+    // RMSprop normalises each gradient by its running scale, but a gradient clipped far
+    // below RMSprop's ε takes a much smaller step.
+    assert!(
+        free > 0.0 && clipped < 0.1 * free,
+        "moved {free} unclipped, {clipped} clipped"
+    );
+
+    for (bad, field) in [
+        (
+            OptimConfig {
+                max_grad_norm: Some(0.0),
+                ..OptimConfig::default()
+            },
+            "max_grad_norm",
+        ),
+        (
+            OptimConfig {
+                learning_rate: f64::NAN,
+                ..OptimConfig::default()
+            },
+            "learning_rate",
+        ),
+        (
+            OptimConfig {
+                alpha: 1.0,
+                ..OptimConfig::default()
+            },
+            "alpha",
+        ),
+    ] {
+        let err = Trainer::new(cfg.clone(), LossConfig::reference(), bad, &dev)
+            .err()
+            .expect("refused")
+            .to_string();
+        assert!(err.contains(field), "{err}");
+    }
+}

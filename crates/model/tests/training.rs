@@ -196,6 +196,34 @@ fn a_run_takes_the_stop_weight_it_is_given_and_refuses_a_bad_one() {
 }
 
 #[test]
+fn a_run_records_its_gradient_clip_and_refuses_a_bad_one_before_writing_anything() {
+    let (_data, run, mut o) = tiny_run(10);
+    let dev = Device::flex().autodiff();
+    o.steps = 1;
+    o.checkpoint_every = 1;
+    o.eval_every = 0;
+    o.rollout.segments = 1;
+    o.rollout.segment_len = 2;
+    o.optim.max_grad_norm = Some(-1.0);
+    let err = train(&o, &dev, |_| {}).err().expect("refused").to_string();
+    assert!(err.contains("max_grad_norm"), "{err}");
+    assert!(!run.path().join("metrics.jsonl").exists());
+    assert!(!checkpoints_dir(run.path()).exists());
+    o.optim.max_grad_norm = None;
+    train(&o, &dev, |_| {}).unwrap();
+    let (_, meta) = checkpoint::latest_valid(&checkpoints_dir(run.path()))
+        .unwrap()
+        .unwrap();
+    assert_eq!(meta.optim.max_grad_norm, None);
+    // Checkpoints written before the switch hold a number, which reads as that clip.
+    let old: OptimConfig = serde_json::from_str(
+        r#"{"learning_rate":0.0001,"alpha":0.99,"epsilon":1e-5,"max_grad_norm":0.5}"#,
+    )
+    .unwrap();
+    assert_eq!(old, OptimConfig::default());
+}
+
+#[test]
 fn a_run_keeps_its_latent_std_and_older_checkpoints_read_as_the_reference() {
     let (_data, run, mut o) = tiny_run(10);
     let dev = Device::flex().autodiff();

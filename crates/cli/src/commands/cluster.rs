@@ -15,7 +15,7 @@ use neonav_proto::v1::{GetStatusRequest, RequestEvaluationRequest};
 
 use crate::commands::evaluation::{evaluator_client, print_evaluation, wait_for};
 use crate::commands::service::{Auth, runtime};
-use crate::commands::train::LatentStdArg;
+use crate::commands::train::{LatentStdArg, OptimArgs};
 use crate::progress;
 
 #[derive(Subcommand)]
@@ -56,6 +56,8 @@ pub struct LocalArgs {
     /// How the latent code is sampled: exp-half (the reference's) or softplus (σ = s).
     #[arg(long, value_enum, default_value_t = LatentStdArg::ExpHalf)]
     latent_std: LatentStdArg,
+    #[command(flatten)]
+    optim: OptimArgs,
     /// Test tasks in the final evaluation.
     #[arg(long, default_value_t = 100)]
     eval_tasks: u32,
@@ -181,6 +183,7 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
         s("--latent-std"),
         s(args.latent_std.name()),
     ];
+    learner_args.extend(args.optim.to_args());
     if args.detach_neo_target {
         learner_args.push(s("--detach-neo-target"));
     }

@@ -10,12 +10,11 @@ use clap::{Args, Subcommand};
 use neonav_learner::LearnerConfig;
 use neonav_model::Variant;
 use neonav_model::data::RolloutConfig;
-use neonav_model::train::OptimConfig;
 use neonav_proto::v1::{GetStatusRequest, ListCheckpointsRequest};
 use neonav_worker::WorkerConfig;
 
 use crate::commands::device::{DeviceKind, device};
-use crate::commands::train::LatentStdArg;
+use crate::commands::train::{LatentStdArg, OptimArgs};
 
 pub fn runtime() -> Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_multi_thread()
@@ -149,8 +148,8 @@ pub struct LearnerArgs {
     /// name the same as its checkpoints.
     #[arg(long, value_enum, default_value_t = LatentStdArg::ExpHalf)]
     latent_std: LatentStdArg,
-    #[arg(long, default_value_t = 1e-4)]
-    lr: f64,
+    #[command(flatten)]
+    optim: OptimArgs,
     /// Stop training after this many updates in total (the learner keeps serving).
     #[arg(long)]
     steps: Option<u64>,
@@ -190,10 +189,7 @@ pub fn run_learner(args: LearnerArgs) -> Result<()> {
     config.loss = args.loss;
     config.detach_neo_target = args.detach_neo_target;
     config.latent_std = Some(args.latent_std.into());
-    config.optim = OptimConfig {
-        learning_rate: args.lr,
-        ..OptimConfig::default()
-    };
+    config.optim = args.optim.config();
     config.trainer.max_steps = args.steps;
     config.trainer.checkpoint_every = args.checkpoint_every;
     config.trainer.checkpoint_interval = Duration::from_secs(args.checkpoint_secs.max(1));

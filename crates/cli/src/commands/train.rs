@@ -62,8 +62,8 @@ pub struct TrainArgs {
     /// Share of training starts near the goal (default: the dataset's, 1/7).
     #[arg(long)]
     near_probability: Option<f64>,
-    #[arg(long, default_value_t = 1e-4)]
-    lr: f64,
+    #[command(flatten)]
+    optim: OptimArgs,
     /// Loss weights: `reference` (reconstruction 0.1), `paper` (0.01) or `balanced`
     /// (reference, with the target checker's classes balanced).
     #[arg(long, default_value = "reference")]
@@ -93,6 +93,57 @@ enum ModalityArg {
     Rgb,
     #[value(name = "rgb-d")]
     RgbD,
+}
+
+/// RMSprop's flags of the commands that train (the paper's settings by default). Like the
+/// loss weights, a resumed run keeps its checkpoint's.
+#[derive(Args, Clone)]
+pub struct OptimArgs {
+    #[arg(long, default_value_t = 1e-4)]
+    lr: f64,
+    /// Global gradient-norm clip, or `none` to leave gradients unclipped.
+    #[arg(long, default_value = "0.5", value_parser = parse_max_grad_norm)]
+    max_grad_norm: MaxGradNorm,
+}
+
+/// `--max-grad-norm`: a positive number, or `none`.
+#[derive(Clone, Copy, Debug)]
+pub struct MaxGradNorm(Option<f64>);
+
+fn parse_max_grad_norm(text: &str) -> std::result::Result<MaxGradNorm, String> {
+    if text == "none" {
+        return Ok(MaxGradNorm(None));
+    }
+    match text.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(MaxGradNorm(Some(v))),
+        _ => Err(format!(
+            "expected a positive number or `none`, got `{text}`"
+        )),
+    }
+}
+
+impl OptimArgs {
+    pub fn config(&self) -> OptimConfig {
+        OptimConfig {
+            learning_rate: self.lr,
+            max_grad_norm: self.max_grad_norm.0,
+            ..OptimConfig::default()
+        }
+    }
+
+    /// The same settings as command-line arguments, for a child process.
+    pub fn to_args(&self) -> Vec<String> {
+        let clip = self
+            .max_grad_norm
+            .0
+            .map_or_else(|| "none".to_string(), |v| v.to_string());
+        vec![
+            "--lr".into(),
+            self.lr.to_string(),
+            "--max-grad-norm".into(),
+            clip,
+        ]
+    }
 }
 
 /// `--latent-std` of the commands that train.
@@ -154,10 +205,7 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
         near_probability: args.near_probability,
         ..RolloutConfig::default()
     };
-    opts.optim = OptimConfig {
-        learning_rate: args.lr,
-        ..OptimConfig::default()
-    };
+    opts.optim = args.optim.config();
     opts.seed = args.seed;
     let dev = device(args.device)?.autodiff();
     let bar = progress::bar(args.steps, "train");
