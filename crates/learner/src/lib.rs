@@ -98,10 +98,12 @@ struct Start {
 /// The trainer for `config`'s run: resumed from the newest valid checkpoint when there is
 /// one, new otherwise; with the de-duplication table that checkpoint kept.
 fn open_trainer(config: &LearnerConfig, network: &NetworkConfig, device: &Device) -> Result<Start> {
+    config.optim.check()?;
     let root = checkpoints_dir(&config.run);
     match checkpoint::latest_valid(&root)? {
         Some((dir, meta)) => {
             let trainer = checkpoint::resume_matching(&dir, &meta, network, device)?;
+            neonav_model::train::warn_unless_kept(&trainer.optim_config, &config.optim);
             let dedup = match meta.extra.get(DEDUP_KEY) {
                 Some(v) => serde_json::from_value(v.clone()).map_err(|e| {
                     LearnerError::Config(format!("{}: unreadable {DEDUP_KEY}: {e}", dir.display()))

@@ -205,14 +205,7 @@ pub fn train(
         }
         (_, None) => Trainer::new(network.clone(), weights, opts.optim, device)?,
     };
-    if trainer.optim_config != opts.optim {
-        // The optimiser's state belongs to its settings; a resumed run keeps both.
-        tracing::warn!(
-            checkpoint = ?trainer.optim_config,
-            asked = ?opts.optim,
-            "resuming with the checkpoint's optimiser settings, not the ones asked for"
-        );
-    }
+    crate::train::warn_unless_kept(&trainer.optim_config, &opts.optim);
     device.seed(mix_seed(&[opts.seed, trainer.step]));
     // Rollout streams are seeded by the step, so a resumed run draws fresh tasks.
     let mut collector = Collector::new(

@@ -63,6 +63,18 @@ impl OptimConfig {
     }
 }
 
+/// A resumed run keeps the optimiser settings its state was built with; says so when the
+/// command line asked for others.
+pub fn warn_unless_kept(kept: &OptimConfig, asked: &OptimConfig) {
+    if kept != asked {
+        tracing::warn!(
+            checkpoint = ?kept,
+            asked = ?asked,
+            "resuming with the checkpoint's optimiser settings, not the ones asked for"
+        );
+    }
+}
+
 pub fn rmsprop(cfg: &OptimConfig) -> ModuleOptimizer {
     // PyTorch's RMSprop has no momentum unless asked; burn's default has 0.9.
     RmsPropConfig::new()

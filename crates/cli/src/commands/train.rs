@@ -99,6 +99,7 @@ enum ModalityArg {
 /// loss weights, a resumed run keeps its checkpoint's.
 #[derive(Args, Clone)]
 pub struct OptimArgs {
+    /// RMSprop's learning rate.
     #[arg(long, default_value_t = 1e-4)]
     lr: f64,
     /// Global gradient-norm clip, or `none` to leave gradients unclipped.
