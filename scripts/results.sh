@@ -98,7 +98,8 @@ if missing:
 print("Training time is wall-clock for the whole run (rollouts, updates, checkpoints) and depends")
 print("on what else the machine was doing; the budget that is the same for every variant is the")
 print("number of updates. `random` collides rarely because it stops (ends the episode) with")
-print("probability 1/7 at every step.")
+print("probability 1/7 at every step. One seed: runs of one recipe spread by about ±0.02 in")
+print("success at these budgets (docs/learning.md has several seeds, longer runs and probes).")
 if by_distance:
     print("\n## Success by the task's shortest path\n")
     print("Success rate (episodes) by the length of the task's shortest path in actions, and the")
