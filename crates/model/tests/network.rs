@@ -364,16 +364,21 @@ fn a_tight_gradient_clip_shrinks_an_update_and_no_clip_leaves_it_whole() {
     use neonav_model::train::{OptimConfig, Trainer};
     let dev = device();
     let cfg = NetworkConfig::preset("tiny").unwrap();
-    // One update from the same weights on the same batch: its pre-clip norm and how far it
-    // moves the weights.
-    let update = |max_grad_norm| {
-        dev.seed(7);
+    let fresh = |max_grad_norm| {
         let optim = OptimConfig {
             max_grad_norm,
             ..OptimConfig::default()
         };
-        let mut trainer = Trainer::new(cfg.clone(), LossConfig::reference(), optim, &dev).unwrap();
-        let batch = random_batch(&trainer.network, 12, &dev);
+        Trainer::new(cfg.clone(), LossConfig::reference(), optim, &dev).unwrap()
+    };
+    // One update from the same weights on the same batch (the device's generator is shared
+    // with the tests running beside this one, so the weights are copied, not re-drawn):
+    // its pre-clip norm and how far it moves the weights.
+    let start = fresh(None);
+    let batch = random_batch(&start.network, 12, &dev);
+    let update = |max_grad_norm| {
+        let mut trainer = fresh(max_grad_norm);
+        trainer.model = start.model.clone();
         let before = flat_weights(&trainer.model);
         let norm = trainer.update(&batch).grad_norm;
         let after = flat_weights(&trainer.model);
@@ -388,10 +393,10 @@ fn a_tight_gradient_clip_shrinks_an_update_and_no_clip_leaves_it_whole() {
     };
     let (free_norm, free) = update(None);
     let (clipped_norm, clipped) = update(Some(1e-4));
-    // The reported norm is the one before clipping, the same either way.
+    // Far above the clip either way (the latent noise differs between the two updates).
     assert!(
-        (free_norm - clipped_norm).abs() <= 1e-6 * free_norm && free_norm > 1e-2,
-        "{free_norm} vs {clipped_norm}"
+        free_norm > 1e-2 && clipped_norm > 1e-2,
+        "{free_norm} and {clipped_norm}"
     );
     // RMSprop normalises each gradient by its running scale, but a gradient clipped far
     // below RMSprop's ε takes a much smaller step.
