@@ -170,6 +170,15 @@ fn worker_counters(p: Proc) -> serde_json::Value {
     serde_json::from_str(&line).unwrap()
 }
 
+/// One worker rolls out `max_shards` shards for the learner at `url` and delivers them;
+/// then waits until the learner has written checkpoint `id` in `run`.
+fn feed_until_checkpoint(url: &str, data: &Path, run: &Path, max_shards: &str, id: &str) {
+    worker_counters(worker(url, data, "w", &["--max-shards", max_shards]));
+    wait_for("a checkpoint", Duration::from_secs(60), || {
+        checkpoint_ids(run).iter().any(|c| c == id)
+    });
+}
+
 fn checkpoint_ids(run: &Path) -> Vec<String> {
     let mut ids: Vec<String> = std::fs::read_dir(run.join("checkpoints"))
         .map(|d| {
@@ -366,11 +375,7 @@ fn two_workers_train_a_learner_and_a_checkpoint_downloads_verified() {
 fn a_damaged_checkpoint_is_refused_on_download() {
     let (tmp, data, run) = fixture();
     let (_learner, url) = learner(&data, &run, &["--checkpoint-every", "3", "--steps", "3"]);
-    let w = worker(&url, &data, "w", &["--max-shards", "40"]);
-    worker_counters(w);
-    wait_for("a checkpoint", Duration::from_secs(60), || {
-        checkpoint_ids(&run).contains(&"step-0000000003".to_string())
-    });
+    feed_until_checkpoint(&url, &data, &run, "40", "step-0000000003");
     let weights = run.join("checkpoints/step-0000000003/weights.safetensors");
     let mut bytes = std::fs::read(&weights).unwrap();
     let mid = bytes.len() / 2;
@@ -406,11 +411,7 @@ fn a_damaged_checkpoint_is_refused_on_download() {
 fn an_evaluator_in_follow_mode_evaluates_new_checkpoints_at_its_stop_threshold() {
     let (tmp, data, run) = fixture();
     let (_learner, url) = learner(&data, &run, &["--checkpoint-every", "2", "--steps", "2"]);
-    let w = worker(&url, &data, "w", &["--max-shards", "30"]);
-    worker_counters(w);
-    wait_for("a checkpoint", Duration::from_secs(60), || {
-        checkpoint_ids(&run).contains(&"step-0000000002".to_string())
-    });
+    feed_until_checkpoint(&url, &data, &run, "30", "step-0000000002");
     let evaluator_args = |threshold: &str| {
         let mut cmd = Command::new(BIN);
         cmd.args(["evaluator", "--listen", "127.0.0.1:0", "--learner", &url])
@@ -472,11 +473,7 @@ fn a_learner_keeps_the_latent_sampling_and_optimiser_it_was_started_with() {
             ],
         );
         // Workers act with the policy snapshots of that network.
-        let w = worker(&url, &data, "w", &["--max-shards", "30"]);
-        worker_counters(w);
-        wait_for("a checkpoint", Duration::from_secs(60), || {
-            checkpoint_ids(&run).contains(&"step-0000000002".to_string())
-        });
+        feed_until_checkpoint(&url, &data, &run, "30", "step-0000000002");
     }
     let meta: serde_json::Value = serde_json::from_slice(
         &std::fs::read(run.join("checkpoints/step-0000000002/meta.json")).unwrap(),
@@ -878,10 +875,7 @@ fn an_evaluator_killed_mid_job_resumes_it_after_a_restart() {
             "no-tc",
         ],
     );
-    worker_counters(worker(&url, &data, "w", &["--max-shards", "30"]));
-    wait_for("a checkpoint", Duration::from_secs(60), || {
-        checkpoint_ids(&run).contains(&"step-0000000002".to_string())
-    });
+    feed_until_checkpoint(&url, &data, &run, "30", "step-0000000002");
     let (mut first, eval_url) = evaluator(&url, &data, &store);
     let req = succeeds(Command::new(BIN).args([
         "eval",

@@ -170,16 +170,22 @@ fn tiny_run(tasks: usize) -> (tempfile::TempDir, tempfile::TempDir, TrainOptions
     (data, run, o)
 }
 
-#[test]
-fn a_run_takes_the_stop_weight_it_is_given_and_refuses_a_bad_one() {
-    let (_data, run, mut o) = tiny_run(10);
-    let dev = Device::flex().autodiff();
-    o.loss = "balanced".into();
+/// `tiny_run` options for one update of one short segment, checkpointed, not evaluated.
+fn one_update_run() -> (tempfile::TempDir, tempfile::TempDir, TrainOptions) {
+    let (data, run, mut o) = tiny_run(10);
     o.steps = 1;
     o.checkpoint_every = 1;
     o.eval_every = 0;
     o.rollout.segments = 1;
     o.rollout.segment_len = 2;
+    (data, run, o)
+}
+
+#[test]
+fn a_run_takes_the_stop_weight_it_is_given_and_refuses_a_bad_one() {
+    let (_data, run, mut o) = one_update_run();
+    let dev = Device::flex().autodiff();
+    o.loss = "balanced".into();
     o.stop_weight = Some(0.0);
     let err = train(&o, &dev, |_| {}).err().expect("refused").to_string();
     assert!(err.contains("stop_weight"), "{err}");
@@ -197,13 +203,8 @@ fn a_run_takes_the_stop_weight_it_is_given_and_refuses_a_bad_one() {
 
 #[test]
 fn a_run_records_its_gradient_clip_and_refuses_a_bad_one_before_writing_anything() {
-    let (_data, run, mut o) = tiny_run(10);
+    let (_data, run, mut o) = one_update_run();
     let dev = Device::flex().autodiff();
-    o.steps = 1;
-    o.checkpoint_every = 1;
-    o.eval_every = 0;
-    o.rollout.segments = 1;
-    o.rollout.segment_len = 2;
     o.optim.max_grad_norm = Some(-1.0);
     let err = train(&o, &dev, |_| {}).err().expect("refused").to_string();
     assert!(err.contains("max_grad_norm"), "{err}");
@@ -225,13 +226,8 @@ fn a_run_records_its_gradient_clip_and_refuses_a_bad_one_before_writing_anything
 
 #[test]
 fn a_run_keeps_its_latent_std_and_older_checkpoints_read_as_the_reference() {
-    let (_data, run, mut o) = tiny_run(10);
+    let (_data, run, mut o) = one_update_run();
     let dev = Device::flex().autodiff();
-    o.steps = 1;
-    o.checkpoint_every = 1;
-    o.eval_every = 0;
-    o.rollout.segments = 1;
-    o.rollout.segment_len = 2;
     o.latent_std = Some(LatentStd::Softplus);
     train(&o, &dev, |_| {}).unwrap();
     let (dir, meta) = checkpoint::latest_valid(&checkpoints_dir(run.path()))
