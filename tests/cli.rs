@@ -419,6 +419,54 @@ fn train_eval_navigate_and_resume_on_the_tiny_preset() {
         "{diag}"
     );
 
+    // A centring run records the switch; resuming it must name it; its checkpoint evaluates.
+    let centred = tmp.path().join("centred");
+    let c = centred.to_str().unwrap();
+    let centred_train = |steps: &str, extra: &[&str]| {
+        let mut args = vec![
+            "train",
+            "--data",
+            d,
+            "--out",
+            c,
+            "--preset",
+            "tiny",
+            "--steps",
+            steps,
+            "--eval-every",
+            "0",
+            "--segments",
+            "1",
+            "--segment-len",
+            "2",
+        ];
+        args.extend_from_slice(extra);
+        ok(&args)
+    };
+    centred_train("1", &["--center-input"]);
+    let meta: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(centred.join("checkpoints/step-0000000001/meta.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(meta["network"]["center_input"], true, "{meta}");
+    let err = fails(&[
+        "train", "--data", d, "--out", c, "--preset", "tiny", "--steps", "2", "--resume",
+    ]);
+    assert!(err.contains("--center-input"), "{err}");
+    centred_train("2", &["--resume", "--center-input"]);
+    let eval: serde_json::Value = serde_json::from_str(&ok(&[
+        "eval",
+        "--checkpoint",
+        c,
+        "--data",
+        d,
+        "--tasks",
+        "3",
+        "--json",
+    ]))
+    .unwrap();
+    assert_eq!(eval["episodes"], 3);
+
     // A damaged checkpoint is refused with the file named.
     let ckpt = run.join("checkpoints/step-0000000003/weights.safetensors");
     let bytes = std::fs::read(&ckpt).unwrap();

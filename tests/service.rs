@@ -453,7 +453,7 @@ fn an_evaluator_in_follow_mode_evaluates_new_checkpoints_at_its_stop_threshold()
 }
 
 #[test]
-fn a_learner_keeps_the_latent_sampling_and_optimiser_it_was_started_with() {
+fn a_learner_keeps_the_network_and_optimiser_it_was_started_with() {
     let (_tmp, data, run) = fixture();
     {
         let (_learner, url) = learner(
@@ -462,6 +462,7 @@ fn a_learner_keeps_the_latent_sampling_and_optimiser_it_was_started_with() {
             &[
                 "--latent-std",
                 "softplus",
+                "--center-input",
                 "--lr",
                 "0.0003",
                 "--max-grad-norm",
@@ -480,6 +481,7 @@ fn a_learner_keeps_the_latent_sampling_and_optimiser_it_was_started_with() {
     )
     .unwrap();
     assert_eq!(meta["network"]["latent_std"], "softplus", "{meta}");
+    assert_eq!(meta["network"]["center_input"], true, "{meta}");
     assert_eq!(meta["optim"]["learning_rate"], 0.0003, "{meta}");
     assert!(meta["optim"]["max_grad_norm"].is_null(), "{meta}");
     // Restarted with the reference sampling, it refuses the run instead of mixing the two.

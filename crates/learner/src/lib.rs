@@ -50,6 +50,9 @@ pub struct LearnerConfig {
     /// How the Gaussian heads sample (absent: the reference code's σ = exp(s/2)).
     #[serde(default)]
     pub latent_std: Option<LatentStd>,
+    /// Centre the input by a mean image of training views (see `Encoder::input_mean`).
+    #[serde(default)]
+    pub center_input: bool,
     pub optim: OptimConfig,
     pub replay: ReplayConfig,
     pub trainer: TrainerSettings,
@@ -75,6 +78,7 @@ impl LearnerConfig {
             loss: "reference".into(),
             detach_neo_target: false,
             latent_std: None,
+            center_input: false,
             optim: OptimConfig::default(),
             replay: ReplayConfig::default(),
             trainer: TrainerSettings::default(),
@@ -145,7 +149,8 @@ pub async fn serve(
     let dataset = Dataset::open(&config.data)?;
     let network = NetworkConfig::preset(&config.preset)?
         .with_variant(config.variant)
-        .with_latent_std(LatentStd::recorded(config.latent_std));
+        .with_latent_std(LatentStd::recorded(config.latent_std))
+        .with_center_input(NetworkConfig::recorded_centering(config.center_input));
     check_dataset_fits(&dataset, &config.preset, &network)?;
     std::fs::create_dir_all(&config.run).map_err(|source| LearnerError::Io {
         path: config.run.clone(),

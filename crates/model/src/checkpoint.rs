@@ -318,7 +318,7 @@ pub fn resume_matching(
 ) -> Result<Trainer> {
     if &meta.network != network {
         return Err(ModelError::Config(format!(
-            "{} was trained with another network ({} / {}); continue it with the same --preset, --variant, --modality and --latent-std",
+            "{} was trained with another network ({} / {}); continue it with the same --preset, --variant, --modality, --latent-std and --center-input",
             dir.display(),
             meta.preset,
             meta.variant

@@ -168,6 +168,9 @@ pub struct NetworkConfig {
     pub variant: Variant,
     /// How the Gaussian heads sample the latent code (absent: the reference code's way).
     pub latent_std: Option<LatentStd>,
+    /// Subtract a per-pixel mean image of the training views from every input image
+    /// (absent or false: the reference code's raw input). See `Encoder::input_mean`.
+    pub center_input: Option<bool>,
 }
 
 /// How a Gaussian head's s = softplus(·) becomes the standard deviation it samples with.
@@ -217,6 +220,17 @@ impl NetworkConfig {
                 "unknown preset {other:?} (expected paper, small or tiny)"
             ))),
         }
+    }
+
+    /// Whether the CNN subtracts a mean image from its input.
+    pub fn centers_input(&self) -> bool {
+        self.center_input.unwrap_or(false)
+    }
+
+    /// What a `NetworkConfig` records for `chosen`: no centring as absent, as checkpoints
+    /// from before the switch have it, so that either resumes the other.
+    pub fn recorded_centering(chosen: bool) -> Option<bool> {
+        chosen.then_some(true)
     }
 
     pub fn in_channels(&self) -> usize {

@@ -1,9 +1,16 @@
 //! The CNN φ shared by every image: stride-2 spectrally normalised convolutions down to
 //! 4×4 (four of them for 64×64 images: 2→64→128→256→512 in the `paper` preset), each
 //! followed by LeakyReLU(0.1); a plain 4×4 convolution to a 1×1 feature; Linear + ReLU.
+//!
+//! Optionally the input is centred first, by a per-pixel mean image of training views.
+//! Depth images of rooms share most of their pixels (floor, ceiling, the validity mask), and
+//! a fresh zero-bias, spectrally normalised CNN passes that shared part on at nearly full
+//! strength while the part that tells views apart is a few per cent of its output; the
+//! heads then see almost the same feature for every view, and learning starts slowly.
+//! Subtracting the mean leaves only what differs between views.
 
 use burn::config::Config;
-use burn::module::Module;
+use burn::module::{Module, Param};
 use burn::nn::Linear;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::tensor::activation::relu;
@@ -22,6 +29,12 @@ pub struct EncoderConfig {
     pub downsamplings: usize,
     pub width: usize,
     pub feature: usize,
+    /// Side of the square input images (the mean image's size when centring).
+    #[config(default = 64)]
+    pub image_size: usize,
+    /// Hold a mean image to subtract from every input (see the module doc).
+    #[config(default = false)]
+    pub center_input: bool,
 }
 
 #[derive(Module, Debug)]
@@ -29,6 +42,10 @@ pub struct Encoder {
     pub convs: Vec<SnConv2d>,
     pub last: Conv2d,
     pub fc: Linear,
+    /// Per-pixel mean of training images, [C, S, S], subtracted from every input. Not
+    /// trained: a fresh run sets it from its first batch (`set_input_mean`), and it travels
+    /// in checkpoints with the weights. Zero until set.
+    pub input_mean: Option<Param<Tensor<3>>>,
 }
 
 impl EncoderConfig {
@@ -49,14 +66,27 @@ impl EncoderConfig {
             convs,
             last: crate::init::conv2d(Conv2dConfig::new([channels, self.feature], [4, 4]), device),
             fc: crate::init::linear(self.feature, self.feature, device),
+            input_mean: self.center_input.then(|| {
+                frozen(Tensor::zeros(
+                    [self.in_channels, self.image_size, self.image_size],
+                    device,
+                ))
+            }),
         }
     }
+}
+
+fn frozen(mean: Tensor<3>) -> Param<Tensor<3>> {
+    Param::from_tensor(mean.detach()).set_require_grad(false)
 }
 
 impl Encoder {
     /// [N, C, S, S] → [N, F].
     pub fn forward(&self, images: Tensor<4>) -> Tensor<2> {
-        let mut x = images;
+        let mut x = match &self.input_mean {
+            Some(mean) => images - mean.val().unsqueeze::<4>(),
+            None => images,
+        };
         for conv in &self.convs {
             x = conv.forward(x, Activation::LeakyRelu(NEGATIVE_SLOPE));
         }
@@ -84,6 +114,17 @@ impl Encoder {
             Some(bias) => y + bias.val().unsqueeze(),
             None => y,
         }
+    }
+
+    /// Sets the mean image to the per-pixel mean of `images` [N, C, S, S]; does nothing
+    /// for an encoder that does not centre. Returns whether it centres.
+    pub fn set_input_mean(&mut self, images: &Tensor<4>) -> bool {
+        let Some(mean) = &mut self.input_mean else {
+            return false;
+        };
+        let [_, c, h, w] = images.dims();
+        *mean = frozen(images.clone().mean_dim(0).reshape([c, h, w]));
+        true
     }
 
     pub fn power_iteration(&mut self) {

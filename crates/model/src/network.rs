@@ -144,6 +144,8 @@ impl NetworkConfig {
         };
         Ok(NeoNav {
             phi: EncoderConfig::new(self.in_channels(), self.downsamplings()?, self.cnn_width, f)
+                .with_image_size(self.image_size)
+                .with_center_input(self.centers_input())
                 .init(device),
             fuse1: crate::init::linear(2 * f, f, device),
             fuse2: crate::init::linear(f, f, device),

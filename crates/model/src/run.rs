@@ -45,6 +45,9 @@ pub struct TrainOptions {
     /// How the Gaussian heads sample (absent: the reference code's σ = exp(s/2)).
     #[serde(default)]
     pub latent_std: Option<LatentStd>,
+    /// Centre the input by a mean image of training views (see `Encoder::input_mean`).
+    #[serde(default)]
+    pub center_input: bool,
     /// Train until this many updates in total (a resumed run counts its earlier ones).
     pub steps: u64,
     pub checkpoint_every: u64,
@@ -69,6 +72,7 @@ impl TrainOptions {
             detach_neo_target: false,
             stop_weight: None,
             latent_std: None,
+            center_input: false,
             steps: 1000,
             checkpoint_every: 100,
             keep_checkpoints: 3,
@@ -179,7 +183,8 @@ pub fn train(
     let network = NetworkConfig::preset(&opts.preset)?
         .with_variant(opts.variant)
         .with_modality(opts.modality)
-        .with_latent_std(LatentStd::recorded(opts.latent_std));
+        .with_latent_std(LatentStd::recorded(opts.latent_std))
+        .with_center_input(NetworkConfig::recorded_centering(opts.center_input));
     check_dataset_fits(&dataset, &opts.preset, &network)?;
     check_modality(train_scenes.iter().chain(&test_scenes), opts.modality)?;
     let train_experts: Vec<SceneExperts> = dataset.experts(&train_scenes);

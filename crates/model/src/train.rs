@@ -199,6 +199,12 @@ impl Trainer {
     }
 
     pub fn update(&mut self, batch: &Batch) -> UpdateStats {
+        if self.step == 0 && self.model.phi.set_input_mean(&batch.images) {
+            tracing::info!(
+                images = batch.images.dims()[0],
+                "input mean image set from the first batch"
+            );
+        }
         self.model.power_iteration();
         let (out, next) = forward_batch(&self.model, batch);
         let next = if self.loss.detach_neo_target {

@@ -435,3 +435,80 @@ fn a_tight_gradient_clip_shrinks_an_update_and_no_clip_leaves_it_whole() {
         assert!(err.contains(field), "{err}");
     }
 }
+
+/// The per-pixel mean of `n` images of `per` values each, in float64.
+fn pixel_mean(images: &[f32], n: usize, per: usize) -> Vec<f32> {
+    (0..per)
+        .map(|i| ((0..n).map(|k| images[k * per + i] as f64).sum::<f64>() / n as f64) as f32)
+        .collect()
+}
+
+#[test]
+fn a_centring_encoder_subtracts_the_mean_image_it_was_given() {
+    let dev = Device::flex();
+    let (n, per) = (5, 2 * 16 * 16);
+    let model = NetworkConfig::preset("tiny")
+        .unwrap()
+        .with_center_input(Some(true))
+        .init(&dev)
+        .unwrap();
+    let images = Tensor::<4>::random([n, 2, 16, 16], Distribution::Default, &dev);
+    let pixels = values(images.clone());
+    let mut centred = model.clone();
+    assert!(centred.phi.set_input_mean(&images));
+    let mean = pixel_mean(&pixels, n, per);
+    let shifted: Vec<f32> = pixels
+        .iter()
+        .enumerate()
+        .map(|(k, v)| v - mean[k % per])
+        .collect();
+    // Until a mean is set it is zero, so the unset encoder on shifted images is the
+    // reference.
+    let expected = values(model.phi.forward(Tensor::from_data(
+        TensorData::new(shifted, [n, 2, 16, 16]),
+        &dev,
+    )));
+    let uncentred = values(model.phi.forward(images.clone()));
+    let got = values(centred.phi.forward(images));
+    for (a, b) in got.iter().zip(&expected) {
+        assert!((a - b).abs() <= 1e-5 * (1.0 + b.abs()), "{a} vs {b}");
+    }
+    assert_ne!(got, uncentred, "centring changed nothing");
+    // An encoder that does not centre holds no mean and ignores the call.
+    let mut plain = NetworkConfig::preset("tiny").unwrap().init(&dev).unwrap();
+    assert!(
+        !plain
+            .phi
+            .set_input_mean(&Tensor::zeros([1, 2, 16, 16], &dev))
+    );
+    assert!(plain.phi.input_mean.is_none());
+}
+
+#[test]
+fn a_fresh_trainer_takes_its_mean_image_from_the_first_batch_and_never_trains_it() {
+    use neonav_model::batch::random_batch;
+    use neonav_model::config::LossConfig;
+    use neonav_model::train::{OptimConfig, Trainer};
+    let dev = device();
+    let cfg = NetworkConfig::preset("tiny")
+        .unwrap()
+        .with_center_input(Some(true));
+    let mut trainer =
+        Trainer::new(cfg, LossConfig::reference(), OptimConfig::default(), &dev).unwrap();
+    let first = random_batch(&trainer.network, 4, &dev);
+    let mean_of = |t: &Trainer| values(t.model.phi.input_mean.as_ref().unwrap().val());
+    assert!(mean_of(&trainer).iter().all(|&v| v == 0.0));
+    trainer.update(&first);
+    let [n, _, _, _] = first.images.dims();
+    let expected = pixel_mean(&values(first.images.clone()), n, 2 * 16 * 16);
+    let set = mean_of(&trainer);
+    for (a, b) in set.iter().zip(&expected) {
+        assert!((a - b).abs() <= 1e-5, "{a} vs {b}");
+    }
+    // Later batches and the optimiser leave it alone.
+    for _ in 0..3 {
+        let batch = random_batch(&trainer.network, 4, &dev);
+        trainer.update(&batch);
+    }
+    assert_eq!(mean_of(&trainer), set);
+}

@@ -256,6 +256,53 @@ fn a_run_keeps_its_latent_std_and_older_checkpoints_read_as_the_reference() {
     );
 }
 
+#[test]
+fn a_centring_run_keeps_its_mean_image_in_checkpoints_and_refuses_to_resume_without_it() {
+    let (_data, run, mut o) = one_update_run();
+    let dev = Device::flex().autodiff();
+    o.center_input = true;
+    train(&o, &dev, |_| {}).unwrap();
+    let (dir, meta) = checkpoint::latest_valid(&checkpoints_dir(run.path()))
+        .unwrap()
+        .unwrap();
+    assert_eq!(meta.network.center_input, Some(true));
+    let (model, _) = checkpoint::load_model(&dir, &dev).unwrap();
+    let mean_of = |m: &neonav_model::NeoNav| {
+        m.phi
+            .input_mean
+            .as_ref()
+            .expect("a centring network holds a mean image")
+            .val()
+            .into_data()
+            .try_into_vec::<f32>()
+            .unwrap()
+    };
+    let mean = mean_of(&model);
+    // Depth over its range and the validity mask both lie in [0, 1], and so does their mean.
+    assert!(mean.iter().all(|v| (0.0..=1.0).contains(v)), "{mean:?}");
+    assert!(
+        mean.iter().any(|&v| v > 0.0),
+        "the mean image was never set"
+    );
+    // A resumed run keeps the mean it was started with.
+    o.resume = true;
+    o.steps = 2;
+    let resumed = train(&o, &dev, |_| {}).unwrap();
+    assert_eq!(resumed.step, 2);
+    assert_eq!(mean_of(&resumed.model), mean);
+    // Without the switch it is another network.
+    o.center_input = false;
+    o.steps = 3;
+    let err = train(&o, &dev, |_| {}).err().expect("refused").to_string();
+    assert!(err.contains("--center-input"), "{err}");
+    // A network config written before the switch existed has no such field.
+    let mut json = serde_json::to_value(NetworkConfig::preset("small").unwrap()).unwrap();
+    json.as_object_mut().unwrap().remove("center_input");
+    let old: NetworkConfig = serde_json::from_value(json).unwrap();
+    assert!(!old.centers_input());
+    assert!(old.init(&Device::flex()).unwrap().phi.input_mean.is_none());
+}
+
 /// `evaluate_model` on depth input, without progress reports.
 fn evaluate_depth(
     model: &neonav_model::NeoNav,

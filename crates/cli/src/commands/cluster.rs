@@ -56,6 +56,9 @@ pub struct LocalArgs {
     /// How the latent code is sampled: exp-half (the reference's) or softplus (σ = s).
     #[arg(long, value_enum, default_value_t = LatentStdArg::ExpHalf)]
     latent_std: LatentStdArg,
+    /// Centre the input by a per-pixel mean image of training views.
+    #[arg(long)]
+    center_input: bool,
     #[command(flatten)]
     optim: OptimArgs,
     /// Test tasks in the final evaluation.
@@ -186,6 +189,9 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
     learner_args.extend(args.optim.to_args());
     if args.detach_neo_target {
         learner_args.push(s("--detach-neo-target"));
+    }
+    if args.center_input {
+        learner_args.push(s("--center-input"));
     }
     let (mut learner, addr) = start(
         "learner",

@@ -148,6 +148,10 @@ pub struct LearnerArgs {
     /// name the same as its checkpoints.
     #[arg(long, value_enum, default_value_t = LatentStdArg::ExpHalf)]
     latent_std: LatentStdArg,
+    /// Subtract a per-pixel mean image (of the first batch's training views, kept in the
+    /// checkpoint) from every input image. A restarted learner must say the same.
+    #[arg(long)]
+    center_input: bool,
     #[command(flatten)]
     optim: OptimArgs,
     /// Stop training after this many updates in total (the learner keeps serving).
@@ -189,6 +193,7 @@ pub fn run_learner(args: LearnerArgs) -> Result<()> {
     config.loss = args.loss;
     config.detach_neo_target = args.detach_neo_target;
     config.latent_std = Some(args.latent_std.into());
+    config.center_input = args.center_input;
     config.optim = args.optim.config();
     config.trainer.max_steps = args.steps;
     config.trainer.checkpoint_every = args.checkpoint_every;

@@ -81,6 +81,11 @@ pub struct TrainArgs {
     /// network: a resumed run must name the same.
     #[arg(long, value_enum, default_value_t = LatentStdArg::ExpHalf)]
     latent_std: LatentStdArg,
+    /// Subtract a per-pixel mean image (of the first batch's training views, kept in the
+    /// checkpoint) from every input image. Part of the network: a resumed run must say the
+    /// same.
+    #[arg(long)]
+    center_input: bool,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     #[arg(long, value_enum, default_value_t = DeviceKind::Cpu)]
@@ -193,6 +198,7 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
     opts.detach_neo_target = args.detach_neo_target;
     opts.stop_weight = args.stop_weight;
     opts.latent_std = Some(args.latent_std.into());
+    opts.center_input = args.center_input;
     opts.steps = args.steps;
     opts.resume = args.resume;
     opts.checkpoint_every = args.checkpoint_every;
