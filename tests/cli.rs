@@ -484,6 +484,41 @@ fn train_eval_navigate_and_resume_on_the_tiny_preset() {
 }
 
 #[test]
+fn the_same_seed_trains_the_same_run_and_another_seed_does_not() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = tmp.path().join("bench");
+    tiny(&ds);
+    let weights_after_two_updates = |name: &str, seed: &str| {
+        let run = tmp.path().join(name);
+        ok(&[
+            "train",
+            "--data",
+            ds.to_str().unwrap(),
+            "--out",
+            run.to_str().unwrap(),
+            "--preset",
+            "tiny",
+            "--steps",
+            "2",
+            "--checkpoint-every",
+            "2",
+            "--eval-every",
+            "0",
+            "--segments",
+            "2",
+            "--segment-len",
+            "3",
+            "--seed",
+            seed,
+        ]);
+        std::fs::read(run.join("checkpoints/step-0000000002/weights.safetensors")).unwrap()
+    };
+    let first = weights_after_two_updates("first", "5");
+    assert_eq!(first, weights_after_two_updates("again", "5"));
+    assert_ne!(first, weights_after_two_updates("other", "6"));
+}
+
+#[test]
 fn model_benchmarks_print_their_figures() {
     let out = ok(&[
         "bench", "train", "--preset", "tiny", "--batch", "6", "--iters", "1", "--json",

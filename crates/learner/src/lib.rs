@@ -121,11 +121,12 @@ fn open_trainer(config: &LearnerConfig, network: &NetworkConfig, device: &Device
             })
         }
         None => Ok(Start {
-            trainer: Trainer::new(
+            trainer: Trainer::seeded(
                 network.clone(),
                 LossConfig::named(&config.loss)?.with_detach_neo_target(config.detach_neo_target),
                 config.optim,
                 device,
+                config.seed,
             )?,
             dedup: DedupTable::new(),
             checkpoint: None,

@@ -208,7 +208,7 @@ pub fn train(
                 dir.display()
             )));
         }
-        (_, None) => Trainer::new(network.clone(), weights, opts.optim, device)?,
+        (_, None) => Trainer::seeded(network.clone(), weights, opts.optim, device, opts.seed)?,
     };
     crate::train::warn_unless_kept(&trainer.optim_config, &opts.optim);
     device.seed(mix_seed(&[opts.seed, trainer.step]));

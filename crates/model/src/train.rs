@@ -198,6 +198,20 @@ impl Trainer {
         })
     }
 
+    /// A fresh trainer whose initial weights and spectral-norm vectors are drawn after
+    /// seeding the device's generator from `seed`: the same seed starts the same run.
+    pub fn seeded(
+        network: NetworkConfig,
+        loss: LossConfig,
+        optim_config: OptimConfig,
+        device: &Device,
+        seed: u64,
+    ) -> Result<Self> {
+        // A stream of its own, apart from the per-step seeds a run draws its noise from.
+        device.seed(neonav_env::rng::mix_seed(&[seed, u64::MAX]));
+        Self::new(network, loss, optim_config, device)
+    }
+
     pub fn update(&mut self, batch: &Batch) -> UpdateStats {
         if self.step == 0 && self.model.phi.set_input_mean(&batch.images) {
             tracing::info!(
