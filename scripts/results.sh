@@ -51,7 +51,9 @@ echo "$COMMIT" > "$OUT/commit"
 fi
 
 python3 - "$OUT" "$STEPS" "$TASKS" "$SEED" "$(cat "$OUT/commit" 2>/dev/null || echo "$COMMIT")" "$(nproc)" > docs/results.md <<'PY'
-import csv, json, os, sys
+import csv, os, sys
+sys.path.insert(0, "scripts")
+from run_table import print_table, result_row
 out, steps, tasks, seed, commit, cores = sys.argv[1:]
 try:
     flags = open(f"{out}/train_flags").read().strip()
@@ -62,15 +64,11 @@ variants = ["ours", "no-vg", "no-cp", "no-tc", "neonav", "td-a3c-il", "random"]
 buckets = [(1, 4), (5, 9), (10, 19), (20, 100)]
 rows, by_distance, missing = [], [], []
 for v in variants:
-    if not os.path.exists(f"{out}/{v}.json"):
+    row = result_row(out, v, f"`{v}`")
+    if row is None:
         missing.append(v)
         continue
-    r = json.load(open(f"{out}/{v}.json"))
-    try:
-        secs = open(f"{out}/{v}.seconds").read().strip() + " s"
-    except FileNotFoundError:
-        secs = "–"
-    rows.append((v, r["success"], r["spl"], r["collisions"], r["episodes"], secs))
+    rows.append(row)
     if os.path.exists(f"{out}/{v}.csv"):
         episodes = list(csv.DictReader(open(f"{out}/{v}.csv")))
         cells = []
@@ -88,11 +86,7 @@ print(f"Budget: {steps} training updates per variant (`small` preset, on-policy 
 print("RMSprop with the paper's settings unless the flags say otherwise, " + (f"training flags `{flags}`" if flags else "reference loss weights, 60 steps from 6 trajectories per update") + f"); seed {seed};")
 print(f"evaluation on the first {tasks} tasks of the default benchmark's test file (3 unseen homes),")
 print("sampling actions, the same per-episode seeds for every variant.\n")
-print("| variant | success | SPL | collisions / episode | episodes | training time |")
-print("|---|---|---|---|---|---|")
-for v, s, spl, c, n, secs in rows:
-    print(f"| `{v}` | {s:.3f} | {spl:.3f} | {c:.2f} | {n} | {secs} |")
-print()
+print_table("variant", rows)
 if missing:
     print("Not run yet: " + ", ".join(f"`{v}`" for v in missing) + ".\n")
 print("Training time is wall-clock for the whole run (rollouts, updates, checkpoints) and depends")
