@@ -483,6 +483,24 @@ fn train_eval_navigate_and_resume_on_the_tiny_preset() {
     assert!(err.contains("weights.safetensors"), "{err}");
 }
 
+/// Each tensor's bytes in a safetensors file, by name. The file's own bytes are no test of
+/// equal weights: the header's metadata map is written in no fixed order.
+fn tensors_by_name(path: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
+    let bytes = std::fs::read(path).unwrap();
+    let header_len = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Map<String, serde_json::Value> =
+        serde_json::from_slice(&bytes[8..8 + header_len]).unwrap();
+    let data = &bytes[8 + header_len..];
+    header
+        .into_iter()
+        .filter(|(name, _)| name != "__metadata__")
+        .map(|(name, info)| {
+            let at = |i: usize| info["data_offsets"][i].as_u64().unwrap() as usize;
+            (name, data[at(0)..at(1)].to_vec())
+        })
+        .collect()
+}
+
 #[test]
 fn the_same_seed_trains_the_same_run_and_another_seed_does_not() {
     let tmp = tempfile::tempdir().unwrap();
@@ -511,7 +529,7 @@ fn the_same_seed_trains_the_same_run_and_another_seed_does_not() {
             "--seed",
             seed,
         ]);
-        std::fs::read(run.join("checkpoints/step-0000000002/weights.safetensors")).unwrap()
+        tensors_by_name(&run.join("checkpoints/step-0000000002/weights.safetensors"))
     };
     let first = weights_after_two_updates("first", "5");
     assert_eq!(first, weights_after_two_updates("again", "5"));
