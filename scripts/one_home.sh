@@ -51,7 +51,8 @@ if [ -z "${RENDER_ONLY:-}" ]; then
 for run in $RUNS; do
   if [ "$run" = random ]; then
     "$BIN" eval --variant random --data "$DATA" --split test --tasks "$TASKS" --seed "$SEED" \
-      --json > "$OUT/random.json"
+      --json > "$OUT/random.json.part"
+    mv "$OUT/random.json.part" "$OUT/random.json"
     continue
   fi
   flags=$(run_flags "$run")
@@ -62,7 +63,8 @@ for run in $RUNS; do
     $RECIPE $flags
   echo $(( $(date +%s) - start )) > "$OUT/$run.seconds"
   "$BIN" eval --checkpoint "$OUT/$run" --data "$DATA" --split test --tasks "$TASKS" \
-    --seed "$SEED" --json > "$OUT/$run.json"
+    --seed "$SEED" --json > "$OUT/$run.json.part"
+  mv "$OUT/$run.json.part" "$OUT/$run.json"
 done
 echo "$COMMIT" > "$OUT/commit"
 fi

@@ -35,7 +35,8 @@ if [ -z "${RENDER_ONLY:-}" ]; then
 for variant in $VARIANTS; do
   if [ "$variant" = random ]; then
     "$BIN" eval --variant random --data "$DATA" --split test --tasks "$TASKS" --seed "$SEED" \
-      --json --csv "$OUT/random.csv" > "$OUT/random.json"
+      --json --csv "$OUT/random.csv" > "$OUT/random.json.part"
+    mv "$OUT/random.json.part" "$OUT/random.json"
     continue
   fi
   rm -rf "${OUT:?}/$variant"
@@ -44,7 +45,8 @@ for variant in $VARIANTS; do
     --steps "$STEPS" --eval-every 0 --checkpoint-every "$STEPS" --seed "$SEED" $TRAIN_FLAGS
   echo $(( $(date +%s) - start )) > "$OUT/$variant.seconds"
   "$BIN" eval --checkpoint "$OUT/$variant" --data "$DATA" --split test --tasks "$TASKS" \
-    --seed "$SEED" --json --csv "$OUT/$variant.csv" > "$OUT/$variant.json"
+    --seed "$SEED" --json --csv "$OUT/$variant.csv" > "$OUT/$variant.json.part"
+  mv "$OUT/$variant.json.part" "$OUT/$variant.json"
 done
 echo "$TRAIN_FLAGS" > "$OUT/train_flags"
 echo "$COMMIT" > "$OUT/commit"
