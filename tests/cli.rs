@@ -32,6 +32,15 @@ fn fails(args: &[&str]) -> String {
     String::from_utf8_lossy(&out.stderr).into_owned()
 }
 
+/// `neonav train` of the tiny preset on `data` into `out` for `steps` updates, then `extra`.
+fn tiny_train<'a>(data: &'a str, out: &'a str, steps: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
+    let mut args = vec![
+        "train", "--data", data, "--out", out, "--preset", "tiny", "--steps", steps,
+    ];
+    args.extend_from_slice(extra);
+    args
+}
+
 fn tiny(dir: &Path) {
     let d = dir.to_str().unwrap();
     ok(&[
@@ -249,16 +258,7 @@ fn train_eval_navigate_and_resume_on_the_tiny_preset() {
     let run = tmp.path().join("run");
     let r = run.to_str().unwrap();
     let train = |steps: &str, extra: &[&str]| {
-        let mut args = vec![
-            "train",
-            "--data",
-            d,
-            "--out",
-            r,
-            "--preset",
-            "tiny",
-            "--steps",
-            steps,
+        let short_segments = [
             "--checkpoint-every",
             "2",
             "--eval-every",
@@ -270,8 +270,10 @@ fn train_eval_navigate_and_resume_on_the_tiny_preset() {
             "--segment-len",
             "4",
         ];
-        args.extend_from_slice(extra);
-        args.into_iter().map(String::from).collect::<Vec<_>>()
+        tiny_train(d, r, steps, &[&short_segments[..], extra].concat())
+            .into_iter()
+            .map(String::from)
+            .collect::<Vec<_>>()
     };
     let first = train("2", &["--max-grad-norm", "none"]);
     let out = ok(&as_refs(&first));
@@ -423,25 +425,13 @@ fn train_eval_navigate_and_resume_on_the_tiny_preset() {
     let centred = tmp.path().join("centred");
     let c = centred.to_str().unwrap();
     let centred_train = |steps: &str, extra: &[&str]| {
-        let mut args = vec![
-            "train",
-            "--data",
+        let one_segment = ["--eval-every", "0", "--segments", "1", "--segment-len", "2"];
+        ok(&tiny_train(
             d,
-            "--out",
             c,
-            "--preset",
-            "tiny",
-            "--steps",
             steps,
-            "--eval-every",
-            "0",
-            "--segments",
-            "1",
-            "--segment-len",
-            "2",
-        ];
-        args.extend_from_slice(extra);
-        ok(&args)
+            &[&one_segment[..], extra].concat(),
+        ))
     };
     centred_train("1", &["--center-input"]);
     let meta: serde_json::Value = serde_json::from_slice(
@@ -449,9 +439,7 @@ fn train_eval_navigate_and_resume_on_the_tiny_preset() {
     )
     .unwrap();
     assert_eq!(meta["network"]["center_input"], true, "{meta}");
-    let err = fails(&[
-        "train", "--data", d, "--out", c, "--preset", "tiny", "--steps", "2", "--resume",
-    ]);
+    let err = fails(&tiny_train(d, c, "2", &["--resume"]));
     assert!(err.contains("--center-input"), "{err}");
     centred_train("2", &["--resume", "--center-input"]);
     let eval: serde_json::Value = serde_json::from_str(&ok(&[
@@ -508,27 +496,23 @@ fn the_same_seed_trains_the_same_run_and_another_seed_does_not() {
     tiny(&ds);
     let weights_after_two_updates = |name: &str, seed: &str| {
         let run = tmp.path().join(name);
-        ok(&[
-            "train",
-            "--data",
+        ok(&tiny_train(
             ds.to_str().unwrap(),
-            "--out",
             run.to_str().unwrap(),
-            "--preset",
-            "tiny",
-            "--steps",
             "2",
-            "--checkpoint-every",
-            "2",
-            "--eval-every",
-            "0",
-            "--segments",
-            "2",
-            "--segment-len",
-            "3",
-            "--seed",
-            seed,
-        ]);
+            &[
+                "--checkpoint-every",
+                "2",
+                "--eval-every",
+                "0",
+                "--segments",
+                "2",
+                "--segment-len",
+                "3",
+                "--seed",
+                seed,
+            ],
+        ));
         tensors_by_name(&run.join("checkpoints/step-0000000002/weights.safetensors"))
     };
     let first = weights_after_two_updates("first", "5");
