@@ -7,7 +7,7 @@
 # homes and tasks, to STEPS updates with a checkpoint every 1,000; evaluates the
 # checkpoints at EVAL_AT on TASKS test tasks, probes the last one on both splits
 # (`neonav diagnose`), and writes docs/long-runs.md.
-#   STEPS=20000 scripts/long_runs.sh
+#   STEPS=16000 scripts/long_runs.sh
 # Two single-threaded instances can share a 2-core machine (about 8,000 updates an hour
 # each there):
 #   RUNS=homes8 RAYON_NUM_THREADS=1 scripts/long_runs.sh &
@@ -19,7 +19,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-STEPS=${STEPS:-20000}
+STEPS=${STEPS:-16000}
 EVAL_AT=${EVAL_AT:-$(seq -s ' ' $((STEPS / 5)) $((STEPS / 5)) "$STEPS")}
 TASKS=${TASKS:-500}
 PROBE_TASKS=${PROBE_TASKS:-200}
@@ -109,7 +109,8 @@ def load(path):
     return json.load(open(path)) if os.path.exists(path) else None
 
 print("# Long runs on the whole benchmark\n")
-print(f"Produced by `scripts/long_runs.sh` at commit `{commit}` on a {cores}-core machine (CPU, flex backend).")
+print(f"Produced by `scripts/long_runs.sh` with `neonav` built at commit `{commit}`, on a {cores}-core machine (CPU, flex")
+print("backend).")
 print(f"`ours`, `small` preset, up to {steps} training updates, training flags `{recipe}`; seed {seed}.")
 print("Both datasets have the default benchmark's 3 test homes and test task file; the second adds")
 print("24 training homes (`neonav scenes generate --train 32 --test 3`).\n")
