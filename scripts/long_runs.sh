@@ -5,22 +5,22 @@
 # help at such a budget. It trains `ours` with the recipe and `--center-input` on the
 # default benchmark (8 training homes) and on one with 32 training homes and the same test
 # homes and tasks, to STEPS updates with a checkpoint every 1,000; evaluates the
-# checkpoints at EVAL_AT on TASKS test tasks, probes the last one on both splits
+# checkpoints at EVAL_AT (every 2,000 updates) on TASKS test tasks, probes the last one on both splits
 # (`neonav diagnose`), and writes docs/long-runs.md.
 #   STEPS=16000 scripts/long_runs.sh
-# Two single-threaded instances can share a 2-core machine (about 8,000 updates an hour
+# Two single-threaded instances can share a 2-core machine (about 9,000 updates an hour
 # each there):
 #   RUNS=homes8 RAYON_NUM_THREADS=1 scripts/long_runs.sh &
 #   RUNS=homes32 RAYON_NUM_THREADS=1 scripts/long_runs.sh; wait
 # STAGES picks what to do (default "train eval"): "eval" alone evaluates runs already in
 # $OUT, also one still training or stopped early (steps without a checkpoint are left
 # out), and keeps the evaluations and probe it made before. RENDER_ONLY=1 only writes the
-# page; PROBE=0 leaves the probe out. BIN and COMMIT as in scripts/results.sh.
+# page; PROBE=0 leaves the probe out. BIN and COMMIT as scripts/common.sh says.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 STEPS=${STEPS:-16000}
-EVAL_AT=${EVAL_AT:-$(seq -s ' ' $((STEPS / 5)) $((STEPS / 5)) "$STEPS")}
+EVAL_AT=${EVAL_AT:-$(seq -s ' ' 2000 2000 "$STEPS")}
 TASKS=${TASKS:-500}
 PROBE_TASKS=${PROBE_TASKS:-200}
 PROBE=${PROBE:-1}
@@ -28,45 +28,32 @@ SEED=${SEED:-0}
 OUT=${OUT:-runs/long}
 STAGES=${STAGES:-train eval}
 RUNS=${RUNS:-homes8 homes32}
+source scripts/common.sh
 # The recipe of docs/learning.md, with input centring.
-RECIPE="--loss balanced --near-probability 0.5 --detach-neo-target --segments 20 --segment-len 3 --latent-std softplus --center-input"
-if [ -z "${BIN:-}" ]; then
-  cargo build --release -p neonav-cli
-  BIN=target/release/neonav
-fi
-COMMIT=${COMMIT:-$(git rev-parse --short HEAD)}
+RECIPE="$RECIPE --center-input"
 mkdir -p "$OUT"
 
-# run name -> its dataset, generated when missing. Both share the default benchmark's seed,
-# so their test homes and task files are the same files.
-run_data() {
+# use_data RUN: DATA, the run's dataset, generated when missing. Both share the default
+# benchmark's seed, so their test homes and task files are the same files.
+use_data() {
+  local extra
   case "$1" in
-    homes8) echo data/benchmark ;;
-    homes32) echo data/bench32 ;;
+    homes8) DATA=data/benchmark extra= ;;
+    homes32) DATA=data/bench32 extra="--train 32 --test 3" ;;
     *) echo "unknown run $1 (expected homes8 or homes32)" >&2; exit 2 ;;
   esac
-}
-make_data() {
-  local data=$1
-  [ -f "$data/dataset.json" ] && return
-  case "$data" in
-    data/benchmark) "$BIN" scenes generate --out "$data" ;;
-    data/bench32) "$BIN" scenes generate --out "$data" --train 32 --test 3 ;;
-  esac
+  [ -f "$DATA/dataset.json" ] || "$BIN" scenes generate --out "$DATA" $extra
 }
 checkpoint_at() { printf '%s/%s/checkpoints/step-%010d' "$OUT" "$1" "$2"; }
 
 if [ -z "${RENDER_ONLY:-}" ]; then
 for run in $RUNS; do
-  data=$(run_data "$run")
-  make_data "$data"
+  use_data "$run"
   if [[ " $STAGES " == *" train "* ]]; then
-    rm -rf "${OUT:?}/$run" "$OUT/$run".eval-*.json "$OUT/$run".probe-*
-    start=$(date +%s)
-    "$BIN" train --data "$data" --out "$OUT/$run" --preset small --steps "$STEPS" \
+    rm -f "$OUT/$run".eval-*.json "$OUT/$run".probe-*
+    timed_train "$OUT/$run" --data "$DATA" --preset small --steps "$STEPS" \
       --checkpoint-every 1000 --keep-checkpoints $((STEPS / 1000 + 1)) --eval-every 2000 \
       --eval-tasks 200 --seed "$SEED" $RECIPE
-    echo $(( $(date +%s) - start )) > "$OUT/$run.seconds"
   fi
   if [[ " $STAGES " == *" eval "* ]]; then
     last=
@@ -75,24 +62,19 @@ for run in $RUNS; do
       [ -d "$ckpt" ] || continue
       last=$step
       [ -f "$OUT/$run.eval-$step.json" ] && continue
-      "$BIN" eval --checkpoint "$ckpt" --data "$data" --split test --tasks "$TASKS" \
-        --seed "$SEED" --json > "$OUT/$run.eval-$step.json.part"
-      mv "$OUT/$run.eval-$step.json.part" "$OUT/$run.eval-$step.json"
+      write_through "$OUT/$run.eval-$step.json" "$BIN" eval --checkpoint "$ckpt" --data "$DATA" \
+        --split test --tasks "$TASKS" --seed "$SEED" --json
     done
     if [ "$PROBE" = 1 ] && [ -n "$last" ] && [ "$(cat "$OUT/$run.probe-step" 2>/dev/null)" != "$last" ]; then
       for split in train test; do
-        "$BIN" diagnose --checkpoint "$(checkpoint_at "$run" "$last")" --data "$data" \
-          --split "$split" --tasks "$PROBE_TASKS" --seed "$SEED" --json \
-          > "$OUT/$run.probe-$split.json.part"
-        mv "$OUT/$run.probe-$split.json.part" "$OUT/$run.probe-$split.json"
+        write_through "$OUT/$run.probe-$split.json" "$BIN" diagnose \
+          --checkpoint "$(checkpoint_at "$run" "$last")" --data "$DATA" --split "$split" \
+          --tasks "$PROBE_TASKS" --seed "$SEED" --json
       done
       echo "$last" > "$OUT/$run.probe-step"
     fi
-    if [ ! -f "$OUT/random.json" ]; then
-      "$BIN" eval --variant random --data "$data" --split test --tasks "$TASKS" --seed "$SEED" \
-        --json > "$OUT/random.json.part.$$"
-      mv "$OUT/random.json.part.$$" "$OUT/random.json"
-    fi
+    [ -f "$OUT/random.json" ] || write_through "$OUT/random.json" "$BIN" eval --variant random \
+      --data "$DATA" --split test --tasks "$TASKS" --seed "$SEED" --json
   fi
 done
 echo "$COMMIT" > "$OUT/commit"
@@ -101,6 +83,8 @@ fi
 python3 - "$OUT" "$STEPS" "$TASKS" "$PROBE_TASKS" "$SEED" "$RECIPE" \
   "$(cat "$OUT/commit" 2>/dev/null || echo "$COMMIT")" "$(nproc)" > docs/long-runs.md <<'PY'
 import glob, json, os, re, sys
+sys.path.insert(0, "scripts")
+from run_table import print_curves, training_curves
 out, steps, tasks, probe_tasks, seed, recipe, commit, cores = sys.argv[1:]
 runs = [("homes8", "8 training homes (the default benchmark)"),
         ("homes32", "32 training homes")]
@@ -132,24 +116,7 @@ print()
 print("## Success during training\n")
 print("The short evaluation of `neonav train` (the first 200 test tasks) every 2,000 updates,")
 print("from each run's `metrics.jsonl`.\n")
-curves = []
-for name, label in runs:
-    metrics = f"{out}/{name}/metrics.jsonl"
-    if os.path.exists(metrics):
-        points = {}
-        for line in open(metrics):
-            m = json.loads(line)
-            if m.get("eval"):
-                points[m["step"]] = m["eval"]["success"]
-        curves.append((label, points))
-steps_seen = sorted({s for _, points in curves for s in points})
-if steps_seen:
-    print("| run | " + " | ".join(str(s) for s in steps_seen) + " |")
-    print("|---|" + "---|" * len(steps_seen))
-    for label, points in curves:
-        print(f"| {label} | " + " | ".join(f"{points[s]:.3f}" if s in points else "–" for s in steps_seen) + " |")
-    print()
-else:
+if not print_curves(training_curves(out, runs), 3):
     print("No evaluation yet.\n")
 print("## Probe of the last evaluated checkpoint\n")
 print(f"`neonav diagnose` on each split ({probe_tasks} tasks for the walks). Optimal share: how often the")

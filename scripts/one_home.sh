@@ -6,7 +6,7 @@
 # docs/one-home.md with SR / SPL / collisions for `ours` with and without input centring,
 # `no-vg` with centring, and `random`, and the SR the runs reached along the way.
 #   STEPS=3000 scripts/one_home.sh
-# BIN and COMMIT as in scripts/results.sh. RUNS picks which runs to (re)make, so that two
+# BIN and COMMIT as scripts/common.sh says. RUNS picks which runs to (re)make, so that two
 # single-threaded instances can share a 2-core machine:
 #   RUNS="ours-centred random" RAYON_NUM_THREADS=1 scripts/one_home.sh &
 #   RUNS="ours no-vg-centred" RAYON_NUM_THREADS=1 scripts/one_home.sh; wait
@@ -24,13 +24,7 @@ TARGETS=${TARGETS:-4}
 SOURCE=${SOURCE:-data/benchmark}
 DATA=${DATA:-data/onehome$TARGETS}
 OUT=${OUT:-runs/one-home}
-# The recipe of docs/learning.md.
-RECIPE="--loss balanced --near-probability 0.5 --detach-neo-target --segments 20 --segment-len 3 --latent-std softplus"
-if [ -z "${BIN:-}" ]; then
-  cargo build --release -p neonav-cli
-  BIN=target/release/neonav
-fi
-COMMIT=${COMMIT:-$(git rev-parse --short HEAD)}
+source scripts/common.sh
 [ -f "$SOURCE/dataset.json" ] || "$BIN" scenes generate --out "$SOURCE"
 [ -f "$DATA/dataset.json" ] || "$BIN" scenes subset "$SOURCE" --out "$DATA" --scenes "$SCENE" \
   --targets "$TARGETS" --tasks "$TASKS"
@@ -50,30 +44,25 @@ RUNS=${RUNS:-ours-centred ours no-vg-centred random}
 if [ -z "${RENDER_ONLY:-}" ]; then
 for run in $RUNS; do
   if [ "$run" = random ]; then
-    "$BIN" eval --variant random --data "$DATA" --split test --tasks "$TASKS" --seed "$SEED" \
-      --json > "$OUT/random.json.part"
-    mv "$OUT/random.json.part" "$OUT/random.json"
+    write_through "$OUT/random.json" "$BIN" eval --variant random --data "$DATA" --split test \
+      --tasks "$TASKS" --seed "$SEED" --json
     continue
   fi
   flags=$(run_flags "$run")
-  rm -rf "${OUT:?}/$run"
-  start=$(date +%s)
-  "$BIN" train --data "$DATA" --out "$OUT/$run" --preset small --steps "$STEPS" \
+  timed_train "$OUT/$run" --data "$DATA" --preset small --steps "$STEPS" \
     --checkpoint-every "$STEPS" --eval-every "$EVAL_EVERY" --eval-tasks 100 --seed "$SEED" \
     $RECIPE $flags
-  echo $(( $(date +%s) - start )) > "$OUT/$run.seconds"
-  "$BIN" eval --checkpoint "$OUT/$run" --data "$DATA" --split test --tasks "$TASKS" \
-    --seed "$SEED" --json > "$OUT/$run.json.part"
-  mv "$OUT/$run.json.part" "$OUT/$run.json"
+  write_through "$OUT/$run.json" "$BIN" eval --checkpoint "$OUT/$run" --data "$DATA" \
+    --split test --tasks "$TASKS" --seed "$SEED" --json
 done
 echo "$COMMIT" > "$OUT/commit"
 fi
 
 python3 - "$OUT" "$STEPS" "$TASKS" "$SEED" "$SCENE" "$TARGETS" "$RECIPE" \
   "$(cat "$OUT/commit" 2>/dev/null || echo "$COMMIT")" "$(nproc)" > docs/one-home.md <<'PY'
-import json, os, sys
+import sys
 sys.path.insert(0, "scripts")
-from run_table import print_table, result_row
+from run_table import print_curves, print_table, result_row, training_curves
 out, steps, tasks, seed, scene, targets, recipe, commit, cores = sys.argv[1:]
 runs = [
     ("ours-centred", "`ours`, `--center-input`"),
@@ -81,21 +70,15 @@ runs = [
     ("no-vg-centred", "`no-vg`, `--center-input`"),
     ("random", "`random`"),
 ]
-rows, curves, missing = [], [], []
+rows, evaluated, missing = [], [], []
 for name, label in runs:
     row = result_row(out, name, label)
     if row is None:
         missing.append(label)
         continue
     rows.append(row)
-    metrics = f"{out}/{name}/metrics.jsonl"
-    if os.path.exists(metrics):
-        points = []
-        for line in open(metrics):
-            m = json.loads(line)
-            if m.get("eval"):
-                points.append((m["step"], m["eval"]["success"]))
-        curves.append((label, points))
+    evaluated.append((name, label))
+curves = training_curves(out, evaluated)
 print(f"# Learning one home: {scene} with {targets} targets\n")
 print(f"Produced by `scripts/one_home.sh` at commit `{commit}` on a {cores}-core machine (CPU, flex backend).")
 print(f"The dataset is the default benchmark's training home `{scene}` with its first {targets} targets,")
@@ -107,17 +90,11 @@ print(f"evaluation on the {tasks} tasks, sampling actions, the same per-episode 
 print_table("run", rows)
 if missing:
     print("Not run yet: " + ", ".join(missing) + ".\n")
-if curves:
-    steps_seen = sorted({s for _, points in curves for s, _ in points})
+if any(points for _, points in curves):
     print("## Success during training\n")
     print("The short evaluation of `neonav train` (the first 100 tasks) every few updates, from each")
     print("run's `metrics.jsonl`.\n")
-    print("| run | " + " | ".join(str(s) for s in steps_seen) + " |")
-    print("|---|" + "---|" * len(steps_seen))
-    for label, points in curves:
-        by_step = dict(points)
-        print(f"| {label} | " + " | ".join(f"{by_step[s]:.2f}" if s in by_step else "–" for s in steps_seen) + " |")
-    print()
+    print_curves(curves, 2)
 print("Training time is wall-clock for the whole run and depends on what else the machine was")
 print("doing. One seed; docs/learning.md has the longer story.")
 PY

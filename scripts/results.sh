@@ -4,8 +4,7 @@
 # writes docs/results.md. Rerun with other budgets and training flags through the
 # environment, e.g.
 #   STEPS=1000 TASKS=500 TRAIN_FLAGS="--loss balanced --near-probability 0.5 --detach-neo-target" scripts/results.sh
-# BIN names a prebuilt binary (a copy, so that rebuilding the tree during the run cannot
-# change the program half-way); COMMIT the commit it was built from. VARIANTS picks which
+# BIN and COMMIT as scripts/common.sh says. VARIANTS picks which
 # runs to (re)make, so that two single-threaded instances can share a 2-core machine:
 #   VARIANTS="ours no-cp neonav random" RAYON_NUM_THREADS=1 scripts/results.sh &
 #   VARIANTS="no-vg no-tc td-a3c-il" RAYON_NUM_THREADS=1 scripts/results.sh; wait
@@ -21,11 +20,7 @@ DATA=${DATA:-data/benchmark}
 OUT=${OUT:-runs/results}
 # Extra `neonav train` flags, the same for every variant (default: none, the reference recipe).
 TRAIN_FLAGS=${TRAIN_FLAGS:-}
-if [ -z "${BIN:-}" ]; then
-  cargo build --release -p neonav-cli
-  BIN=target/release/neonav
-fi
-COMMIT=${COMMIT:-$(git rev-parse --short HEAD)}
+source scripts/common.sh
 [ -f "$DATA/dataset.json" ] || "$BIN" scenes generate --out "$DATA"
 mkdir -p "$OUT"
 
@@ -34,19 +29,14 @@ VARIANTS=${VARIANTS:-ours no-vg no-cp no-tc neonav td-a3c-il random}
 if [ -z "${RENDER_ONLY:-}" ]; then
 for variant in $VARIANTS; do
   if [ "$variant" = random ]; then
-    "$BIN" eval --variant random --data "$DATA" --split test --tasks "$TASKS" --seed "$SEED" \
-      --json --csv "$OUT/random.csv" > "$OUT/random.json.part"
-    mv "$OUT/random.json.part" "$OUT/random.json"
+    write_through "$OUT/random.json" "$BIN" eval --variant random --data "$DATA" --split test \
+      --tasks "$TASKS" --seed "$SEED" --json --csv "$OUT/random.csv"
     continue
   fi
-  rm -rf "${OUT:?}/$variant"
-  start=$(date +%s)
-  "$BIN" train --data "$DATA" --out "$OUT/$variant" --variant "$variant" --preset small \
+  timed_train "$OUT/$variant" --data "$DATA" --variant "$variant" --preset small \
     --steps "$STEPS" --eval-every 0 --checkpoint-every "$STEPS" --seed "$SEED" $TRAIN_FLAGS
-  echo $(( $(date +%s) - start )) > "$OUT/$variant.seconds"
-  "$BIN" eval --checkpoint "$OUT/$variant" --data "$DATA" --split test --tasks "$TASKS" \
-    --seed "$SEED" --json --csv "$OUT/$variant.csv" > "$OUT/$variant.json.part"
-  mv "$OUT/$variant.json.part" "$OUT/$variant.json"
+  write_through "$OUT/$variant.json" "$BIN" eval --checkpoint "$OUT/$variant" --data "$DATA" \
+    --split test --tasks "$TASKS" --seed "$SEED" --json --csv "$OUT/$variant.csv"
 done
 echo "$TRAIN_FLAGS" > "$OUT/train_flags"
 echo "$COMMIT" > "$OUT/commit"

@@ -25,3 +25,35 @@ def print_table(first_column, rows):
     for label, s, spl, c, n, secs in rows:
         print(f"| {label} | {s:.3f} | {spl:.3f} | {c:.2f} | {n} | {secs} |")
     print()
+
+
+def training_curves(out, runs):
+    """[(label, {step: success})] of the short evaluations `neonav train` wrote into each run's
+    metrics.jsonl, for the runs of `runs` ([(name, label)]) that have one in `out`."""
+    curves = []
+    for name, label in runs:
+        metrics = f"{out}/{name}/metrics.jsonl"
+        if not os.path.exists(metrics):
+            continue
+        points = {}
+        for line in open(metrics):
+            m = json.loads(line)
+            if m.get("eval"):
+                points[m["step"]] = m["eval"]["success"]
+        curves.append((label, points))
+    return curves
+
+
+def print_curves(curves, digits):
+    """The curves as a table, one row per run and one column per step any run evaluated at;
+    False (and nothing printed) when there is none."""
+    steps = sorted({s for _, points in curves for s in points})
+    if not steps:
+        return False
+    print("| run | " + " | ".join(str(s) for s in steps) + " |")
+    print("|---|" + "---|" * len(steps))
+    for label, points in curves:
+        cells = (f"{points[s]:.{digits}f}" if s in points else "–" for s in steps)
+        print(f"| {label} | " + " | ".join(cells) + " |")
+    print()
+    return True

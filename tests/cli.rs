@@ -475,17 +475,11 @@ fn train_eval_navigate_and_resume_on_the_tiny_preset() {
 /// equal weights: the header's metadata map is written in no fixed order.
 fn tensors_by_name(path: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
     let bytes = std::fs::read(path).unwrap();
-    let header_len = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
-    let header: serde_json::Map<String, serde_json::Value> =
-        serde_json::from_slice(&bytes[8..8 + header_len]).unwrap();
-    let data = &bytes[8 + header_len..];
-    header
+    safetensors::SafeTensors::deserialize(&bytes)
+        .unwrap()
+        .tensors()
         .into_iter()
-        .filter(|(name, _)| name != "__metadata__")
-        .map(|(name, info)| {
-            let at = |i: usize| info["data_offsets"][i].as_u64().unwrap() as usize;
-            (name, data[at(0)..at(1)].to_vec())
-        })
+        .map(|(name, tensor)| (name, tensor.data().to_vec()))
         .collect()
 }
 

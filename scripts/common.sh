@@ -1,0 +1,34 @@
+# What the result scripts share; each sources it from the repository root.
+
+# The training flags of the recipe docs/learning.md settles on.
+RECIPE="--loss balanced --near-probability 0.5 --detach-neo-target --segments 20 --segment-len 3 --latent-std softplus"
+
+# BIN names a prebuilt binary (a copy, so that rebuilding the tree during a run cannot
+# change the program half-way) and COMMIT the commit it was built from; without BIN the
+# tree is built and its HEAD named.
+if [ -z "${BIN:-}" ]; then
+  cargo build --release -p neonav-cli
+  BIN=target/release/neonav
+fi
+COMMIT=${COMMIT:-$(git rev-parse --short HEAD)}
+
+# write_through FILE COMMAND...: COMMAND's output into FILE through a temporary file, so that
+# a second instance rendering its table never reads half of one.
+write_through() {
+  local file=$1
+  shift
+  "$@" > "$file.part.$$"
+  mv "$file.part.$$" "$file"
+}
+
+# timed_train RUN ARGS...: a fresh `neonav train --out RUN ARGS...`, its wall-clock seconds
+# left in RUN.seconds for the tables.
+timed_train() {
+  local run=$1
+  shift
+  rm -rf "${run:?}"
+  local start
+  start=$(date +%s)
+  "$BIN" train --out "$run" "$@"
+  echo $(( $(date +%s) - start )) > "$run.seconds"
+}
