@@ -23,7 +23,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use burn::tensor::Device;
 use neonav_env::dataset::Dataset;
 use neonav_model::checkpoint;
-use neonav_model::config::{LatentStd, LossConfig, NetworkConfig, Variant};
+use neonav_model::config::{Fusion, LatentStd, LossConfig, NetworkConfig, Variant};
 use neonav_model::run::{check_dataset_fits, checkpoints_dir};
 use neonav_model::train::{OptimConfig, Trainer};
 use neonav_proto::MAX_MESSAGE_BYTES;
@@ -53,6 +53,15 @@ pub struct LearnerConfig {
     /// Centre the input by a mean image of training views (see `Encoder::input_mean`).
     #[serde(default)]
     pub center_input: bool,
+    /// The input images (depth by default).
+    #[serde(default)]
+    pub modality: neonav_env::Modality,
+    /// How each view meets the goal in the fusion (the paper's concatenation by default).
+    #[serde(default)]
+    pub fusion: Fusion,
+    /// A new run starts from this checkpoint's weights (see `checkpoint::init_from`).
+    #[serde(default)]
+    pub init_from: Option<PathBuf>,
     pub optim: OptimConfig,
     pub replay: ReplayConfig,
     pub trainer: TrainerSettings,
@@ -79,6 +88,9 @@ impl LearnerConfig {
             detach_neo_target: false,
             latent_std: None,
             center_input: false,
+            modality: neonav_env::Modality::Depth,
+            fusion: Fusion::Concat,
+            init_from: None,
             optim: OptimConfig::default(),
             replay: ReplayConfig::default(),
             trainer: TrainerSettings::default(),
@@ -121,13 +133,16 @@ fn open_trainer(config: &LearnerConfig, network: &NetworkConfig, device: &Device
             })
         }
         None => Ok(Start {
-            trainer: Trainer::seeded(
-                network.clone(),
-                LossConfig::named(&config.loss)?.with_detach_neo_target(config.detach_neo_target),
-                config.optim,
-                device,
-                config.seed,
-            )?,
+            trainer: {
+                let loss = LossConfig::named(&config.loss)?
+                    .with_detach_neo_target(config.detach_neo_target);
+                match &config.init_from {
+                    Some(dir) => checkpoint::init_from(dir, network, loss, config.optim, device)?,
+                    None => {
+                        Trainer::seeded(network.clone(), loss, config.optim, device, config.seed)?
+                    }
+                }
+            },
             dedup: DedupTable::new(),
             checkpoint: None,
         }),
@@ -151,7 +166,10 @@ pub async fn serve(
     let network = NetworkConfig::preset(&config.preset)?
         .with_variant(config.variant)
         .with_latent_std(LatentStd::recorded(config.latent_std))
-        .with_center_input(NetworkConfig::recorded_centering(config.center_input));
+        .with_center_input(NetworkConfig::recorded_centering(config.center_input))
+        .with_modality(config.modality)
+        .with_fusion(Fusion::recorded(config.fusion));
+    network.validate()?;
     check_dataset_fits(&dataset, &config.preset, &network)?;
     std::fs::create_dir_all(&config.run).map_err(|source| LearnerError::Io {
         path: config.run.clone(),

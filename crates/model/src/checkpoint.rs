@@ -4,6 +4,10 @@
 //! A checkpoint is written into a hidden temporary directory, every file fsynced, then the
 //! directory is renamed into place, so a crash leaves either the whole checkpoint or none.
 //! Loading verifies sizes and hashes before anything is parsed, and names the file at fault.
+//!
+//! An exported checkpoint (`export_weights`) lists only its weights: what evaluation, a
+//! policy and a fine-tuning run need, at a third of the size. It cannot be resumed (there
+//! is no optimiser state to continue); a new run starts from it instead (`init_from`).
 
 use std::fs;
 use std::io::Write;
@@ -190,7 +194,7 @@ pub fn read_verified(dir: &Path) -> Result<VerifiedCheckpoint> {
             ),
         ));
     }
-    for required in [WEIGHTS, OPTIMIZER] {
+    for required in [WEIGHTS] {
         if !meta.files.contains_key(required) {
             return Err(ModelError::checkpoint(
                 &meta_path,
@@ -288,7 +292,12 @@ pub fn model_from_weights(
 pub fn load_trainer(dir: &Path, device: &Device) -> Result<(Trainer, CheckpointMeta)> {
     let mut checkpoint = read_verified(dir)?;
     let model = model_of(&mut checkpoint, dir, device)?;
-    let bytes = take_file(&mut checkpoint, dir, OPTIMIZER)?;
+    let bytes = checkpoint.files.remove(OPTIMIZER).ok_or_else(|| {
+        ModelError::checkpoint(
+            dir.join(META),
+            "holds weights only (an exported checkpoint), so it cannot be resumed; start a new run from it (--init-from)",
+        )
+    })?;
     let meta = checkpoint.meta;
     let path = dir.join(OPTIMIZER);
     let optim = rmsprop(&meta.optim)
@@ -318,14 +327,112 @@ pub fn resume_matching(
 ) -> Result<Trainer> {
     if &meta.network != network {
         return Err(ModelError::Config(format!(
-            "{} was trained with another network ({} / {}); continue it with the same --preset, --variant, --modality, --latent-std and --center-input",
+            "{} was trained with another network ({} / {}; {}); continue it with the same --preset, --variant, --modality, --latent-std, --center-input and --fusion",
             dir.display(),
             meta.preset,
-            meta.variant
+            meta.variant,
+            network_difference(&meta.network, network)
         )));
     }
     tracing::info!(checkpoint = %dir.display(), step = meta.step, "resuming");
     Ok(load_trainer(dir, device)?.0)
+}
+
+/// Writes the weights of the checkpoint at `src` (verified first) as a checkpoint of its
+/// own at `out`, without optimiser state; `meta.json` keeps the step, the configs and the
+/// source's `extra`, and records where it came from. Written like `save`: into a temporary
+/// sibling, fsynced, then renamed, so `out` is either the whole export or absent. Refuses
+/// to replace an existing `out`.
+pub fn export_weights(src: &Path, out: &Path) -> Result<PathBuf> {
+    let mut checkpoint = read_verified(src)?;
+    if out.exists() {
+        return Err(ModelError::Config(format!(
+            "{} already exists; remove it or export elsewhere",
+            out.display()
+        )));
+    }
+    let weights = take_file(&mut checkpoint, src, WEIGHTS)?;
+    let parent = match out.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    fs::create_dir_all(&parent).map_err(|e| ModelError::io(&parent, e))?;
+    let name = out
+        .file_name()
+        .ok_or_else(|| ModelError::Config(format!("{} names no directory", out.display())))?;
+    let tmp = parent.join(format!(".{}.tmp", name.to_string_lossy()));
+    if tmp.exists() {
+        fs::remove_dir_all(&tmp).map_err(|e| ModelError::io(&tmp, e))?;
+    }
+    fs::create_dir_all(&tmp).map_err(|e| ModelError::io(&tmp, e))?;
+    write_synced(&tmp.join(WEIGHTS), &weights)?;
+    let mut meta = checkpoint.meta;
+    meta.files = std::collections::BTreeMap::from([(
+        WEIGHTS.to_string(),
+        FileDigest {
+            sha256: sha256_hex(&weights),
+            bytes: weights.len() as u64,
+        },
+    )]);
+    if let serde_json::Value::Object(extra) = &mut meta.extra {
+        extra.insert(
+            "exported_from".into(),
+            serde_json::json!({ "step": meta.step, "dir": src.display().to_string() }),
+        );
+    }
+    let json = serde_json::to_vec_pretty(&meta)
+        .map_err(|e| ModelError::checkpoint(&tmp, e.to_string()))?;
+    write_synced(&tmp.join(META), &json)?;
+    if let Ok(d) = fs::File::open(&tmp) {
+        d.sync_all().map_err(|e| ModelError::io(&tmp, e))?;
+    }
+    fs::rename(&tmp, out).map_err(|e| ModelError::io(out, e))?;
+    if let Ok(d) = fs::File::open(&parent) {
+        d.sync_all().map_err(|e| ModelError::io(&parent, e))?;
+    }
+    Ok(out.to_path_buf())
+}
+
+/// A fresh trainer (step 0, new optimiser state) whose model holds the weights of the
+/// checkpoint at `dir`: fine-tuning. The checkpoint's network must be `network`, the run's
+/// recipe; a difference is refused, naming the first setting that differs.
+pub fn init_from(
+    dir: &Path,
+    network: &NetworkConfig,
+    loss: LossConfig,
+    optim: OptimConfig,
+    device: &Device,
+) -> Result<Trainer> {
+    let mut checkpoint = read_verified(dir)?;
+    if &checkpoint.meta.network != network {
+        return Err(ModelError::Config(format!(
+            "{} holds another network than this run's: {}",
+            dir.display(),
+            network_difference(&checkpoint.meta.network, network)
+        )));
+    }
+    let model = model_of(&mut checkpoint, dir, device)?;
+    let mut trainer = Trainer::new(network.clone(), loss, optim, device)?;
+    trainer.model = model;
+    tracing::info!(checkpoint = %dir.display(), step = checkpoint.meta.step, "starting from its weights");
+    Ok(trainer)
+}
+
+/// The first setting in which two network configs differ, as `field: checkpoint's vs run's`.
+pub fn network_difference(stored: &NetworkConfig, run: &NetworkConfig) -> String {
+    let (a, b) = (
+        serde_json::to_value(stored).unwrap_or_default(),
+        serde_json::to_value(run).unwrap_or_default(),
+    );
+    if let (Some(a), Some(b)) = (a.as_object(), b.as_object()) {
+        for (key, value) in a {
+            let other = b.get(key).unwrap_or(&serde_json::Value::Null);
+            if value != other {
+                return format!("{key}: {value} in the checkpoint, {other} in this run");
+            }
+        }
+    }
+    "the configs differ".into()
 }
 
 /// Checkpoint directories under `root`, oldest first.

@@ -122,6 +122,9 @@ pub struct LossConfig {
     pub stop_weight: f64,
 }
 
+/// The grid side of the `pooled` preset.
+pub const POOLED_GRID: usize = 8;
+
 /// The stop-class weight of `balanced` (`--stop-weight` in training overrides it).
 pub const BALANCED_STOP_WEIGHT: f64 = 10.0;
 
@@ -171,6 +174,54 @@ pub struct NetworkConfig {
     /// Subtract a per-pixel mean image of the training views from every input image
     /// (absent or false: the reference code's raw input). See `Encoder::input_mean`.
     pub center_input: Option<bool>,
+    /// Replace the CNN by a fixed average pooling of every channel to a grid of this side,
+    /// followed by two learned layers (absent: the paper's CNN). See `Encoder`.
+    pub pooled_grid: Option<usize>,
+    /// Give the fusion comparison features beside the concatenation (absent: the paper's
+    /// concatenation). See `Fusion`.
+    pub fusion: Option<Fusion>,
+}
+
+/// How each view's feature meets the goal's in the fusion's first layer.
+///
+/// The paper concatenates [f(v), f(g)], so whether a view matches the goal has to be
+/// learnt as a function of two vectors; trained on a few homes, that function fits those
+/// homes. Giving the layer |f(v) − f(g)| and f(v) ⊙ f(g) as well makes "how alike" a
+/// direct input, one that holds in a home never seen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Fusion {
+    /// [f(v), f(g)]: the paper's.
+    #[default]
+    Concat,
+    /// [f(v), f(g), |f(v) − f(g)|, f(v) ⊙ f(g)].
+    Compare,
+}
+
+impl Fusion {
+    pub fn parse(name: &str) -> Result<Self> {
+        match name {
+            "concat" => Ok(Self::Concat),
+            "compare" => Ok(Self::Compare),
+            other => Err(ModelError::Config(format!(
+                "unknown fusion {other:?} (expected concat or compare)"
+            ))),
+        }
+    }
+
+    /// What a `NetworkConfig` records: the paper's concatenation as absent, as checkpoints
+    /// from before the switch have it.
+    pub fn recorded(chosen: Self) -> Option<Self> {
+        (chosen != Self::Concat).then_some(chosen)
+    }
+
+    /// Inputs of the fusion's first layer per view, in feature widths.
+    pub fn width(self) -> usize {
+        match self {
+            Self::Concat => 2,
+            Self::Compare => 4,
+        }
+    }
 }
 
 /// How a Gaussian head's s = softplus(·) becomes the standard deviation it samples with.
@@ -207,17 +258,22 @@ impl LatentStd {
 
 impl NetworkConfig {
     /// Sizes by preset: `paper` (DESIGN.md's shapes), `small` (CPU training in minutes),
-    /// `tiny` (tests, 16×16 images).
+    /// `pooled` (no CNN: every channel averaged to 8×8, then two learned layers; updates
+    /// are MLP work), `tiny` (tests, 16×16 images) and `tiny-pooled` (tests, pooled to 4×4).
     pub fn preset(name: &str) -> Result<Self> {
         match name {
             "paper" => Ok(Self::new()),
             "small" => Ok(Self::new().with_cnn_width(16).with_feature(128)),
+            "pooled" => Ok(Self::new()
+                .with_feature(256)
+                .with_pooled_grid(Some(POOLED_GRID))),
             "tiny" => Ok(Self::new()
                 .with_image_size(16)
                 .with_cnn_width(4)
                 .with_feature(16)),
+            "tiny-pooled" => Ok(Self::preset("tiny")?.with_pooled_grid(Some(4))),
             other => Err(ModelError::Config(format!(
-                "unknown preset {other:?} (expected paper, small or tiny)"
+                "unknown preset {other:?} (expected paper, small, pooled, tiny or tiny-pooled)"
             ))),
         }
     }
@@ -231,6 +287,15 @@ impl NetworkConfig {
     /// from before the switch have it, so that either resumes the other.
     pub fn recorded_centering(chosen: bool) -> Option<bool> {
         chosen.then_some(true)
+    }
+
+    pub fn fusion(&self) -> Fusion {
+        self.fusion.unwrap_or_default()
+    }
+
+    /// The side of the grid a pooled encoder averages to, or `None` for the CNN.
+    pub fn pooled(&self) -> Option<usize> {
+        self.pooled_grid
     }
 
     pub fn in_channels(&self) -> usize {
@@ -250,6 +315,19 @@ impl NetworkConfig {
 
     pub fn validate(&self) -> Result<()> {
         self.downsamplings()?;
+        if let Some(grid) = self.pooled_grid {
+            if grid == 0 || grid > self.image_size || !self.image_size.is_multiple_of(grid) {
+                return Err(ModelError::Config(format!(
+                    "pooled_grid {grid} must divide image_size {}",
+                    self.image_size
+                )));
+            }
+            if self.centers_input() {
+                return Err(ModelError::Config(
+                    "center_input applies to the CNN's full-size images; a pooled encoder takes none".into(),
+                ));
+            }
+        }
         if self.cnn_width == 0 || self.feature < 2 {
             return Err(ModelError::Config(
                 "cnn_width must be positive and feature at least 2".into(),

@@ -1,5 +1,12 @@
 //! Training data: on-policy rollouts with expert relabelling, pure expert rollouts, or a
-//! β-mixture of the two, cut into segments of consecutive steps.
+//! β-mixture of the two, cut into segments of consecutive steps; or expert-labelled states
+//! sampled around the goals (`RolloutConfig::expert_states`).
+//!
+//! Sampled states cover every view near a goal, not only those a policy happens to visit,
+//! and every sample is a new (home, goal, view): with hundreds of homes that is what lets
+//! a model learn to compare views with a goal instead of learning one home's map. Each
+//! sample stands alone: its label is a random optimal action, its previous action a random
+//! one (or none), so that the controller learns to give the previous action no weight.
 //!
 //! The worker executes the policy's action; the label is that action when it shortened the
 //! geodesic distance, otherwise the expert's first optimal action; inside the success
@@ -55,7 +62,20 @@ pub struct RolloutConfig {
     /// default). Near starts are where the stop label and the final approach are learnt.
     #[serde(default)]
     pub near_probability: Option<f64>,
+    /// Label independent states sampled around the goals instead of rolling out (see the
+    /// module doc); `near_probability` is then the share within `NEAR_STATE_ACTIONS` of the
+    /// success region, the rest uniform within `MAX_STATE_ACTIONS`.
+    #[serde(default)]
+    pub expert_states: bool,
 }
+
+/// Sampled states lie at most this many actions from the success region (the test tasks'
+/// starts lie within 37).
+pub const MAX_STATE_ACTIONS: u32 = 40;
+/// A near sampled state lies at most this many actions from the success region.
+pub const NEAR_STATE_ACTIONS: u32 = 3;
+/// The share of near sampled states when `near_probability` is not given.
+pub const DEFAULT_NEAR_STATES: f64 = 0.25;
 
 impl Default for RolloutConfig {
     fn default() -> Self {
@@ -65,6 +85,7 @@ impl Default for RolloutConfig {
             expert_mix: 0.0,
             max_episode_actions: neonav_env::episode::MAX_ACTIONS,
             near_probability: None,
+            expert_states: false,
         }
     }
 }
@@ -196,6 +217,62 @@ impl<'a> Collector<'a> {
         })
     }
 
+    /// `segments` segments of `segment_len` independent expert-labelled states: what
+    /// `collect` gives with `expert_states`, without an actor.
+    pub fn collect_states(&mut self) -> Result<Vec<Segment>> {
+        (0..self.config.segments)
+            .map(|_| {
+                let steps = (0..self.config.segment_len)
+                    .map(|_| self.sample_state())
+                    .collect::<Result<Vec<Step>>>()?;
+                Ok(Segment { steps })
+            })
+            .collect()
+    }
+
+    /// One expert-labelled state (see the module doc).
+    fn sample_state(&mut self) -> Result<Step> {
+        let near = self
+            .rng
+            .chance(self.config.near_probability.unwrap_or(DEFAULT_NEAR_STATES));
+        let limit = if near {
+            NEAR_STATE_ACTIONS
+        } else {
+            MAX_STATE_ACTIONS
+        };
+        let scene_index = self.rng.below(self.scenes.len());
+        let (scene, experts) = self.scenes[scene_index];
+        let target = self.rng.below(experts.experts.len()) as u32;
+        let expert = experts.target(target);
+        let candidates: Vec<u32> = (0..scene.num_views() as u32)
+            .filter(|&v| expert.distance(v).is_some_and(|d| d <= limit))
+            .collect();
+        let view = *self.rng.choose(&candidates).ok_or_else(|| {
+            ModelError::Data(format!(
+                "target {target} of {} has no view within {limit} actions",
+                scene.name()
+            ))
+        })?;
+        let optimal = expert.optimal_actions(view);
+        let executed = optimal
+            .iter()
+            .nth(self.rng.below(optimal.len().max(1)))
+            .unwrap_or(Action::Stop);
+        let previous = self
+            .rng
+            .chance(6.0 / 7.0)
+            .then(|| Action::MOVES[self.rng.below(Action::MOVES.len())]);
+        relabel(
+            scene,
+            experts,
+            scene_index,
+            target,
+            view,
+            previous,
+            executed,
+        )
+    }
+
     fn fresh(sampler: &TaskSampler<'_>, rng: &mut Rng) -> Stream {
         let (scene, target, start, _) = sampler.sample(rng);
         Stream {
@@ -215,6 +292,9 @@ impl<'a> Collector<'a> {
     /// sampled task, as the reference trains on short trajectories from new starts: so the
     /// sampler's share of near-goal starts (and with it of stop labels) reaches the batches.
     pub fn collect(&mut self, actor: &mut dyn Actor) -> Result<Vec<Segment>> {
+        if self.config.expert_states {
+            return self.collect_states();
+        }
         let mut segments = Vec::with_capacity(self.streams.len());
         for s in 0..self.streams.len() {
             self.streams[s] = Self::fresh(&self.sampler, &mut self.rng);

@@ -17,7 +17,7 @@ use burn::nn::Linear;
 use burn::tensor::Tensor;
 use neonav_env::NUM_ACTIONS;
 
-use crate::config::{LatentStd, Variant};
+use crate::config::{Fusion, LatentStd, Variant};
 use crate::error::{ModelError, Result};
 use crate::linear::transposed_product;
 use crate::network::{Mlp, NeoNav};
@@ -172,6 +172,25 @@ pub struct DecisionPlan {
     /// `td-a3c-il`).
     controller: Chain,
     target_check: Option<Chain>,
+    /// The fusion's whole first layer, for `Fusion::Compare`, which cannot be split into
+    /// cached view and target parts (see `NeoNav::fuse_view_part`).
+    compare_fuse1: Option<Dense>,
+}
+
+/// The fusion's first-layer input for each of `views` (φ, `feature` values each) against
+/// `target`: [v, g] per view, or [v, g, |v − g|, v ⊙ g] with `Fusion::Compare`.
+pub fn fusion_input(fusion: Fusion, views: &[f32], target: &[f32]) -> Vec<f32> {
+    let f = target.len();
+    let mut out = Vec::with_capacity(views.len() / f.max(1) * fusion.width() * f);
+    for view in views.chunks_exact(f.max(1)) {
+        out.extend_from_slice(view);
+        out.extend_from_slice(target);
+        if fusion == Fusion::Compare {
+            out.extend(view.iter().zip(target).map(|(v, g)| (v - g).abs()));
+            out.extend(view.iter().zip(target).map(|(v, g)| v * g));
+        }
+    }
+    out
 }
 
 /// What one decision gives: controller logits [7] and target-checker logits [2].
@@ -267,6 +286,10 @@ impl DecisionPlan {
                 ControllerMiddle::Projected(p) => layers.push(p),
             }
         }
+        let compare_fuse1 = (model.fusion == Fusion::Compare)
+            .then(|| Dense::from_linear(&model.fuse1))
+            .transpose()?;
+        layers.extend(&compare_fuse1);
         let largest_layer = layers.iter().map(|l| l.weight.len()).max().unwrap_or(0);
         Ok(Self {
             feature: f,
@@ -275,7 +298,15 @@ impl DecisionPlan {
             input,
             controller,
             target_check,
+            compare_fuse1,
         })
+    }
+
+    /// fc1's output for the four views [4F] against the target [F] (before its ReLU), for a
+    /// plan of `Fusion::Compare`; `None` for the concatenation, whose parts an agent caches.
+    pub fn compare_first_layer(&self, views: &[f32], target: &[f32]) -> Option<Vec<f32>> {
+        let dense = self.compare_fuse1.as_ref()?;
+        Some(dense.forward(&fusion_input(Fusion::Compare, views, target), false))
     }
 
     /// Whether the controller's first layer takes the current view's part from the agent's
@@ -393,7 +424,9 @@ impl DecisionPlan {
 #[derive(Debug, Clone)]
 pub struct FeatureHeads {
     feature: usize,
-    /// fc1 of the fusion, [φ(view), φ(target)] 2F → F, before its ReLU.
+    fusion: Fusion,
+    /// fc1 of the fusion, [φ(view), φ(target)] 2F → F (4F with `Fusion::Compare`), before
+    /// its ReLU.
     fuse1: Dense,
     /// The controller's first layer on φ(current) F → 2F, without bias (none for
     /// `td-a3c-il`).
@@ -426,6 +459,7 @@ impl FeatureHeads {
         };
         Ok(Self {
             feature: f,
+            fusion: model.fusion,
             fuse1: Dense::from_linear(&model.fuse1)?,
             controller_view,
             collision: model
@@ -455,11 +489,9 @@ impl FeatureHeads {
                 target.len()
             )));
         }
-        let fusion_input: Vec<f32> = views
-            .chunks_exact(f)
-            .flat_map(|view| view.iter().chain(target).copied())
-            .collect();
-        let first_layer = self.fuse1.forward(&fusion_input, false);
+        let first_layer = self
+            .fuse1
+            .forward(&fusion_input(self.fusion, views, target), false);
         let controller_part = self
             .controller_view
             .as_ref()

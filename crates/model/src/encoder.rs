@@ -8,6 +8,13 @@
 //! strength while the part that tells views apart is a few per cent of its output; the
 //! heads then see almost the same feature for every view, and learning starts slowly.
 //! Subtracting the mean leaves only what differs between views.
+//!
+//! The `pooled` encoder has no convolutions: every input channel is averaged over blocks
+//! to a small grid (8×8: for RGB-D input, the coarse layout of depth, free space and
+//! colour), then two learned layers with ReLU. The pooling is fixed, so the pooled inputs
+//! of every view can be computed once per scene (`pooled::PooledImages`) and a training
+//! update is MLP work; trained on hundreds of homes it has too few weights to learn any one
+//! of them by heart.
 
 use burn::config::Config;
 use burn::module::{Module, Param};
@@ -35,13 +42,21 @@ pub struct EncoderConfig {
     /// Hold a mean image to subtract from every input (see the module doc).
     #[config(default = false)]
     pub center_input: bool,
+    /// Average-pool to this grid instead of the convolutions (see the module doc).
+    pub pooled_grid: Option<usize>,
 }
 
 #[derive(Module, Debug)]
 pub struct Encoder {
     pub convs: Vec<SnConv2d>,
-    pub last: Conv2d,
+    /// The CNN's last convolution; `None` for a pooled encoder.
+    pub last: Option<Conv2d>,
+    /// A pooled encoder's first layer, from the pooled channels to F.
+    pub stem: Option<Linear>,
     pub fc: Linear,
+    /// The grid a pooled encoder averages to; 0 for the CNN.
+    #[module(skip)]
+    pub pooled_grid: usize,
     /// Per-pixel mean of training images, [C, S, S], subtracted from every input. Not
     /// trained: a fresh run sets it from its first batch (`set_input_mean`), and it travels
     /// in checkpoints with the weights. Zero until set.
@@ -50,6 +65,20 @@ pub struct Encoder {
 
 impl EncoderConfig {
     pub fn init(&self, device: &Device) -> Encoder {
+        if let Some(grid) = self.pooled_grid {
+            return Encoder {
+                convs: Vec::new(),
+                last: None,
+                stem: Some(crate::init::linear(
+                    self.in_channels * grid * grid,
+                    self.feature,
+                    device,
+                )),
+                fc: crate::init::linear(self.feature, self.feature, device),
+                pooled_grid: grid,
+                input_mean: None,
+            };
+        }
         let mut channels = self.in_channels;
         let mut convs = Vec::with_capacity(self.downsamplings);
         for i in 0..self.downsamplings {
@@ -64,8 +93,13 @@ impl EncoderConfig {
         }
         Encoder {
             convs,
-            last: crate::init::conv2d(Conv2dConfig::new([channels, self.feature], [4, 4]), device),
+            last: Some(crate::init::conv2d(
+                Conv2dConfig::new([channels, self.feature], [4, 4]),
+                device,
+            )),
+            stem: None,
             fc: crate::init::linear(self.feature, self.feature, device),
+            pooled_grid: 0,
             input_mean: self.center_input.then(|| {
                 frozen(Tensor::zeros(
                     [self.in_channels, self.image_size, self.image_size],
@@ -81,8 +115,13 @@ fn frozen(mean: Tensor<3>) -> Param<Tensor<3>> {
 }
 
 impl Encoder {
-    /// [N, C, S, S] → [N, F].
+    /// [N, C, S, S] → [N, F]. A pooled encoder takes full-size images or images already
+    /// pooled to its grid (what `pooled::PooledImages` holds).
     pub fn forward(&self, images: Tensor<4>) -> Tensor<2> {
+        if let Some(stem) = &self.stem {
+            let pooled = pool_to_grid(images, self.pooled_grid);
+            return relu(self.fc.forward(relu(stem.forward(pooled))));
+        }
         let mut x = match &self.input_mean {
             Some(mean) => images - mean.val().unsqueeze::<4>(),
             None => images,
@@ -98,11 +137,14 @@ impl Encoder {
     /// `self.last.forward`, several times faster than the convolution routine on this shape.
     fn last_as_matmul(&self, x: Tensor<4>) -> Tensor<2> {
         let [n, c, h, w] = x.dims();
-        let kernel = self.last.weight.val();
+        let Some(last) = &self.last else {
+            unreachable!("only a CNN encoder reaches its last convolution");
+        };
+        let kernel = last.weight.val();
         let [f, kc, kh, kw] = kernel.dims();
         if (c, h, w) != (kc, kh, kw) {
             // Not reached with the presets (downsamplings = log2(size) − 2); kept exact.
-            let y = self.last.forward(x);
+            let y = last.forward(x);
             let [n, f, _, _] = y.dims();
             return y.reshape([n, f]);
         }
@@ -110,10 +152,15 @@ impl Encoder {
             x.reshape([n, c * h * w]),
             kernel.reshape([f, c * h * w]),
         );
-        match &self.last.bias {
+        match &last.bias {
             Some(bias) => y + bias.val().unsqueeze(),
             None => y,
         }
+    }
+
+    /// Whether this is a pooled encoder (no convolutions).
+    pub fn is_pooled(&self) -> bool {
+        self.stem.is_some()
     }
 
     /// Sets the mean image to the per-pixel mean of `images` [N, C, S, S]; does nothing
@@ -132,4 +179,20 @@ impl Encoder {
             conv.power_iteration();
         }
     }
+}
+
+/// Block means of every channel down to a `grid`×`grid` image, flattened channel-major
+/// (channel, row, column): [N, C, S, S] → [N, C·grid²]. Images already at the grid's size
+/// pass through as they are.
+pub fn pool_to_grid(images: Tensor<4>, grid: usize) -> Tensor<2> {
+    let [n, c, h, w] = images.dims();
+    if h == grid && w == grid {
+        return images.reshape([n, c * grid * grid]);
+    }
+    let (kh, kw) = (h / grid, w / grid);
+    images
+        .reshape([n * c * grid, kh, grid, kw])
+        .mean_dim(3)
+        .mean_dim(1)
+        .reshape([n, c * grid * grid])
 }

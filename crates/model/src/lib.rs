@@ -16,7 +16,7 @@ pub mod loss;
 pub mod network;
 pub mod spectral_norm;
 
-pub use config::{LatentStd, LossConfig, NetworkConfig, Variant};
+pub use config::{Fusion, LatentStd, LossConfig, NetworkConfig, Variant};
 pub use error::{ModelError, Result};
 pub use network::NeoNav;
 pub mod batch;
@@ -26,5 +26,6 @@ pub mod decision;
 pub mod diagnose;
 pub mod evaluate;
 pub mod policy;
+pub mod pooled;
 pub mod run;
 pub mod train;

@@ -10,7 +10,7 @@ use burn::tensor::activation::{relu, softplus};
 use burn::tensor::{Device, Tensor};
 use neonav_env::NUM_ACTIONS;
 
-use crate::config::{LatentStd, NetworkConfig, Variant};
+use crate::config::{Fusion, LatentStd, NetworkConfig, Variant};
 use crate::encoder::{Encoder, EncoderConfig};
 use crate::error::Result;
 
@@ -111,6 +111,8 @@ pub struct NeoNav {
     pub feature: usize,
     #[module(skip)]
     pub latent_std: LatentStd,
+    #[module(skip)]
+    pub fusion: Fusion,
 }
 
 /// Everything the heads produce for a batch.
@@ -146,8 +148,9 @@ impl NetworkConfig {
             phi: EncoderConfig::new(self.in_channels(), self.downsamplings()?, self.cnn_width, f)
                 .with_image_size(self.image_size)
                 .with_center_input(self.centers_input())
+                .with_pooled_grid(self.pooled())
                 .init(device),
-            fuse1: crate::init::linear(2 * f, f, device),
+            fuse1: crate::init::linear(self.fusion().width() * f, f, device),
             fuse2: crate::init::linear(f, f, device),
             posterior: generative.then(|| GaussianHead::new(vec![4 * f, 2 * f, f], device)),
             prior: generative.then(|| GaussianHead::new(vec![2 * f, f, f], device)),
@@ -171,6 +174,7 @@ impl NetworkConfig {
             variant: v,
             feature: f,
             latent_std: self.latent_std.unwrap_or_default(),
+            fusion: self.fusion(),
         })
     }
 }
@@ -179,14 +183,29 @@ impl NeoNav {
     /// Per-view fusion with the target: [B, 4, F] views (0°, 90°, 180°, 270°) and [B, F]
     /// target → xx = [h_90, h_180, h_270, h_0], [B, 4F].
     pub fn fuse(&self, views: Tensor<3>, target: Tensor<2>) -> Tensor<2> {
+        self.fuse_after_first_layer(self.fuse_first_layer(views, target))
+    }
+
+    /// fc1's output per view (before its ReLU): [B, 4, F] views and [B, F] target → [B, 4, F].
+    pub fn fuse_first_layer(&self, views: Tensor<3>, target: Tensor<2>) -> Tensor<3> {
         let [b, n, f] = views.dims();
         let target = target.reshape([b, 1, f]).expand([b, n, f]);
-        let x = Tensor::cat(vec![views, target], 2).reshape([b * n, 2 * f]);
-        self.fuse_after_first_layer(self.fuse1.forward(x).reshape([b, n, f]))
+        let parts = match self.fusion {
+            Fusion::Concat => vec![views, target],
+            Fusion::Compare => {
+                let difference = (views.clone() - target.clone()).abs();
+                let product = views.clone() * target.clone();
+                vec![views, target, difference, product]
+            }
+        };
+        let width = self.fusion.width() * f;
+        let x = Tensor::cat(parts, 2).reshape([b * n, width]);
+        self.fuse1.forward(x).reshape([b, n, f])
     }
 
     /// fc1 of the fusion split in its view and target halves: fc1([v, g]) = view_part(v) +
     /// target_part(g). An agent caches both per view, so fc1 costs an addition at a decision.
+    /// Only the concatenation splits so (`Fusion::Compare` mixes view and target).
     pub fn fuse_view_part(&self, views: Tensor<2>) -> Tensor<2> {
         let f = self.feature;
         let weight = self.fuse1.weight.val().narrow(0, 0, f);

@@ -20,6 +20,7 @@ use neonav_env::scene::{Modality, Scene};
 use neonav_env::{Action, NUM_ACTIONS, NUM_MOVES};
 
 use crate::batch::one_hot;
+use crate::config::Fusion;
 use crate::data::Actor;
 use crate::decision::DecisionPlan;
 use crate::error::{ModelError, Result};
@@ -165,8 +166,15 @@ impl<'m> Agent<'m> {
                     .try_into_vec::<f32>()
                     .map_err(|e| ModelError::Data(format!("reading features: {e:?}")))
             };
-            let view_parts = read(self.model.fuse_view_part(feats.clone()))?;
-            let target_parts = read(self.model.fuse_target_part(feats.clone()))?;
+            // The comparison fusion mixes view and target, so it has no parts to cache.
+            let (view_parts, target_parts) = if self.model.fusion == Fusion::Concat {
+                (
+                    read(self.model.fuse_view_part(feats.clone()))?,
+                    read(self.model.fuse_target_part(feats.clone()))?,
+                )
+            } else {
+                (Vec::new(), Vec::new())
+            };
             let controller_parts = match self.plan.as_deref() {
                 Some(plan) if plan.uses_controller_view_part() => self
                     .model
@@ -185,8 +193,8 @@ impl<'m> Agent<'m> {
                     v,
                     CachedView {
                         phi: phis[row.clone()].to_vec(),
-                        view_part: view_parts[row.clone()].to_vec(),
-                        target_part: target_parts[row].to_vec(),
+                        view_part: view_parts.get(row.clone()).unwrap_or_default().to_vec(),
+                        target_part: target_parts.get(row.clone()).unwrap_or_default().to_vec(),
                         controller_part: controller_parts
                             .as_ref()
                             .map(|parts| parts[i * width..(i + 1) * width].to_vec())
@@ -223,12 +231,7 @@ impl<'m> Agent<'m> {
         self.cache_views(scene, &needed)?;
         let f = self.model.feature;
         let entry = &self.cache[scene.name()];
-        let target_part = &entry[&target_view].target_part;
-        let mut first_layer = Vec::with_capacity(4 * f);
-        for v in &panorama {
-            let view_part = &entry[v].view_part;
-            first_layer.extend(view_part.iter().zip(target_part).map(|(a, b)| a + b));
-        }
+        let first_layer = self.fuse_first_layer(entry, panorama, target_view)?;
         // Greedy acting uses the posterior mean (ε = 0), so it depends on no seed.
         let eps: Vec<f32> = if self.greedy {
             vec![0.0; f]
@@ -261,6 +264,45 @@ impl<'m> Agent<'m> {
             None => None,
         };
         Ok((logits, stop))
+    }
+
+    /// fc1's output for the four views against the target [4F]: the sum of cached parts
+    /// for the concatenation, the whole layer over cached φ for the comparison fusion.
+    fn fuse_first_layer(
+        &self,
+        entry: &HashMap<u32, CachedView>,
+        panorama: [u32; 4],
+        target_view: u32,
+    ) -> Result<Vec<f32>> {
+        let f = self.model.feature;
+        if self.model.fusion == Fusion::Concat {
+            let target_part = &entry[&target_view].target_part;
+            let mut first_layer = Vec::with_capacity(4 * f);
+            for v in &panorama {
+                let view_part = &entry[v].view_part;
+                first_layer.extend(view_part.iter().zip(target_part).map(|(a, b)| a + b));
+            }
+            return Ok(first_layer);
+        }
+        let views: Vec<f32> = panorama
+            .iter()
+            .flat_map(|v| entry[v].phi.iter().copied())
+            .collect();
+        let target = &entry[&target_view].phi;
+        if let Some(first_layer) = self
+            .plan
+            .as_deref()
+            .and_then(|plan| plan.compare_first_layer(&views, target))
+        {
+            return Ok(first_layer);
+        }
+        let views = Tensor::<3>::from_data(TensorData::new(views, [1, 4, f]), &self.device);
+        let target = Tensor::<2>::from_data(TensorData::new(target.clone(), [1, f]), &self.device);
+        self.model
+            .fuse_first_layer(views, target)
+            .into_data()
+            .try_into_vec::<f32>()
+            .map_err(|e| ModelError::Data(format!("reading the fusion: {e:?}")))
     }
 
     pub fn decide(

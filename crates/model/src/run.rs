@@ -18,12 +18,13 @@ use serde::{Deserialize, Serialize};
 
 use crate::batch::make_batch;
 use crate::checkpoint;
-use crate::config::{LatentStd, LossConfig, NetworkConfig, Variant};
+use crate::config::{Fusion, LatentStd, LossConfig, NetworkConfig, Variant};
 use crate::data::{Collector, RolloutConfig, Step};
 use crate::error::{ModelError, Result};
 use crate::evaluate::{Acting, evaluate_model_parallel};
 use crate::loss::LossTerms;
 use crate::policy::Agent;
+use crate::pooled::PooledImages;
 use crate::train::{OptimConfig, Trainer};
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -48,16 +49,26 @@ pub struct TrainOptions {
     /// Centre the input by a mean image of training views (see `Encoder::input_mean`).
     #[serde(default)]
     pub center_input: bool,
+    /// How each view meets the goal in the fusion (the paper's concatenation by default).
+    #[serde(default)]
+    pub fusion: Fusion,
     /// Train until this many updates in total (a resumed run counts its earlier ones).
     pub steps: u64,
     pub checkpoint_every: u64,
     pub keep_checkpoints: usize,
     pub eval_every: u64,
     pub eval_tasks: usize,
+    /// The dataset whose test split the evaluations during training use (absent: `data`).
+    /// Validation homes go here, so that choosing a checkpoint never looks at test homes.
+    #[serde(default)]
+    pub eval_data: Option<PathBuf>,
     pub rollout: RolloutConfig,
     pub optim: OptimConfig,
     pub seed: u64,
     pub resume: bool,
+    /// A fresh run starts from this checkpoint's weights (see `checkpoint::init_from`).
+    #[serde(default)]
+    pub init_from: Option<PathBuf>,
 }
 
 impl TrainOptions {
@@ -73,15 +84,18 @@ impl TrainOptions {
             stop_weight: None,
             latent_std: None,
             center_input: false,
+            fusion: Fusion::Concat,
             steps: 1000,
             checkpoint_every: 100,
             keep_checkpoints: 3,
             eval_every: 100,
             eval_tasks: 100,
+            eval_data: None,
             rollout: RolloutConfig::default(),
             optim: OptimConfig::default(),
             seed: 0,
             resume: false,
+            init_from: None,
         }
     }
 }
@@ -94,6 +108,10 @@ pub struct MetricsLine {
     pub grad_norm: f64,
     pub samples_per_s: f64,
     pub eval: Option<Metrics>,
+    /// Wall-clock seconds since this process began the run (loading included); a resumed
+    /// run counts from its restart.
+    #[serde(default)]
+    pub elapsed_s: f64,
 }
 
 /// What the caller hears after every update.
@@ -176,19 +194,26 @@ pub fn train(
     if opts.variant == Variant::Random {
         return Err(ModelError::Config("the random variant has nothing to train; evaluate it with `neonav eval --variant random`".into()));
     }
+    let run_started = Instant::now();
     let dataset = Dataset::open(&opts.data)?;
-    let train_scenes = dataset.load_split("train")?;
-    let test_scenes = dataset.load_split("test")?;
-    let test_file = dataset.load_tasks("test", &test_scenes)?;
     let network = NetworkConfig::preset(&opts.preset)?
         .with_variant(opts.variant)
         .with_modality(opts.modality)
         .with_latent_std(LatentStd::recorded(opts.latent_std))
-        .with_center_input(NetworkConfig::recorded_centering(opts.center_input));
+        .with_center_input(NetworkConfig::recorded_centering(opts.center_input))
+        .with_fusion(Fusion::recorded(opts.fusion));
+    network.validate()?;
     check_dataset_fits(&dataset, &opts.preset, &network)?;
-    check_modality(train_scenes.iter().chain(&test_scenes), opts.modality)?;
+    let eval_dataset = match &opts.eval_data {
+        Some(dir) => Dataset::open(dir)?,
+        None => dataset.clone(),
+    };
+    let test_scenes = eval_dataset.load_split("test")?;
+    let test_file = eval_dataset.load_tasks("test", &test_scenes)?;
+    check_modality(&test_scenes, opts.modality)?;
+    let (train_scenes, pooled) = load_training_scenes(&dataset, &network)?;
     let train_experts: Vec<SceneExperts> = dataset.experts(&train_scenes);
-    let test_experts: Vec<SceneExperts> = dataset.experts(&test_scenes);
+    let test_experts: Vec<SceneExperts> = eval_dataset.experts(&test_scenes);
     let train_pairs: Vec<(&Scene, &SceneExperts)> =
         train_scenes.iter().zip(&train_experts).collect();
     let test_pairs: Vec<(&Scene, &SceneExperts)> = test_scenes.iter().zip(&test_experts).collect();
@@ -208,7 +233,10 @@ pub fn train(
                 dir.display()
             )));
         }
-        (_, None) => Trainer::seeded(network.clone(), weights, opts.optim, device, opts.seed)?,
+        (_, None) => match &opts.init_from {
+            Some(dir) => checkpoint::init_from(dir, &network, weights, opts.optim, device)?,
+            None => Trainer::seeded(network.clone(), weights, opts.optim, device, opts.seed)?,
+        },
     };
     crate::train::warn_unless_kept(&trainer.optim_config, &opts.optim);
     device.seed(mix_seed(&[opts.seed, trainer.step]));
@@ -222,6 +250,7 @@ pub fn train(
     let plain = device.clone().without_autodiff();
     let modality = network.modality;
     let scene_refs: Vec<&Scene> = train_scenes.iter().collect();
+    let pooled_refs: Vec<&PooledImages> = pooled.iter().collect();
     let metrics_path = opts.run.join("metrics.jsonl");
     let mut metrics_file = std::fs::OpenOptions::new()
         .create(true)
@@ -233,7 +262,9 @@ pub fn train(
         let span = tracing::info_span!("step", step = trainer.step + 1);
         let _guard = span.enter();
         let started = Instant::now();
-        let segments = {
+        let segments = if opts.rollout.expert_states {
+            collector.collect_states()?
+        } else {
             let inference = trainer.model.valid();
             let mut agent = Agent::new(
                 &inference,
@@ -245,7 +276,11 @@ pub fn train(
             collector.collect(&mut agent)?
         };
         let steps: Vec<&Step> = segments.iter().flat_map(|s| s.steps.iter()).collect();
-        let batch = make_batch(&steps, &scene_refs, modality, device)?;
+        let batch = if pooled_refs.is_empty() {
+            make_batch(&steps, &scene_refs, modality, device)?
+        } else {
+            make_batch(&steps, &pooled_refs, modality, device)?
+        };
         let stats = trainer.update(&batch);
         let samples_per_s = steps.len() as f64 / started.elapsed().as_secs_f64();
         if !stats.loss.total.is_finite() {
@@ -284,6 +319,7 @@ pub fn train(
             grad_norm: stats.grad_norm,
             samples_per_s,
             eval,
+            elapsed_s: run_started.elapsed().as_secs_f64(),
         };
         let mut json = serde_json::to_vec(&line).map_err(|e| ModelError::Data(e.to_string()))?;
         json.push(b'\n');
@@ -300,6 +336,29 @@ pub fn train(
         });
     }
     Ok(trainer)
+}
+
+/// The train split's scenes. For a pooled encoder also their pooled images, with the
+/// scenes' own images dropped as each is loaded: hundreds of homes then fit in memory (the
+/// expert-state sampler needs only their graphs).
+fn load_training_scenes(
+    dataset: &Dataset,
+    network: &NetworkConfig,
+) -> Result<(Vec<Scene>, Vec<PooledImages>)> {
+    let Some(grid) = network.pooled() else {
+        let scenes = dataset.load_split("train")?;
+        check_modality(&scenes, network.modality)?;
+        return Ok((scenes, Vec::new()));
+    };
+    let mut scenes = Vec::new();
+    let mut pooled = Vec::new();
+    for name in dataset.split("train")? {
+        let scene = dataset.load_scene(name)?;
+        check_modality(std::iter::once(&scene), network.modality)?;
+        pooled.push(PooledImages::from_scene(&scene, network.modality, grid)?);
+        scenes.push(scene.without_images());
+    }
+    Ok((scenes, pooled))
 }
 
 /// The named loss weights with the run's overrides.

@@ -167,7 +167,10 @@ fn the_paper_preset_has_the_designed_shapes() {
             [512, 256, 4, 4]
         ]
     );
-    assert_eq!(model.phi.last.weight.val().dims(), [512, 512, 4, 4]);
+    assert_eq!(
+        model.phi.last.as_ref().unwrap().weight.val().dims(),
+        [512, 512, 4, 4]
+    );
     assert_eq!(model.fuse1.weight.val().dims(), [1024, 512]);
     let ctrl: Vec<[usize; 2]> = model
         .controller
@@ -260,7 +263,7 @@ fn the_encoder_shortcuts_give_the_plain_convolutions_results() {
             }
             x = activated;
         }
-        let last = phi.last.forward(x);
+        let last = phi.last.as_ref().unwrap().forward(x);
         let [_, f, _, _] = last.dims();
         let expected = relu(phi.fc.forward(last.reshape([n, f])));
         for (a, b) in values(phi.forward(images)).iter().zip(values(expected)) {

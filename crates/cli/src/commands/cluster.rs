@@ -15,7 +15,7 @@ use neonav_proto::v1::{GetStatusRequest, RequestEvaluationRequest};
 
 use crate::commands::evaluation::{evaluator_client, print_evaluation, wait_for};
 use crate::commands::service::{Auth, runtime};
-use crate::commands::train::{LatentStdArg, OptimArgs};
+use crate::commands::train::{LatentStdArg, OptimArgs, RecipeSwitches};
 use crate::progress;
 
 #[derive(Subcommand)]
@@ -59,6 +59,17 @@ pub struct LocalArgs {
     /// Centre the input by a per-pixel mean image of training views.
     #[arg(long)]
     center_input: bool,
+    #[command(flatten)]
+    switches: RecipeSwitches,
+    /// The workers send expert-labelled states sampled around the goals instead of
+    /// rollouts (`worker --expert-states`).
+    #[arg(long)]
+    expert_states: bool,
+    /// Trajectory segments per worker round and steps per segment.
+    #[arg(long, default_value_t = 6)]
+    segments: usize,
+    #[arg(long, default_value_t = 10)]
+    segment_len: usize,
     #[command(flatten)]
     optim: OptimArgs,
     /// Test tasks in the final evaluation.
@@ -187,6 +198,7 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
         s(args.latent_std.name()),
     ];
     learner_args.extend(args.optim.to_args());
+    learner_args.extend(args.switches.to_args());
     if args.detach_neo_target {
         learner_args.push(s("--detach-neo-target"));
     }
@@ -242,7 +254,14 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
             s(i),
             s("--expert-mix"),
             s(args.expert_mix),
+            s("--segments"),
+            s(args.segments),
+            s("--segment-len"),
+            s(args.segment_len),
         ];
+        if args.expert_states {
+            worker_args.push(s("--expert-states"));
+        }
         if let Some(p) = args.near_probability {
             worker_args.extend([s("--near-probability"), s(p)]);
         }

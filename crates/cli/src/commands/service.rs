@@ -14,7 +14,7 @@ use neonav_proto::v1::{GetStatusRequest, ListCheckpointsRequest};
 use neonav_worker::WorkerConfig;
 
 use crate::commands::device::{DeviceKind, device};
-use crate::commands::train::{LatentStdArg, OptimArgs};
+use crate::commands::train::{LatentStdArg, OptimArgs, RecipeSwitches};
 
 pub fn runtime() -> Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_multi_thread()
@@ -153,6 +153,8 @@ pub struct LearnerArgs {
     #[arg(long)]
     center_input: bool,
     #[command(flatten)]
+    switches: RecipeSwitches,
+    #[command(flatten)]
     optim: OptimArgs,
     /// Stop training after this many updates in total (the learner keeps serving).
     #[arg(long)]
@@ -194,6 +196,9 @@ pub fn run_learner(args: LearnerArgs) -> Result<()> {
     config.detach_neo_target = args.detach_neo_target;
     config.latent_std = Some(args.latent_std.into());
     config.center_input = args.center_input;
+    config.modality = args.switches.modality.into();
+    config.fusion = args.switches.fusion.into();
+    config.init_from = args.switches.init_checkpoint()?;
     config.optim = args.optim.config();
     config.trainer.max_steps = args.steps;
     config.trainer.checkpoint_every = args.checkpoint_every;
@@ -245,6 +250,10 @@ pub struct WorkerArgs {
     /// Share of rollout starts near the goal (default: the dataset's, 1/7).
     #[arg(long)]
     near_probability: Option<f64>,
+    /// Send expert-labelled states sampled around the goals instead of rollouts (the
+    /// policy snapshots are then not acted on).
+    #[arg(long)]
+    expert_states: bool,
     /// Segments per collection round and steps per segment (one shard each).
     #[arg(long, default_value_t = 6)]
     segments: usize,
@@ -270,6 +279,7 @@ pub fn run_worker(args: WorkerArgs) -> Result<()> {
         segment_len: args.segment_len,
         expert_mix: args.expert_mix,
         near_probability: args.near_probability,
+        expert_states: args.expert_states,
         ..RolloutConfig::default()
     };
     config.uplink.window = args.window.max(1);
@@ -385,11 +395,30 @@ pub enum CheckpointCommand {
         #[command(flatten)]
         auth: Auth,
     },
+    /// Write a local checkpoint's weights, verified, as a checkpoint of its own without
+    /// optimiser state (a third of the size): for evaluation, policies and fine-tuning
+    /// (`train --init-from`), not for resuming.
+    Export {
+        /// A checkpoint directory, or a run directory (its newest valid checkpoint).
+        #[arg(long)]
+        checkpoint: PathBuf,
+        /// The directory to create (refused if it exists).
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 pub fn run_checkpoint(cmd: CheckpointCommand) -> Result<()> {
+    if let CheckpointCommand::Export { checkpoint, out } = &cmd {
+        let src = crate::commands::train::resolve_checkpoint(checkpoint)?;
+        let dir = neonav_model::checkpoint::export_weights(&src, out)
+            .with_context(|| format!("exporting {}", src.display()))?;
+        println!("{}", dir.display());
+        return Ok(());
+    }
     runtime()?.block_on(async move {
         match cmd {
+            CheckpointCommand::Export { .. } => unreachable!("handled above"),
             CheckpointCommand::List {
                 learner,
                 json,

@@ -13,7 +13,7 @@ use neonav_model::data::RolloutConfig;
 use neonav_model::evaluate::{Acting, evaluate_model_parallel, evaluate_random};
 use neonav_model::run::{TrainOptions, checkpoints_dir, train};
 use neonav_model::train::OptimConfig;
-use neonav_model::{LatentStd, Variant};
+use neonav_model::{Fusion, LatentStd, Variant};
 use serde_json::json;
 
 use crate::commands::device::{DeviceKind, device};
@@ -27,15 +27,15 @@ pub struct TrainArgs {
     /// Run directory: checkpoints, metrics.jsonl.
     #[arg(long)]
     out: PathBuf,
-    /// `paper`, `small` (CPU in minutes) or `tiny` (tests, 16×16 images).
+    /// `paper`, `small` (CPU in minutes), `pooled` (no CNN: each channel averaged to 8×8,
+    /// then two learned layers) or `tiny` (tests, 16×16 images).
     #[arg(long, default_value = "small")]
     preset: String,
     /// ours, no-vg, no-cp, no-tc, neonav, td-a3c-il.
     #[arg(long, default_value = "ours")]
     variant: String,
-    /// Input images: depth (2 channels), rgb (3) or rgb-d (5), the paper's modality study.
-    #[arg(long, value_enum, default_value_t = ModalityArg::Depth)]
-    modality: ModalityArg,
+    #[command(flatten)]
+    switches: RecipeSwitches,
     /// Total updates (a resumed run counts its earlier ones).
     #[arg(long, default_value_t = 1000)]
     steps: u64,
@@ -49,6 +49,10 @@ pub struct TrainArgs {
     /// Evaluate on the test split every E updates (0: never).
     #[arg(long, default_value_t = 100)]
     eval_every: u64,
+    /// Dataset whose test split those evaluations use (default: --data). Give validation
+    /// homes here, so that picking a checkpoint never looks at the test homes.
+    #[arg(long)]
+    eval_data: Option<PathBuf>,
     #[arg(long, default_value_t = 100)]
     eval_tasks: usize,
     /// Probability of executing the expert's action (0 on-policy, 1 behaviour cloning).
@@ -59,9 +63,14 @@ pub struct TrainArgs {
     segments: usize,
     #[arg(long, default_value_t = 10)]
     segment_len: usize,
-    /// Share of training starts near the goal (default: the dataset's, 1/7).
+    /// Share of training starts near the goal (default: the dataset's, 1/7; with
+    /// --expert-states the share of states within 3 actions of the goal, 0.25).
     #[arg(long)]
     near_probability: Option<f64>,
+    /// Train on expert-labelled states sampled around the goals (each a new home, goal and
+    /// view) instead of rollouts: segments × segment-len states per update.
+    #[arg(long)]
+    expert_states: bool,
     #[command(flatten)]
     optim: OptimArgs,
     /// Loss weights: `reference` (reconstruction 0.1), `paper` (0.01) or `balanced`
@@ -92,12 +101,90 @@ pub struct TrainArgs {
     device: DeviceKind,
 }
 
+/// Settings of the commands that train (train, learner, cluster local) beyond the paper's:
+/// the input, the fusion, and a run that starts from another's weights.
+#[derive(Args, Clone)]
+pub struct RecipeSwitches {
+    /// Input images: depth (2 channels), rgb (3) or rgb-d (5), the paper's modality study.
+    #[arg(long, value_enum, default_value_t = ModalityArg::Depth)]
+    pub modality: ModalityArg,
+    /// How each view meets the goal in the fusion: `concat` (the paper's) or `compare`
+    /// (with |f(v) − f(g)| and f(v) ⊙ f(g) beside them). Part of the network: a resumed run
+    /// must say the same.
+    #[arg(long, value_enum, default_value_t = FusionArg::Concat)]
+    pub fusion: FusionArg,
+    /// Start a new run from this checkpoint's weights (a checkpoint or run directory; an
+    /// exported one will do), with fresh optimiser state: fine-tuning. Its network must be
+    /// the one the other flags describe. Ignored by a run that already has checkpoints.
+    #[arg(long)]
+    pub init_from: Option<PathBuf>,
+}
+
+impl RecipeSwitches {
+    /// The checkpoint `--init-from` names, resolved (a run directory gives its newest).
+    pub fn init_checkpoint(&self) -> Result<Option<PathBuf>> {
+        self.init_from
+            .as_deref()
+            .map(resolve_checkpoint)
+            .transpose()
+    }
+
+    /// The same settings as command-line arguments, for a child process.
+    pub fn to_args(&self) -> Vec<String> {
+        let mut args = vec![
+            "--modality".into(),
+            self.modality.name().into(),
+            "--fusion".into(),
+            self.fusion.name().into(),
+        ];
+        if let Some(dir) = &self.init_from {
+            args.extend(["--init-from".into(), dir.display().to_string()]);
+        }
+        args
+    }
+}
+
+/// `--fusion` of the commands that train.
 #[derive(Clone, Copy, clap::ValueEnum)]
-enum ModalityArg {
+pub enum FusionArg {
+    Concat,
+    Compare,
+}
+
+impl FusionArg {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Concat => "concat",
+            Self::Compare => "compare",
+        }
+    }
+}
+
+impl From<FusionArg> for Fusion {
+    fn from(f: FusionArg) -> Self {
+        match f {
+            FusionArg::Concat => Fusion::Concat,
+            FusionArg::Compare => Fusion::Compare,
+        }
+    }
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+pub enum ModalityArg {
     Depth,
     Rgb,
     #[value(name = "rgb-d")]
     RgbD,
+}
+
+impl ModalityArg {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Depth => "depth",
+            Self::Rgb => "rgb",
+            Self::RgbD => "rgb-d",
+        }
+    }
 }
 
 /// RMSprop's flags of the commands that train (the paper's settings by default). Like the
@@ -193,12 +280,18 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
     let mut opts = TrainOptions::new(args.data.clone(), args.out.clone());
     opts.preset = args.preset.clone();
     opts.variant = variant;
-    opts.modality = args.modality.into();
+    opts.modality = args.switches.modality.into();
     opts.loss = args.loss.clone();
     opts.detach_neo_target = args.detach_neo_target;
     opts.stop_weight = args.stop_weight;
     opts.latent_std = Some(args.latent_std.into());
     opts.center_input = args.center_input;
+    opts.fusion = args.switches.fusion.into();
+    opts.eval_data = args.eval_data.clone();
+    if args.resume && args.switches.init_from.is_some() {
+        bail!("--init-from starts a new run; it cannot be combined with --resume");
+    }
+    opts.init_from = args.switches.init_checkpoint()?;
     opts.steps = args.steps;
     opts.resume = args.resume;
     opts.checkpoint_every = args.checkpoint_every;
@@ -210,6 +303,7 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
         segment_len: args.segment_len,
         expert_mix: args.expert_mix,
         near_probability: args.near_probability,
+        expert_states: args.expert_states,
         ..RolloutConfig::default()
     };
     opts.optim = args.optim.config();
