@@ -526,3 +526,103 @@ fn model_benchmarks_print_their_figures() {
     assert!(v["decision_ms"].as_f64().unwrap() > 0.0);
     assert!(v["decision_cached_ms"].as_f64().unwrap() > 0.0);
 }
+
+/// The transfer recipe's flags on the tiny preset.
+const TINY_RECIPE: [&str; 13] = [
+    "--preset",
+    "tiny-pooled",
+    "--variant",
+    "no-vg",
+    "--modality",
+    "rgb-d",
+    "--fusion",
+    "compare",
+    "--expert-states",
+    "--segments",
+    "8",
+    "--segment-len",
+    "1",
+];
+
+#[test]
+fn the_recipe_trains_exports_and_fine_tunes_through_the_learner_and_workers() {
+    let dir = tempfile::tempdir().unwrap();
+    tiny(dir.path());
+    let data = dir.path().to_str().unwrap();
+    let run = dir.path().join("run");
+    let run = run.to_str().unwrap();
+    let mut args = vec!["train", "--data", data, "--out", run, "--steps", "2"];
+    args.extend(TINY_RECIPE);
+    args.extend(["--eval-every", "0"]);
+    ok(&args);
+    let export = dir.path().join("export");
+    let export = export.to_str().unwrap();
+    ok(&["checkpoint", "export", "--checkpoint", run, "--out", export]);
+    let meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("export/meta.json")).unwrap())
+            .unwrap();
+    assert_eq!(meta["files"].as_object().unwrap().len(), 1, "{meta}");
+    assert!(!dir.path().join("export/optimizer.bpk").exists());
+    // A second export to the same place is refused; the first stays whole.
+    let err = fails(&["checkpoint", "export", "--checkpoint", run, "--out", export]);
+    assert!(err.contains("already exists"), "{err}");
+    let table = ok(&[
+        "eval",
+        "--checkpoint",
+        export,
+        "--data",
+        data,
+        "--tasks",
+        "4",
+    ]);
+    assert!(table.contains("overall"), "{table}");
+
+    // Fine-tuning needs the same network: the paper's fusion is another one.
+    let tuned = dir.path().join("tuned");
+    let tuned = tuned.to_str().unwrap();
+    let mut args = vec!["train", "--data", data, "--out", tuned, "--steps", "1"];
+    args.extend(TINY_RECIPE);
+    args.extend(["--eval-every", "0", "--init-from", export]);
+    let mismatched: Vec<&str> = args
+        .iter()
+        .map(|a| if *a == "compare" { "concat" } else { a })
+        .collect();
+    let err = fails(&mismatched);
+    assert!(err.contains("fusion"), "{err}");
+    assert!(fails(&[&args[..], &["--resume"]].concat()).contains("--resume"));
+
+    // The learner starts from the export and one worker sends it sampled states.
+    let cluster = dir.path().join("cluster");
+    let cluster = cluster.to_str().unwrap();
+    let mut args = vec![
+        "cluster",
+        "local",
+        "--data",
+        data,
+        "--run",
+        cluster,
+        "--workers",
+        "1",
+        "--steps",
+        "3",
+        "--eval-tasks",
+        "4",
+        "--init-from",
+        export,
+    ];
+    args.extend(TINY_RECIPE);
+    let out = ok(&args);
+    assert!(out.contains("overall"), "{out}");
+    let checkpoints = dir.path().join("cluster/learner/checkpoints");
+    let newest = std::fs::read_dir(&checkpoints)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.join("meta.json").is_file())
+        .max()
+        .expect("a checkpoint");
+    let meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(newest.join("meta.json")).unwrap()).unwrap();
+    assert_eq!(meta["network"]["fusion"], "compare");
+    assert_eq!(meta["network"]["modality"], "rgb-d");
+    assert!(meta["step"].as_u64().unwrap() >= 3, "{meta}");
+}

@@ -3,7 +3,9 @@
 //! for one thread and large enough to be split over the threads; from fresh CNN features
 //! (`FeatureHeads`), the collision head too.
 
-use burn::module::{Module, ModuleMapper, Param};
+mod common;
+
+use burn::module::Module;
 use burn::tensor::{Device, Distribution, Tensor};
 use neonav_model::batch::one_hot;
 use neonav_model::config::{LatentStd, NetworkConfig, Variant};
@@ -11,31 +13,7 @@ use neonav_model::decision::{DecisionPlan, FeatureHeads};
 use neonav_model::network::NeoNav;
 use neonav_model::policy::Agent;
 
-/// Adds noise to every float parameter, so that biases are not the initial zeros.
-struct Perturb;
-
-impl ModuleMapper for Perturb {
-    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-        param.map(|t| {
-            let noise = Tensor::random(t.dims(), Distribution::Normal(0.0, 0.05), &t.device());
-            t + noise
-        })
-    }
-}
-
-fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data().try_into_vec::<f32>().unwrap()
-}
-
-fn assert_close(planned: &[f32], reference: &[f32], what: &str) {
-    assert_eq!(planned.len(), reference.len(), "{what}");
-    for (i, (a, b)) in planned.iter().zip(reference).enumerate() {
-        assert!(
-            (a - b).abs() <= 1e-4 * (1.0 + b.abs()),
-            "{what}[{i}]: plan {a}, heads {b}"
-        );
-    }
-}
+use common::{Perturb, assert_close, values};
 
 fn compare(model: &NeoNav, dev: &Device, previous: Option<usize>) {
     let f = model.feature;

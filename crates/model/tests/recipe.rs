@@ -2,7 +2,9 @@
 //! fusion, expert-labelled state sampling, weights-only export, fine-tuning, and resumes
 //! refused when a switch differs.
 
-use burn::module::{Module, ModuleMapper, Param};
+mod common;
+
+use burn::module::Module;
 use burn::tensor::{Device, Distribution, Tensor, TensorData};
 use neonav_env::Action;
 use neonav_env::expert::{SceneExperts, SuccessCriterion};
@@ -17,31 +19,7 @@ use neonav_model::policy::Agent;
 use neonav_model::pooled::{PooledImages, pool_into};
 use neonav_model::run::{TrainOptions, checkpoints_dir, train};
 
-fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data().try_into_vec::<f32>().unwrap()
-}
-
-fn assert_close(got: &[f32], want: &[f32], what: &str) {
-    assert_eq!(got.len(), want.len(), "{what}");
-    for (i, (a, b)) in got.iter().zip(want).enumerate() {
-        assert!(
-            (a - b).abs() <= 1e-4 * (1.0 + b.abs()),
-            "{what}[{i}]: {a} against {b}"
-        );
-    }
-}
-
-/// Adds noise to every float parameter, so that biases are not the initial zeros.
-struct Perturb;
-
-impl ModuleMapper for Perturb {
-    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-        param.map(|t| {
-            let noise = Tensor::random(t.dims(), Distribution::Normal(0.0, 0.05), &t.device());
-            t + noise
-        })
-    }
-}
+use common::{Perturb, assert_close, values};
 
 fn compare_network(variant: Variant) -> NetworkConfig {
     NetworkConfig::preset("tiny-pooled")
