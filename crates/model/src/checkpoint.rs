@@ -92,30 +92,11 @@ pub fn save(
     preset: &str,
     extra: serde_json::Value,
 ) -> Result<PathBuf> {
-    fs::create_dir_all(root).map_err(|e| ModelError::io(root, e))?;
-    let name = dir_name(trainer.step);
-    let final_dir = root.join(&name);
-    let tmp = root.join(format!(".{name}.tmp"));
-    if tmp.exists() {
-        fs::remove_dir_all(&tmp).map_err(|e| ModelError::io(&tmp, e))?;
-    }
-    fs::create_dir_all(&tmp).map_err(|e| ModelError::io(&tmp, e))?;
-    let weights = weights_bytes(&trainer.model, &tmp)?;
-    let optimizer = trainer
-        .optim
-        .into_bytes()
-        .map_err(|e| ModelError::checkpoint(&tmp, format!("serialising optimiser state: {e:?}")))?;
-    let mut files = std::collections::BTreeMap::new();
-    for (file, bytes) in [(WEIGHTS, &weights[..]), (OPTIMIZER, &optimizer[..])] {
-        write_synced(&tmp.join(file), bytes)?;
-        files.insert(
-            file.to_string(),
-            FileDigest {
-                sha256: sha256_hex(bytes),
-                bytes: bytes.len() as u64,
-            },
-        );
-    }
+    let final_dir = root.join(dir_name(trainer.step));
+    let weights = weights_bytes(&trainer.model, &final_dir)?;
+    let optimizer = trainer.optim.into_bytes().map_err(|e| {
+        ModelError::checkpoint(&final_dir, format!("serialising optimiser state: {e:?}"))
+    })?;
     let meta = CheckpointMeta {
         format: CHECKPOINT_FORMAT.into(),
         step: trainer.step,
@@ -124,21 +105,60 @@ pub fn save(
         network: trainer.network.clone(),
         loss: trainer.loss.clone(),
         optim: trainer.optim_config,
-        files,
+        files: Default::default(),
         extra,
     };
+    write_atomically(
+        &final_dir,
+        &[(WEIGHTS, &weights[..]), (OPTIMIZER, &optimizer[..])],
+        meta,
+    )?;
+    Ok(final_dir)
+}
+
+/// Writes `files` and `meta.json` (`meta` with the files' digests) into a hidden temporary
+/// sibling of `dir`, every file and the directory fsynced, then renames it to `dir`,
+/// replacing a checkpoint of that name, and syncs the parent so that the rename lasts.
+fn write_atomically(dir: &Path, files: &[(&str, &[u8])], mut meta: CheckpointMeta) -> Result<()> {
+    let parent = match dir.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let name = dir
+        .file_name()
+        .ok_or_else(|| ModelError::Config(format!("{} names no directory", dir.display())))?;
+    fs::create_dir_all(&parent).map_err(|e| ModelError::io(&parent, e))?;
+    let tmp = parent.join(format!(".{}.tmp", name.to_string_lossy()));
+    if tmp.exists() {
+        fs::remove_dir_all(&tmp).map_err(|e| ModelError::io(&tmp, e))?;
+    }
+    fs::create_dir_all(&tmp).map_err(|e| ModelError::io(&tmp, e))?;
+    meta.files.clear();
+    for (file, bytes) in files {
+        write_synced(&tmp.join(file), bytes)?;
+        meta.files.insert(
+            file.to_string(),
+            FileDigest {
+                sha256: sha256_hex(bytes),
+                bytes: bytes.len() as u64,
+            },
+        );
+    }
     let json = serde_json::to_vec_pretty(&meta)
         .map_err(|e| ModelError::checkpoint(&tmp, e.to_string()))?;
     write_synced(&tmp.join(META), &json)?;
-    if final_dir.exists() {
-        fs::remove_dir_all(&final_dir).map_err(|e| ModelError::io(&final_dir, e))?;
+    if let Ok(d) = fs::File::open(&tmp) {
+        d.sync_all().map_err(|e| ModelError::io(&tmp, e))?;
     }
-    fs::rename(&tmp, &final_dir).map_err(|e| ModelError::io(&final_dir, e))?;
-    if let Ok(d) = fs::File::open(root) {
+    if dir.exists() {
+        fs::remove_dir_all(dir).map_err(|e| ModelError::io(dir, e))?;
+    }
+    fs::rename(&tmp, dir).map_err(|e| ModelError::io(dir, e))?;
+    if let Ok(d) = fs::File::open(&parent) {
         // Make the rename itself durable.
         let _ = d.sync_all();
     }
-    Ok(final_dir)
+    Ok(())
 }
 
 /// Loss options added after a checkpoint was written take their defaults, so older
@@ -340,9 +360,9 @@ pub fn resume_matching(
 
 /// Writes the weights of the checkpoint at `src` (verified first) as a checkpoint of its
 /// own at `out`, without optimiser state; `meta.json` keeps the step, the configs and the
-/// source's `extra`, and records where it came from. Written like `save`: into a temporary
-/// sibling, fsynced, then renamed, so `out` is either the whole export or absent. Refuses
-/// to replace an existing `out`.
+/// source's `extra`, and records where it came from. Written as `save` writes (see
+/// `write_atomically`), so `out` is either the whole export or absent. Refuses to replace
+/// an existing `out`.
 pub fn export_weights(src: &Path, out: &Path) -> Result<PathBuf> {
     let mut checkpoint = read_verified(src)?;
     if out.exists() {
@@ -352,44 +372,14 @@ pub fn export_weights(src: &Path, out: &Path) -> Result<PathBuf> {
         )));
     }
     let weights = take_file(&mut checkpoint, src, WEIGHTS)?;
-    let parent = match out.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    fs::create_dir_all(&parent).map_err(|e| ModelError::io(&parent, e))?;
-    let name = out
-        .file_name()
-        .ok_or_else(|| ModelError::Config(format!("{} names no directory", out.display())))?;
-    let tmp = parent.join(format!(".{}.tmp", name.to_string_lossy()));
-    if tmp.exists() {
-        fs::remove_dir_all(&tmp).map_err(|e| ModelError::io(&tmp, e))?;
-    }
-    fs::create_dir_all(&tmp).map_err(|e| ModelError::io(&tmp, e))?;
-    write_synced(&tmp.join(WEIGHTS), &weights)?;
     let mut meta = checkpoint.meta;
-    meta.files = std::collections::BTreeMap::from([(
-        WEIGHTS.to_string(),
-        FileDigest {
-            sha256: sha256_hex(&weights),
-            bytes: weights.len() as u64,
-        },
-    )]);
     if let serde_json::Value::Object(extra) = &mut meta.extra {
         extra.insert(
             "exported_from".into(),
             serde_json::json!({ "step": meta.step, "dir": src.display().to_string() }),
         );
     }
-    let json = serde_json::to_vec_pretty(&meta)
-        .map_err(|e| ModelError::checkpoint(&tmp, e.to_string()))?;
-    write_synced(&tmp.join(META), &json)?;
-    if let Ok(d) = fs::File::open(&tmp) {
-        d.sync_all().map_err(|e| ModelError::io(&tmp, e))?;
-    }
-    fs::rename(&tmp, out).map_err(|e| ModelError::io(out, e))?;
-    if let Ok(d) = fs::File::open(&parent) {
-        d.sync_all().map_err(|e| ModelError::io(&parent, e))?;
-    }
+    write_atomically(out, &[(WEIGHTS, &weights[..])], meta)?;
     Ok(out.to_path_buf())
 }
 

@@ -199,16 +199,6 @@ pub enum Fusion {
 }
 
 impl Fusion {
-    pub fn parse(name: &str) -> Result<Self> {
-        match name {
-            "concat" => Ok(Self::Concat),
-            "compare" => Ok(Self::Compare),
-            other => Err(ModelError::Config(format!(
-                "unknown fusion {other:?} (expected concat or compare)"
-            ))),
-        }
-    }
-
     /// What a `NetworkConfig` records: the paper's concatenation as absent, as checkpoints
     /// from before the switch have it.
     pub fn recorded(chosen: Self) -> Option<Self> {
