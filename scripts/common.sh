@@ -32,3 +32,20 @@ timed_train() {
   "$BIN" train --out "$run" "$@"
   echo $(( $(date +%s) - start )) > "$run.seconds"
 }
+
+# The transfer recipe (docs/learning.md says how it was found) without its variant and
+# modality, which the result table varies; scripts/transfer.sh adds both.
+TRANSFER_FLAGS="--preset pooled --fusion compare --expert-states --segments 256 --segment-len 1 --lr 1e-3 --max-grad-norm none --stop-weight 2"
+TRANSFER_VARIANT=no-vg
+TRANSFER_MODALITY=rgb-d
+
+# ensure_datasets HOMES: the default benchmark, HOMES training homes in data/homesHOMES
+# and the validation homes, each generated unless it is there. The training homes share the
+# default benchmark's seed, so its test homes are their test split, which training never
+# reads; the validation homes come from another seed.
+ensure_datasets() {
+  local homes=$1
+  [ -f data/benchmark/dataset.json ] || "$BIN" scenes generate --out data/benchmark
+  [ -f "data/homes$homes/dataset.json" ] || "$BIN" scenes generate --out "data/homes$homes" --train "$homes" --test 3 --tasks 200
+  [ -f data/validation/dataset.json ] || "$BIN" scenes generate --out data/validation --seed 1 --train 1 --test 6 --tasks 500
+}

@@ -1,98 +1,95 @@
 #!/usr/bin/env bash
-# Trains every variant of the paper's comparison with the `small` preset under the same
-# budget (updates), evaluates each and the random baseline on the same test tasks, and
-# writes docs/results.md. Rerun with other budgets and training flags through the
-# environment, e.g.
-#   STEPS=1000 TASKS=500 TRAIN_FLAGS="--loss balanced --near-probability 0.5 --detach-neo-target" scripts/results.sh
-# BIN and COMMIT as scripts/common.sh says. VARIANTS picks which
-# runs to (re)make, so that two single-threaded instances can share a 2-core machine:
-#   VARIANTS="ours no-cp neonav random" RAYON_NUM_THREADS=1 scripts/results.sh &
-#   VARIANTS="no-vg no-tc td-a3c-il" RAYON_NUM_THREADS=1 scripts/results.sh; wait
-# Each instance rewrites docs/results.md from whatever runs $OUT holds; the last one to
-# finish (or RENDER_ONLY=1) writes the complete table.
+# The paper's comparison rerun under one budget, and written to docs/results.md:
+#   - the paper-faithful model (`ours`, `small` preset, DESIGN.md's training on the default
+#     benchmark's 8 training homes), three seeds;
+#   - every variant under the transfer recipe (pooled encoder, comparison fusion,
+#     expert-labelled states on 200 homes; scripts/transfer.sh), the recipe's own variant
+#     (`no-vg`) with three seeds and with depth, RGB and RGB-D input;
+#   - the random policy.
+# Every run trains STEPS updates from scratch and its last checkpoint is evaluated once on
+# the first TASKS tasks of the default benchmark's test split, which nothing here selects on.
+# The table gives SR, SPL, collisions and success by shortest path; the collision curves
+# go to docs/results-collisions.png.
+#   scripts/results.sh                              # about 100 minutes on 2 cores
+#   STEPS=100 TASKS=50 OUT=/tmp/r DOC=/tmp/r/results.md PLOT=/tmp/r/c.png scripts/results.sh
+# Two single-threaded instances share a 2-core machine, then one writes the table:
+#   RUNS="paper-s0 paper-s1 paper-s2" STAGES=train RAYON_NUM_THREADS=1 scripts/results.sh &
+#   RUNS="$(scripts/results.sh --list-recipe)" STAGES=train RAYON_NUM_THREADS=1 scripts/results.sh; wait
+#   STAGES=table scripts/results.sh
+# RUNS picks which runs to (re)make, STAGES what to do (default "train table"); BIN and
+# COMMIT as scripts/common.sh says.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-STEPS=${STEPS:-200}
-TASKS=${TASKS:-200}
-SEED=${SEED:-0}
-DATA=${DATA:-data/benchmark}
+STEPS=${STEPS:-2000}
+TASKS=${TASKS:-1000}
+HOMES=${HOMES:-200}
 OUT=${OUT:-runs/results}
-# Extra `neonav train` flags, the same for every variant (default: none, the reference recipe).
-TRAIN_FLAGS=${TRAIN_FLAGS:-}
+DOC=${DOC:-docs/results.md}
+PLOT=${PLOT:-docs/results-collisions.png}
+STAGES=${STAGES:-train table}
+
+PAPER_RUNS="paper-s0 paper-s1 paper-s2"
+RECIPE_RUNS="recipe-ours-s0 recipe-no-vg-s0 recipe-no-cp-s0 recipe-no-tc-s0 recipe-neonav-s0 recipe-td-a3c-il-s0 recipe-no-vg-s1 recipe-no-vg-s2 recipe-no-vg-depth-s0 recipe-no-vg-rgb-s0"
+if [ "${1:-}" = --list-recipe ]; then
+  echo "$RECIPE_RUNS random"
+  exit 0
+fi
+RUNS=${RUNS:-$PAPER_RUNS $RECIPE_RUNS random}
 source scripts/common.sh
-[ -f "$DATA/dataset.json" ] || "$BIN" scenes generate --out "$DATA"
+
+# train_args RUN: the `neonav train` arguments a run's name stands for:
+# paper-sSEED, or recipe-VARIANT[-MODALITY]-sSEED (the recipe's RGB-D when none is named).
+train_args() {
+  local name=$1 seed=${1##*-s} rest
+  case "$name" in
+    paper-s*)
+      echo "--data data/benchmark --variant ours --preset small --seed $seed" ;;
+    recipe-*)
+      rest=${name#recipe-}
+      rest=${rest%-s*}
+      local modality=$TRANSFER_MODALITY variant=$rest
+      case "$rest" in
+        *-depth) modality=depth variant=${rest%-depth} ;;
+        *-rgb) modality=rgb variant=${rest%-rgb} ;;
+      esac
+      echo "--data data/homes$HOMES --variant $variant --modality $modality $TRANSFER_FLAGS --seed $seed" ;;
+    *)
+      echo "results.sh: unknown run $name" >&2
+      return 1 ;;
+  esac
+}
+
+ensure_datasets "$HOMES"
 mkdir -p "$OUT"
 
-# RENDER_ONLY=1 rewrites docs/results.md from the runs already in $OUT.
-VARIANTS=${VARIANTS:-ours no-vg no-cp no-tc neonav td-a3c-il random}
-if [ -z "${RENDER_ONLY:-}" ]; then
-for variant in $VARIANTS; do
-  if [ "$variant" = random ]; then
-    write_through "$OUT/random.json" "$BIN" eval --variant random --data "$DATA" --split test \
-      --tasks "$TASKS" --seed "$SEED" --json --csv "$OUT/random.csv"
-    continue
-  fi
-  timed_train "$OUT/$variant" --data "$DATA" --variant "$variant" --preset small \
-    --steps "$STEPS" --eval-every 0 --checkpoint-every "$STEPS" --seed "$SEED" $TRAIN_FLAGS
-  write_through "$OUT/$variant.json" "$BIN" eval --checkpoint "$OUT/$variant" --data "$DATA" \
-    --split test --tasks "$TASKS" --seed "$SEED" --json --csv "$OUT/$variant.csv"
-done
-echo "$TRAIN_FLAGS" > "$OUT/train_flags"
-echo "$COMMIT" > "$OUT/commit"
-fi
+case " $STAGES " in *" train "*)
+  for run in $RUNS; do
+    if [ "$run" = random ]; then
+      write_through "$OUT/random.json" "$BIN" eval --variant random --data data/benchmark \
+        --split test --tasks "$TASKS" --json --csv "$OUT/random.csv"
+      continue
+    fi
+    args=$(train_args "$run")
+    # shellcheck disable=SC2086 # the arguments are words by design
+    timed_train "$OUT/$run" $args --steps "$STEPS" --eval-every 0 --checkpoint-every "$STEPS"
+    echo "$args" > "$OUT/$run.args"
+    write_through "$OUT/$run.json" "$BIN" eval --checkpoint "$OUT/$run" --data data/benchmark \
+      --split test --tasks "$TASKS" --json --csv "$OUT/$run.csv"
+  done
+  echo "$COMMIT" > "$OUT/commit"
+esac
 
-python3 - "$OUT" "$STEPS" "$TASKS" "$SEED" "$(cat "$OUT/commit" 2>/dev/null || echo "$COMMIT")" "$(nproc)" > docs/results.md <<'PY'
-import csv, os, sys
-sys.path.insert(0, "scripts")
-from run_table import print_table, result_row
-out, steps, tasks, seed, commit, cores = sys.argv[1:]
-try:
-    flags = open(f"{out}/train_flags").read().strip()
-except FileNotFoundError:
-    flags = ""
-variants = ["ours", "no-vg", "no-cp", "no-tc", "neonav", "td-a3c-il", "random"]
-# Shortest-path length of the task, in actions: where the successes come from.
-buckets = [(1, 4), (5, 9), (10, 19), (20, 100)]
-rows, by_distance, missing = [], [], []
-for v in variants:
-    row = result_row(out, v, f"`{v}`")
-    if row is None:
-        missing.append(v)
-        continue
-    rows.append(row)
-    if os.path.exists(f"{out}/{v}.csv"):
-        episodes = list(csv.DictReader(open(f"{out}/{v}.csv")))
-        cells = []
-        for lo, hi in buckets:
-            sel = [e for e in episodes if lo <= int(e["shortest_actions"]) <= hi]
-            sr = sum(int(e["success"]) for e in sel) / len(sel) if sel else float("nan")
-            cells.append(f"{sr:.3f} ({len(sel)})")
-        # An episode ends on stop or after 100 actions; a failed one that ended earlier
-        # stopped outside the success region.
-        wrong_stops = sum(1 for e in episodes if e["success"] == "0" and int(e["actions"]) < 100)
-        by_distance.append((v, cells, wrong_stops / max(len(episodes), 1)))
-print("# Results on the embedded benchmark\n")
-print(f"Produced by `scripts/results.sh` at commit `{commit}` on a {cores}-core machine (CPU, flex backend).")
-print(f"Budget: {steps} training updates per variant (`small` preset, on-policy with expert relabelling,")
-print("RMSprop with the paper's settings unless the flags say otherwise, " + (f"training flags `{flags}`" if flags else "reference loss weights, 60 steps from 6 trajectories per update") + f"); seed {seed};")
-print(f"evaluation on the first {tasks} tasks of the default benchmark's test file (3 unseen homes),")
-print("sampling actions, the same per-episode seeds for every variant.\n")
-print_table("variant", rows)
-if missing:
-    print("Not run yet: " + ", ".join(f"`{v}`" for v in missing) + ".\n")
-print("Training time is wall-clock for the whole run (rollouts, updates, checkpoints) and depends")
-print("on what else the machine was doing; the budget that is the same for every variant is the")
-print("number of updates. `random` collides rarely because it stops (ends the episode) with")
-print("probability 1/7 at every step. One seed: runs of one recipe spread by about ±0.02 in")
-print("success at these budgets (docs/learning.md has several seeds, longer runs and probes).")
-if by_distance:
-    print("\n## Success by the task's shortest path\n")
-    print("Success rate (episodes) by the length of the task's shortest path in actions, and the")
-    print("share of all episodes that ended with a stop outside the success region.\n")
-    print("| variant | " + " | ".join(f"{lo}–{hi} actions" if hi < 100 else f"{lo}+ actions" for lo, hi in buckets) + " | wrong stops |")
-    print("|---|" + "---|" * (len(buckets) + 1))
-    for v, cells, wrong in by_distance:
-        print(f"| `{v}` | " + " | ".join(cells) + f" | {wrong:.3f} |")
-PY
-echo "wrote docs/results.md"
+case " $STAGES " in *" table "*)
+  # The collision curves of one seed of each model, in one picture.
+  curves=()
+  for run in paper-s0 $(for v in ours no-vg no-cp no-tc neonav td-a3c-il; do echo "recipe-$v-s0"; done) random; do
+    [ -f "$OUT/$run.json" ] && curves+=("$run=$OUT/$run.json")
+  done
+  if [ ${#curves[@]} -gt 0 ]; then
+    "$BIN" collision-curves --out "$PLOT" "${curves[@]}" > "$OUT/collisions.md"
+  fi
+  write_through "$DOC" python3 scripts/results_table.py "$OUT" "$STEPS" "$TASKS" \
+    "$(cat "$OUT/commit" 2>/dev/null || echo "$COMMIT")" "$(nproc)" "$PLOT"
+  echo "wrote $DOC"
+esac

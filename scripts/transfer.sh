@@ -24,21 +24,14 @@ SEED=${SEED:-0}
 OUT=${OUT:-runs/transfer}
 MODEL=${MODEL:-models/navigator}
 DOC=${DOC:-docs/transfer.md}
-TRAIN_DATA=${TRAIN_DATA:-data/homes$HOMES}
-VAL_DATA=${VAL_DATA:-data/validation}
+TRAIN_DATA=data/homes$HOMES
+VAL_DATA=data/validation
 FRESH_DATA=${FRESH_DATA:-data/fresh}
 STAGES=${STAGES:-train export evaluate}
 source scripts/common.sh
 
-# The recipe; docs/learning.md says how it was found.
-TRANSFER_RECIPE="--preset pooled --variant no-vg --modality rgb-d --fusion compare --expert-states --segments 256 --segment-len 1 --lr 1e-3 --max-grad-norm none --stop-weight 2"
-
-# The training homes share the default benchmark's seed, so its test homes are this
-# dataset's test split, which training never reads. Validation and fresh homes come from
-# other seeds.
-[ -f "$TRAIN_DATA/dataset.json" ] || "$BIN" scenes generate --out "$TRAIN_DATA" --train "$HOMES" --test 3 --tasks 200
-[ -f "$VAL_DATA/dataset.json" ] || "$BIN" scenes generate --out "$VAL_DATA" --seed 1 --train 1 --test 6 --tasks 500
-[ -f data/benchmark/dataset.json ] || "$BIN" scenes generate --out data/benchmark
+TRANSFER_RECIPE="--variant $TRANSFER_VARIANT --modality $TRANSFER_MODALITY $TRANSFER_FLAGS"
+ensure_datasets "$HOMES"
 mkdir -p "$OUT"
 RUN="$OUT/run"
 

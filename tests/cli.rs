@@ -626,3 +626,83 @@ fn the_recipe_trains_exports_and_fine_tunes_through_the_learner_and_workers() {
     assert_eq!(meta["network"]["modality"], "rgb-d");
     assert!(meta["step"].as_u64().unwrap() >= 3, "{meta}");
 }
+
+#[test]
+fn collision_curves_draw_evaluations_and_refuse_bad_summaries() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = tmp.path().join("bench");
+    tiny(&ds);
+    let random = tmp.path().join("random.json");
+    let summary = ok(&[
+        "eval",
+        "--variant",
+        "random",
+        "--data",
+        ds.to_str().unwrap(),
+        "--tasks",
+        "20",
+        "--json",
+    ]);
+    std::fs::write(&random, &summary).unwrap();
+    // A hand-made curve whose span averages are known: always colliding over steps 1–10,
+    // never over 11–50, every other episode over 51–100.
+    let rates: Vec<f64> = (0..100)
+        .map(|t| match t {
+            0..10 => 1.0,
+            10..50 => 0.0,
+            _ => 0.5,
+        })
+        .collect();
+    let known = tmp.path().join("known.json");
+    std::fs::write(
+        &known,
+        serde_json::json!({ "collision_rate_per_step": rates }).to_string(),
+    )
+    .unwrap();
+    let png = tmp.path().join("collisions.png");
+    let table = ok(&[
+        "collision-curves",
+        "--out",
+        png.to_str().unwrap(),
+        &format!("random={}", random.display()),
+        &format!("known={}", known.display()),
+    ]);
+    assert!(
+        table.contains("| known | 1.000 | 0.000 | 0.500 |"),
+        "{table}"
+    );
+    assert!(table.contains("| random | "), "{table}");
+    assert!(png_size(&png).0 >= 800, "the picture is drawn");
+
+    // Bad input names what is wrong and writes no picture.
+    let none = tmp.path().join("none.png");
+    let no_label = fails(&[
+        "collision-curves",
+        "--out",
+        none.to_str().unwrap(),
+        random.to_str().unwrap(),
+    ]);
+    assert!(no_label.contains("LABEL=SUMMARY"), "{no_label}");
+    let not_summary = tmp.path().join("other.json");
+    std::fs::write(&not_summary, "{\"success\": 0.5}").unwrap();
+    let err = fails(&[
+        "collision-curves",
+        "--out",
+        none.to_str().unwrap(),
+        &format!("x={}", not_summary.display()),
+    ]);
+    assert!(err.contains("no collision_rate_per_step"), "{err}");
+    std::fs::write(
+        &not_summary,
+        "{\"collision_rate_per_step\": [0.1, 0.2, 0.3, 1.5]}",
+    )
+    .unwrap();
+    let err = fails(&[
+        "collision-curves",
+        "--out",
+        none.to_str().unwrap(),
+        &format!("x={}", not_summary.display()),
+    ]);
+    assert!(err.contains("collision_rate_per_step[3]"), "{err}");
+    assert!(!none.exists(), "no picture from bad input");
+}

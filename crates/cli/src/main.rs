@@ -36,6 +36,9 @@ enum Command {
     Diagnose(commands::train::DiagnoseArgs),
     /// Redraw RUN/curves.png from RUN/metrics.jsonl.
     Curves { run: std::path::PathBuf },
+    /// Draw the collision curves (share of running episodes colliding at step t) of
+    /// evaluation summaries from `eval --json` in one PNG, and print their averages.
+    CollisionCurves(commands::collisions::CollisionCurveArgs),
     /// Run one episode of a checkpoint and draw its path on the map.
     Navigate(commands::navigate::NavigateArgs),
     /// Serve the learner: shard ingest, training, policy snapshots, checkpoints (gRPC).
@@ -82,6 +85,7 @@ fn main() -> std::process::ExitCode {
         Command::Curves { run } => plot::read_metrics(&run.join("metrics.jsonl"))
             .and_then(|m| plot::plot_curves(&m, &run.join("curves.png")))
             .map(|()| println!("wrote {}", run.join("curves.png").display())),
+        Command::CollisionCurves(args) => commands::collisions::run(args),
         Command::Bench(cmd) => commands::bench::run(cmd),
         Command::Learner(args) => commands::service::run_learner(args),
         Command::Worker(args) => commands::service::run_worker(args),

@@ -129,3 +129,79 @@ pub fn plot_curves(metrics: &[MetricsLine], out: &Path) -> Result<()> {
         .with_context(|| format!("writing {}", out.display()))?;
     Ok(())
 }
+
+/// Line colours for up to eight curves in one picture, then round again.
+const PALETTE: [RGBColor; 8] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(255, 127, 14),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(60, 60, 60),
+];
+
+/// Draws each curve's share of running episodes colliding at step t into `out`. The
+/// curves are smoothed over 5 steps: late steps have few running episodes and jump.
+pub fn plot_collision_curves(
+    curves: &[crate::commands::collisions::LabelledCurve],
+    out: &Path,
+) -> Result<()> {
+    register_font();
+    let root = BitMapBackend::new(out, (1000, 560)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let steps = curves
+        .iter()
+        .map(|c| c.rates.len())
+        .max()
+        .unwrap_or(1)
+        .max(1) as f64;
+    let top = curves
+        .iter()
+        .flat_map(|c| c.rates.iter().copied())
+        .fold(0.05, f64::max)
+        .min(1.0)
+        * 1.05;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            "collisions: share of running episodes colliding at step t",
+            ("sans-serif", 22),
+        )
+        .margin(12)
+        .x_label_area_size(35)
+        .y_label_area_size(55)
+        .build_cartesian_2d(1f64..steps, 0f64..top)?;
+    chart
+        .configure_mesh()
+        .x_desc("step t")
+        .y_desc("colliding / running (5-step mean)")
+        .draw()?;
+    for (i, curve) in curves.iter().enumerate() {
+        let color = PALETTE[i % PALETTE.len()];
+        let points: Vec<(f64, f64)> = (0..curve.rates.len())
+            .map(|t| {
+                let window = &curve.rates[t.saturating_sub(2)..(t + 3).min(curve.rates.len())];
+                (
+                    (t + 1) as f64,
+                    window.iter().sum::<f64>() / window.len() as f64,
+                )
+            })
+            .collect();
+        chart
+            .draw_series(LineSeries::new(points, color.stroke_width(2)))?
+            .label(curve.label.as_str())
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
+            });
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()?;
+    root.present()
+        .with_context(|| format!("writing {}", out.display()))?;
+    Ok(())
+}

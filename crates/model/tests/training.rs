@@ -401,9 +401,18 @@ fn the_rollout_probe_counts_entries_into_the_success_region() {
         6 * neonav_env::episode::MAX_ACTIONS,
         "every step of every walk scores the target checker"
     );
+    // The sampler puts every start outside the success region, so an entry takes at least one
+    // move. Whether an untrained network enters at all depends on its random initial weights,
+    // which a test binary running tests in parallel cannot pin, hence the two conditions.
     assert!(
-        probe.mean_moves_to_reach >= 1.0,
+        tasks
+            .iter()
+            .all(|t| !experts.target(t.target).in_success_region(t.start)),
         "sampled starts lie outside the region"
+    );
+    assert!(
+        probe.reach_rate == 0.0 || probe.mean_moves_to_reach >= 1.0,
+        "an entry from outside the region takes a move: {probe:?}"
     );
     assert_eq!(
         probe,

@@ -1,5 +1,6 @@
 pub mod bench;
 pub mod cluster;
+pub mod collisions;
 pub mod device;
 pub mod evaluation;
 pub mod ingest_bench;
