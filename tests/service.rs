@@ -1,5 +1,6 @@
 //! The distributed service with real processes on loopback, tiny preset: a learner, workers,
-//! restarts, malformed shards and damaged checkpoints.
+//! restarts, links cut silently through a fault proxy, malformed shards and damaged
+//! checkpoints.
 
 use std::io::{BufRead, BufReader};
 use std::path::Path;
@@ -9,6 +10,8 @@ use std::time::{Duration, Instant};
 use neonav_proto::v1::{
     AckStatus, GetStatusRequest, LearnerStatus, Observation, Shard, ShardData, ShardStep,
 };
+
+mod proxy;
 
 const BIN: &str = env!("CARGO_BIN_EXE_neonav");
 
@@ -574,7 +577,8 @@ fn a_worker_killed_mid_stream_and_restarted_loses_nothing_acked_and_trains_nothi
         before.shards_accepted,
         "nothing arrives from a dead worker"
     );
-    // The same worker id again: its numbering starts above the old one.
+    // The same worker id again: another incarnation, numbering from 1 like the first, and
+    // none of it taken for resends (whatever the clock says: numbering never reads it).
     let again = worker(&url, &data, "w", &["--max-shards", "30"]);
     let c = worker_counters(again);
     assert_eq!(c["accepted"], 30, "{c}");
@@ -583,6 +587,34 @@ fn a_worker_killed_mid_stream_and_restarted_loses_nothing_acked_and_trains_nothi
     assert_eq!(after.shards_accepted, before.shards_accepted + 30);
     assert_eq!(after.shards_duplicate, 0);
     assert_eq!(after.shards_rejected, 0);
+}
+
+#[test]
+fn two_live_workers_under_one_id_lose_nothing_and_are_reported() {
+    let (_tmp, data, run) = fixture();
+    let (_learner, url) = learner(&data, &run, &[]);
+    let twins: Vec<Proc> = (0..2)
+        .map(|_| {
+            worker(
+                &url,
+                &data,
+                "twin",
+                &["--max-shards", "40", "--window", "4"],
+            )
+        })
+        .collect();
+    let counters: Vec<serde_json::Value> = twins.into_iter().map(worker_counters).collect();
+    for c in &counters {
+        assert_eq!(c["accepted"], 40, "{c}");
+        assert_eq!(c["duplicate"], 0, "{c}");
+    }
+    let s = status(&url);
+    assert_eq!(s.shards_accepted, 80, "both processes' shards were kept");
+    assert_eq!(s.shards_duplicate, 0);
+    assert!(
+        s.worker_id_conflicts > 0,
+        "two processes sending under one id are reported"
+    );
 }
 
 /// A valid one-step shard of a 16×16 depth observation.
@@ -616,7 +648,11 @@ fn shard_data() -> ShardData {
 
 /// Sealed the way workers seal them, from the worker "probe".
 fn seal(sequence: u64, data: &ShardData) -> Shard {
-    neonav_worker::shard::seal("probe", sequence, data)
+    let probe = neonav_worker::shard::Sender {
+        worker_id: "probe".into(),
+        incarnation: 1,
+    };
+    neonav_worker::shard::seal(&probe, sequence, data)
 }
 
 #[test]
@@ -914,4 +950,148 @@ fn an_evaluator_killed_mid_job_resumes_it_after_a_restart() {
     let done = show(&eval_url);
     assert_eq!(done["episodes_done"], 5000, "{}", done["overall"]);
     assert_eq!(done["overall"]["episodes"], 5000);
+}
+
+#[test]
+fn a_silent_cut_is_noticed_and_delivery_resumes_within_10_s_of_the_heal() {
+    let (_tmp, data, run) = fixture();
+    let (_learner, url) = learner(&data, &run, &[]);
+    let link = proxy::FaultProxy::start(url.trim_start_matches("http://"));
+    let w = worker(&link.url(), &data, "w", &["--window", "8"]);
+    wait_for("shards through the proxy", Duration::from_secs(60), || {
+        status(&url).shards_accepted >= 3
+    });
+
+    // Twenty seconds of a link that swallows everything, without a reset or a close.
+    link.cut();
+    std::thread::sleep(Duration::from_secs(2));
+    let during = status(&url).shards_accepted;
+    std::thread::sleep(Duration::from_secs(18));
+    assert_eq!(
+        status(&url).shards_accepted,
+        during,
+        "nothing gets through a cut link"
+    );
+
+    link.heal();
+    let healed = Instant::now();
+    wait_for("delivery after the heal", Duration::from_secs(60), || {
+        status(&url).shards_accepted > during
+    });
+    let resumed = healed.elapsed();
+    eprintln!(
+        "delivery resumed {:.1} s after the heal",
+        resumed.as_secs_f64()
+    );
+    assert!(
+        resumed <= Duration::from_secs(10),
+        "delivery resumed {resumed:?} after the heal, more than 10 s"
+    );
+
+    // Nothing acked was lost, and what the cut swallowed was sent again.
+    let term = Command::new("kill")
+        .args(["-TERM", &w.0.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(term.success());
+    let c = worker_counters(w);
+    assert_eq!(c["pending"], 0, "{c}");
+    assert!(
+        c["connects"].as_u64().unwrap() >= 2,
+        "the worker reconnected: {c}"
+    );
+    assert_eq!(
+        c["accepted"].as_u64().unwrap() + c["duplicate"].as_u64().unwrap(),
+        c["queued"].as_u64().unwrap(),
+        "every shard was acked: {c}"
+    );
+}
+
+#[test]
+fn sigterm_stops_a_learner_with_workers_connected_and_a_worker_on_a_dead_link_within_its_deadline()
+{
+    let (_tmp, data, run) = fixture();
+    let (mut learner, url) = learner(&data, &run, &[]);
+    let link = proxy::FaultProxy::start(url.trim_start_matches("http://"));
+    // One worker straight to the learner, one through the link that will die.
+    let _direct = worker(&url, &data, "direct", &["--window", "8"]);
+    let mut cut_off = Proc(
+        Command::new(BIN)
+            .args(["worker", "--learner", &link.url(), "--id", "cut", "--data"])
+            .arg(&data)
+            .args(["--window", "8", "--drain-deadline-secs", "3"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    // Read as it comes, so that a full pipe never blocks the worker.
+    let cut_off_log = {
+        let mut stderr = cut_off.0.stderr.take().unwrap();
+        std::thread::spawn(move || {
+            let mut text = String::new();
+            std::io::Read::read_to_string(&mut stderr, &mut text).ok();
+            text
+        })
+    };
+    wait_for(
+        "training with both workers",
+        Duration::from_secs(60),
+        || {
+            let s = status(&url);
+            s.step >= 2 && s.shards_accepted >= 6
+        },
+    );
+
+    let asked = Instant::now();
+    let term = |pid: u32| {
+        let sent = Command::new("kill")
+            .args(["-TERM", &pid.to_string()])
+            .status()
+            .unwrap();
+        assert!(sent.success());
+    };
+    term(learner.0.id());
+    let exit = loop {
+        if let Some(exit) = learner.0.try_wait().unwrap() {
+            break exit;
+        }
+        assert!(
+            asked.elapsed() < Duration::from_secs(30),
+            "the learner still runs 30 s after SIGTERM with workers connected"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    eprintln!(
+        "the learner exited {:.1} s after SIGTERM",
+        asked.elapsed().as_secs_f64()
+    );
+    assert!(exit.success(), "{exit:?}");
+    assert!(
+        asked.elapsed() <= Duration::from_secs(15),
+        "exit took {:?}",
+        asked.elapsed()
+    );
+    // Its last act was a checkpoint of where training stood.
+    assert!(!checkpoint_ids(&run).is_empty(), "a final checkpoint");
+
+    // With the learner gone and its link dead, the cut-off worker gives up at its deadline
+    // and says what it could not deliver.
+    link.cut();
+    std::thread::sleep(Duration::from_secs(1));
+    let asked = Instant::now();
+    term(cut_off.0.id());
+    let exit = cut_off.0.wait().unwrap();
+    let took = asked.elapsed();
+    eprintln!(
+        "the cut-off worker exited {:.1} s after SIGTERM",
+        took.as_secs_f64()
+    );
+    assert!(
+        took < Duration::from_secs(10),
+        "the worker exited {took:?} after SIGTERM"
+    );
+    let log = cut_off_log.join().unwrap();
+    assert!(!exit.success(), "undelivered shards are a failure");
+    assert!(log.contains("were not delivered"), "{log}");
 }

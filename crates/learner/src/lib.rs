@@ -185,6 +185,7 @@ pub async fn serve(
     let (status_tx, status_rx) = watch::channel(TrainerStatus::default());
     let stop = Arc::new(AtomicBool::new(false));
     let checkpoints = checkpoints_dir(&config.run);
+    let (closing_tx, closing) = watch::channel(false);
     let service = LearnerService {
         limits: Limits {
             image_size: network.image_size as u32,
@@ -199,6 +200,7 @@ pub async fn serve(
         checkpoints: checkpoints.clone(),
         variant: config.variant.name().into(),
         preset: config.preset.clone(),
+        closing,
     };
     tokio::spawn(metrics::sample_forever(
         replay.clone(),
@@ -236,6 +238,8 @@ pub async fn serve(
             _ = shutdown => tracing::info!("shutting down: final checkpoint, closing streams"),
             Ok(reason) = failed_rx => tracing::error!(%reason, "the trainer failed; shutting down"),
         }
+        // Open streams end now (UNAVAILABLE), so the drain does not wait on workers.
+        closing_tx.send_replace(true);
     };
     neonav_proto::serving::serve(
         learner,

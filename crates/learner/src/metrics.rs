@@ -27,6 +27,8 @@ pub async fn sample_forever(
             metrics::counter!("neonav_learner_shards_total", "outcome" => outcome).absolute(n);
         }
         metrics::counter!("neonav_learner_steps_received_total").absolute(r.steps_received);
+        metrics::counter!("neonav_learner_worker_id_conflicts_total")
+            .absolute(r.worker_id_conflicts);
         metrics::gauge!("neonav_learner_replay_steps").set(r.steps_held as f64);
         metrics::gauge!("neonav_learner_replay_bytes").set(r.bytes_held as f64);
         metrics::gauge!("neonav_learner_replay_capacity_bytes").set(r.capacity_bytes as f64);

@@ -2,11 +2,16 @@
 //! back whether a shard was new or a resend), the trainer thread asks for the segments of
 //! the next batch, and status readers watch its counters.
 //!
-//! De-duplication is by (worker id, sequence). A worker numbers its shards one by one and
-//! resends only what was not acked, so per worker the replay remembers the highest
-//! sequence seen and every sequence within `DEDUP_WINDOW` below it; anything older counts as
-//! a resend too. The table goes into every checkpoint, so a restarted learner still knows
-//! what it trained on.
+//! De-duplication is by (worker id, incarnation, sequence). Each worker process draws a
+//! random incarnation when it starts, numbers its shards one by one from 1 and resends only
+//! what was not acked, so per sender the replay remembers the highest sequence seen and
+//! every sequence within `DEDUP_WINDOW` below it; anything older counts as a resend too.
+//! A restarted worker, or a second process under the same id, is another sender: its
+//! shards are never taken for resends. Two incarnations of one id sending in turn are
+//! reported (a warning and `worker_id_conflicts`), since ids are meant to be unique. Senders
+//! silent for `DEDUP_RETENTION` are forgotten, so a fleet of short-lived pods does not grow
+//! the table without end. The table goes into every checkpoint, so a restarted learner
+//! still knows what it trained on.
 //!
 //! Memory is capped: the oldest shards leave first. Reuse is capped as well: the trainer
 //! may draw at most `max_reuse` times as many steps as have arrived, which keeps training
@@ -23,6 +28,13 @@ use crate::validate::ValidShard;
 
 /// Sequences this far below a worker's highest are taken as resends without lookup.
 pub const DEDUP_WINDOW: u64 = 1 << 16;
+
+/// A sender silent this long is dropped from the de-duplication table. Resends come within
+/// seconds of a reconnect; a day covers any partition a worker survives.
+pub const DEDUP_RETENTION: std::time::Duration = std::time::Duration::from_secs(24 * 3600);
+
+/// Inserts between sweeps of the table for silent senders.
+const SWEEP_EVERY: u64 = 1024;
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ReplayConfig {
@@ -67,19 +79,47 @@ pub struct ReplayCounters {
     pub steps_held: u64,
     pub bytes_held: u64,
     pub capacity_bytes: u64,
+    /// Shards from an incarnation of a worker id after another incarnation of that id had
+    /// begun sending: two live processes share the id.
+    pub worker_id_conflicts: u64,
 }
 
-/// Per worker: the highest sequence seen and the recent ones.
+/// Per sender: the highest sequence seen and the recent ones.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct SeenSequences {
     pub highest: u64,
     pub recent: BTreeSet<u64>,
+    /// When the sender was last heard from (seconds since the Unix epoch; 0 in tables
+    /// written before it was kept, which count from the learner's start).
+    #[serde(default)]
+    pub last_seen_s: u64,
+}
+
+/// The table's key for a sender: the worker id, and its incarnation after a `#` (none
+/// for incarnation 0, which is also how tables written before incarnations read).
+pub fn sender_key(worker_id: &str, incarnation: u64) -> String {
+    if incarnation == 0 {
+        worker_id.to_string()
+    } else {
+        format!("{worker_id}#{incarnation}")
+    }
+}
+
+fn now_s() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0)
 }
 
 impl SeenSequences {
     /// Records `seq`; false when it was seen before.
     fn insert(&mut self, seq: u64) -> bool {
-        if seq + DEDUP_WINDOW <= self.highest || self.recent.contains(&seq) {
+        let below_window = self
+            .highest
+            .checked_sub(DEDUP_WINDOW)
+            .is_some_and(|floor| seq <= floor);
+        if below_window || self.recent.contains(&seq) {
             return false;
         }
         self.recent.insert(seq);
@@ -132,14 +172,7 @@ impl ReplayHandle {
             ..Default::default()
         };
         let (counters_tx, counters) = watch::channel(initial);
-        let actor = Replay {
-            config,
-            shards: VecDeque::new(),
-            seen: dedup.into_iter().collect(),
-            counters: initial,
-            counters_tx,
-            rng: Rng::new(seed),
-        };
+        let actor = Replay::new(config, dedup, seed, initial, counters_tx);
         tokio::spawn(actor.run(rx));
         Self { commands, counters }
     }
@@ -182,12 +215,43 @@ struct Replay {
     config: ReplayConfig,
     shards: VecDeque<Arc<ValidShard>>,
     seen: HashMap<String, SeenSequences>,
+    /// Per worker id, the incarnation that began sending last, to notice two at once.
+    newest_incarnation: HashMap<String, u64>,
+    inserts: u64,
     counters: ReplayCounters,
     counters_tx: watch::Sender<ReplayCounters>,
     rng: Rng,
 }
 
 impl Replay {
+    fn new(
+        config: ReplayConfig,
+        dedup: DedupTable,
+        seed: u64,
+        counters: ReplayCounters,
+        counters_tx: watch::Sender<ReplayCounters>,
+    ) -> Self {
+        let now = now_s();
+        Replay {
+            config,
+            shards: VecDeque::new(),
+            seen: dedup
+                .into_iter()
+                .map(|(key, mut seen)| {
+                    if seen.last_seen_s == 0 {
+                        seen.last_seen_s = now;
+                    }
+                    (key, seen)
+                })
+                .collect(),
+            newest_incarnation: HashMap::new(),
+            inserts: 0,
+            counters,
+            counters_tx,
+            rng: Rng::new(seed),
+        }
+    }
+
     async fn run(mut self, mut rx: mpsc::Receiver<Command>) {
         while let Some(command) = rx.recv().await {
             match command {
@@ -206,8 +270,45 @@ impl Replay {
         }
     }
 
+    /// Notes which incarnation of its id `shard` comes from, and reports a second live one.
+    fn check_identity(&mut self, shard: &ValidShard, first_from_sender: bool) {
+        let newest = self
+            .newest_incarnation
+            .entry(shard.worker_id.clone())
+            .or_insert(shard.incarnation);
+        if *newest == shard.incarnation {
+            return;
+        }
+        if first_from_sender {
+            // A restart, or the second of two processes starting: newest from now on.
+            *newest = shard.incarnation;
+        } else {
+            // An older incarnation still sends after a newer one began: both are alive.
+            self.counters.worker_id_conflicts += 1;
+            if self.counters.worker_id_conflicts.is_power_of_two() {
+                tracing::warn!(worker = %shard.worker_id, incarnations = ?(shard.incarnation, *newest), conflicts = self.counters.worker_id_conflicts, "two worker processes use one id; their shards are kept apart, but ids should be unique");
+            }
+        }
+    }
+
+    /// Forgets senders silent for longer than `DEDUP_RETENTION`.
+    fn sweep(&mut self, now: u64) {
+        let retention = DEDUP_RETENTION.as_secs();
+        self.seen
+            .retain(|_, seen| now.saturating_sub(seen.last_seen_s) <= retention);
+    }
+
     fn insert(&mut self, shard: ValidShard) -> Insertion {
-        let seen = self.seen.entry(shard.worker_id.clone()).or_default();
+        let now = now_s();
+        self.inserts += 1;
+        if self.inserts % SWEEP_EVERY == 0 {
+            self.sweep(now);
+        }
+        let key = sender_key(&shard.worker_id, shard.incarnation);
+        let first_from_sender = !self.seen.contains_key(&key);
+        self.check_identity(&shard, first_from_sender);
+        let seen = self.seen.entry(key).or_default();
+        seen.last_seen_s = now;
         if !seen.insert(shard.sequence) {
             self.counters.shards_duplicate += 1;
             return Insertion::Duplicate;
@@ -260,6 +361,96 @@ impl Replay {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn replay() -> Replay {
+        let (tx, _) = watch::channel(ReplayCounters::default());
+        Replay::new(
+            ReplayConfig::default(),
+            DedupTable::new(),
+            0,
+            ReplayCounters::default(),
+            tx,
+        )
+    }
+
+    fn shard(worker_id: &str, incarnation: u64, sequence: u64) -> ValidShard {
+        ValidShard {
+            worker_id: worker_id.into(),
+            incarnation,
+            sequence,
+            policy_version: 0,
+            scene: "s".into(),
+            resolution: neonav_env::scene::Resolution {
+                width: 1,
+                height: 1,
+            },
+            max_depth_m: 1.0,
+            observations: Vec::new(),
+            steps: Vec::new(),
+            bytes: 0,
+        }
+    }
+
+    #[test]
+    fn incarnations_of_one_id_are_kept_apart_and_two_live_ones_are_reported() {
+        let mut r = replay();
+        assert_eq!(r.insert(shard("w", 7, 1)), Insertion::Accepted);
+        assert_eq!(r.insert(shard("w", 7, 1)), Insertion::Duplicate, "a resend");
+        // A restart under the same name numbers from 1 again: new data, not resends.
+        assert_eq!(r.insert(shard("w", 8, 1)), Insertion::Accepted);
+        assert_eq!(r.insert(shard("w", 8, 2)), Insertion::Accepted);
+        assert_eq!(
+            r.counters.worker_id_conflicts, 0,
+            "a restart is no conflict"
+        );
+        // The first incarnation sends again: two processes share the id.
+        assert_eq!(r.insert(shard("w", 7, 2)), Insertion::Accepted);
+        assert_eq!(r.counters.worker_id_conflicts, 1);
+        assert_eq!(r.counters.shards_accepted, 4);
+        assert_eq!(r.counters.shards_duplicate, 1);
+    }
+
+    #[test]
+    fn sequences_near_the_top_of_the_range_do_not_overflow() {
+        let mut s = SeenSequences::default();
+        assert!(s.insert(u64::MAX));
+        assert!(!s.insert(u64::MAX));
+        assert!(s.insert(u64::MAX - 1), "within the window");
+        assert!(!s.insert(1), "far below the highest: a resend");
+    }
+
+    #[test]
+    fn senders_silent_past_the_retention_are_forgotten_and_old_tables_load() {
+        let mut r = replay();
+        r.insert(shard("old", 1, 1));
+        r.insert(shard("fresh", 2, 1));
+        let now = now_s();
+        r.seen.get_mut(&sender_key("old", 1)).unwrap().last_seen_s =
+            now - DEDUP_RETENTION.as_secs() - 1;
+        r.sweep(now);
+        let left: Vec<&String> = r.seen.keys().collect();
+        assert_eq!(left, vec![&sender_key("fresh", 2)]);
+        // A table from before incarnations and last-seen times: its senders count from now.
+        let mut table = DedupTable::new();
+        table.insert(
+            "w".into(),
+            SeenSequences {
+                highest: 5,
+                recent: [5].into(),
+                last_seen_s: 0,
+            },
+        );
+        let (tx, _) = watch::channel(ReplayCounters::default());
+        let mut loaded = Replay::new(
+            ReplayConfig::default(),
+            table,
+            0,
+            ReplayCounters::default(),
+            tx,
+        );
+        assert!(loaded.seen["w"].last_seen_s >= now);
+        assert_eq!(loaded.insert(shard("w", 0, 5)), Insertion::Duplicate);
+    }
 
     #[test]
     fn sequences_are_seen_once_and_old_ones_count_as_resends() {

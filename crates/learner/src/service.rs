@@ -34,6 +34,20 @@ pub struct LearnerService {
     pub checkpoints: PathBuf,
     pub variant: String,
     pub preset: String,
+    /// Turns true when the learner stops: open streams end with UNAVAILABLE instead of
+    /// holding the shutdown up.
+    pub closing: watch::Receiver<bool>,
+}
+
+/// What a stream ends with when the learner stops.
+fn shutting_down() -> Status {
+    Status::unavailable("the learner is shutting down")
+}
+
+/// Resolves once the learner stops (or is already gone).
+async fn until_closing(mut closing: watch::Receiver<bool>) {
+    // The guard `wait_for` returns is not `Send`: drop it here, not across an await.
+    let _ = closing.wait_for(|c| *c).await.map(|_| ());
 }
 
 fn ack(shard: &Shard, status: AckStatus, rejection: Option<&Rejection>) -> ShardAck {
@@ -116,8 +130,18 @@ impl Learner for LearnerService {
         let mut incoming = request.into_inner();
         let (tx, rx) = mpsc::channel(64);
         let service = self.clone();
+        let closing = until_closing(self.closing.clone());
         tokio::spawn(async move {
-            while let Some(next) = incoming.next().await {
+            tokio::pin!(closing);
+            loop {
+                let next = tokio::select! {
+                    next = incoming.next() => next,
+                    _ = &mut closing => {
+                        let _ = tx.send(Err(shutting_down())).await;
+                        break;
+                    }
+                };
+                let Some(next) = next else { break };
                 let reply = match next {
                     Ok(shard) => service.ingest(&shard).await,
                     Err(status) => {
@@ -189,13 +213,26 @@ impl Learner for LearnerService {
         &self,
         _request: Request<WatchPolicyRequest>,
     ) -> Result<Response<Self::WatchPolicyStream>, Status> {
-        let stream = WatchStream::new(self.policy.clone()).map(|s| {
-            Ok(PolicyVersion {
-                version: s.version,
-                step: s.step,
-            })
+        let mut versions = WatchStream::new(self.policy.clone());
+        let closing = until_closing(self.closing.clone());
+        let (tx, rx) = mpsc::channel(4);
+        tokio::spawn(async move {
+            tokio::pin!(closing);
+            loop {
+                let reply = tokio::select! {
+                    next = versions.next() => match next {
+                        Some(s) => Ok(PolicyVersion { version: s.version, step: s.step }),
+                        None => break,
+                    },
+                    _ = &mut closing => Err(shutting_down()),
+                };
+                let last = reply.is_err();
+                if tx.send(reply).await.is_err() || last {
+                    break;
+                }
+            }
         });
-        Ok(Response::new(Box::pin(stream)))
+        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
     }
 
     async fn list_checkpoints(
@@ -205,11 +242,12 @@ impl Learner for LearnerService {
         let root = self.checkpoints.clone();
         let checkpoints = tokio::task::spawn_blocking(move || {
             let dirs = checkpoint::list(&root).map_err(|e| Status::internal(e.to_string()))?;
+            // A checkpoint pruned between the listing and the read is skipped, not an error.
             dirs.iter()
-                .map(|d| {
-                    let (meta, json) =
-                        checkpoint::read_meta(d).map_err(|e| Status::data_loss(e.to_string()))?;
-                    Ok(Self::checkpoint_info(d, &meta, &json))
+                .filter_map(|d| match checkpoint::read_meta(d) {
+                    Ok((meta, json)) => Some(Ok(Self::checkpoint_info(d, &meta, &json))),
+                    Err(_) if !d.exists() => None,
+                    Err(e) => Some(Err(Status::data_loss(e.to_string()))),
                 })
                 .collect::<Result<Vec<_>, Status>>()
         })
@@ -296,6 +334,7 @@ impl Learner for LearnerService {
             shards_accepted: r.shards_accepted,
             shards_rejected: r.shards_rejected,
             shards_duplicate: r.shards_duplicate,
+            worker_id_conflicts: r.worker_id_conflicts,
             replay_steps: r.steps_held,
             replay_bytes: r.bytes_held,
             replay_capacity_bytes: r.capacity_bytes,

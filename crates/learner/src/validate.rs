@@ -54,6 +54,7 @@ pub struct StoredObservation {
 #[derive(Debug, Clone, PartialEq)]
 pub struct ValidShard {
     pub worker_id: String,
+    pub incarnation: u64,
     pub sequence: u64,
     pub policy_version: u64,
     pub scene: String,
@@ -283,6 +284,7 @@ pub fn validate(shard: &Shard, limits: &Limits) -> Result<ValidShard, Rejection>
     bytes += steps.len() * std::mem::size_of::<Step>();
     Ok(ValidShard {
         worker_id: shard.worker_id.clone(),
+        incarnation: shard.incarnation,
         sequence: shard.sequence,
         policy_version: data.policy_version,
         scene: data.scene,

@@ -128,6 +128,10 @@ impl Remote {
         }
         let channel = endpoint
             .connect_timeout(Duration::from_secs(5))
+            .http2_keep_alive_interval(crate::KEEPALIVE_INTERVAL)
+            .keep_alive_timeout(crate::KEEPALIVE_TIMEOUT)
+            .keep_alive_while_idle(true)
+            .tcp_keepalive(Some(crate::KEEPALIVE_INTERVAL))
             .tcp_nodelay(true)
             .initial_stream_window_size(crate::STREAM_WINDOW_BYTES)
             .initial_connection_window_size(crate::CONNECTION_WINDOW_BYTES)

@@ -43,3 +43,15 @@ pub const CONNECTION_WINDOW_BYTES: u32 = 32 * 1024 * 1024;
 
 /// Size of the data chunks of policy snapshots and checkpoint downloads.
 pub const CHUNK_BYTES: usize = 1024 * 1024;
+
+/// How often an idle HTTP/2 connection is probed with a PING, on clients and servers, and
+/// how long the answer may take before the connection counts as dead and every stream on it
+/// fails. Without them a connection whose peer vanished silently (a cut link, a host that
+/// froze) looks open until the kernel gives up, about 15 minutes later.
+pub const KEEPALIVE_INTERVAL: std::time::Duration = std::time::Duration::from_secs(5);
+pub const KEEPALIVE_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(5);
+
+/// The longest a client waits for a service to answer a call's opening (a unary reply, or
+/// the headers that open a stream). A live service answers in milliseconds; past this the
+/// link or the service is taken as gone and the client retries.
+pub const OPEN_DEADLINE: std::time::Duration = std::time::Duration::from_secs(5);

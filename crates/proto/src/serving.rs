@@ -1,6 +1,9 @@
 //! Serving one neonav service the same way everywhere: `grpc.health.v1` (serving) and
 //! server reflection beside it, the bearer-token check in front of it, message limits,
-//! HTTP/2 windows, optional TLS, and graceful shutdown when `shutdown` resolves.
+//! HTTP/2 windows and keepalive (so that streams of peers that vanished are closed), optional
+//! TLS, and graceful shutdown when `shutdown` resolves: health turns NOT_SERVING, and open
+//! connections get `DRAIN_DEADLINE` to finish before they are dropped, so that a client
+//! that never hangs up cannot keep a stopping server alive.
 
 use std::convert::Infallible;
 use std::future::Future;
@@ -14,6 +17,9 @@ use tonic::service::interceptor::InterceptedService;
 
 use crate::auth::{RequireToken, ServerTls};
 use crate::{CONNECTION_WINDOW_BYTES, STREAM_WINDOW_BYTES};
+
+/// After shutdown is asked for, how long open calls may go on before the server stops anyway.
+pub const DRAIN_DEADLINE: std::time::Duration = std::time::Duration::from_secs(10);
 
 /// The stream a server-streaming RPC answers with, in every neonav service.
 pub type ResponseStream<T> =
@@ -65,14 +71,36 @@ where
             .map_err(|e| fail(format!("TLS: {e}")))?;
     }
     tracing::info!(%addr, service = S::NAME, tls = tls.is_some(), auth = token.is_some(), "serving");
-    server
+    let (draining, drain_started) = tokio::sync::oneshot::channel::<()>();
+    let shutdown = async move {
+        shutdown.await;
+        health.set_not_serving::<S>().await;
+        let _ = draining.send(());
+    };
+    let deadline = async move {
+        // Without a shutdown the deadline never comes.
+        if drain_started.await.is_ok() {
+            tokio::time::sleep(DRAIN_DEADLINE).await;
+        } else {
+            std::future::pending::<()>().await;
+        }
+    };
+    let serving = server
         .tcp_nodelay(true)
+        .tcp_keepalive(Some(crate::KEEPALIVE_INTERVAL))
+        .http2_keepalive_interval(Some(crate::KEEPALIVE_INTERVAL))
+        .http2_keepalive_timeout(Some(crate::KEEPALIVE_TIMEOUT))
         .initial_stream_window_size(STREAM_WINDOW_BYTES)
         .initial_connection_window_size(CONNECTION_WINDOW_BYTES)
         .add_service(health_service)
         .add_service(reflection)
         .add_service(InterceptedService::new(service, RequireToken::new(token)))
-        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
-        .await
-        .map_err(|e| fail(e.to_string()))
+        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown);
+    tokio::select! {
+        served = serving => served.map_err(|e| fail(e.to_string())),
+        _ = deadline => {
+            tracing::warn!(%addr, deadline_s = DRAIN_DEADLINE.as_secs(), "calls still open at the drain deadline; closing them");
+            Ok(())
+        }
+    }
 }

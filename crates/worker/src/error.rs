@@ -10,6 +10,10 @@ pub enum WorkerError {
     Learner(String),
     #[error("bad policy snapshot: {0}")]
     Policy(String),
+    #[error(
+        "{pending} shards were not delivered: the learner did not take them within the {deadline_s} s drain deadline after the stop"
+    )]
+    Undelivered { pending: u64, deadline_s: u64 },
     #[error("the {0} stopped unexpectedly")]
     Stopped(&'static str),
 }

@@ -13,7 +13,7 @@ use std::future::Future;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::Duration;
 
 use burn::module::Module;
 use burn::tensor::Device;
@@ -51,6 +51,9 @@ pub struct WorkerConfig {
     pub policy_poll: Duration,
     /// Stop after producing this many shards (for tests and benchmarks).
     pub max_shards: Option<u64>,
+    /// After a stop is asked for, how long the uplink may go on delivering what it holds
+    /// before the worker gives up on it and exits.
+    pub drain_deadline: Duration,
     pub seed: u64,
 }
 
@@ -67,6 +70,7 @@ impl WorkerConfig {
             uplink: UplinkConfig::default(),
             policy_poll: Duration::from_secs(1),
             max_shards: None,
+            drain_deadline: Duration::from_secs(30),
             seed: 0,
         }
     }
@@ -79,6 +83,7 @@ struct Shared {
     sampler: SamplerConfig,
     config: WorkerConfig,
     device: Device,
+    sender: shard::Sender,
     next_sequence: AtomicU64,
     last_sequence: Option<u64>,
     stop: AtomicBool,
@@ -92,11 +97,7 @@ fn rollout_thread(
 ) -> Result<()> {
     let cfg = &shared.config;
     let pairs: Vec<(&Scene, &SceneExperts)> = shared.scenes.iter().zip(&shared.experts).collect();
-    let seed = mix_seed(&[
-        cfg.seed,
-        thread as u64,
-        shared.next_sequence.load(Ordering::Relaxed),
-    ]);
+    let seed = mix_seed(&[cfg.seed, thread as u64, shared.sender.incarnation]);
     let mut collector = Collector::new(pairs, shared.sampler, cfg.rollout, seed)?;
     let mut round = 0u64;
     while !shared.stop.load(Ordering::Relaxed) {
@@ -135,7 +136,7 @@ fn rollout_thread(
                     let span = tracing::debug_span!("shard", sequence);
                     let _guard = span.enter();
                     if uplink
-                        .blocking_send(shard::seal(&cfg.id, sequence, &data))
+                        .blocking_send(shard::seal(&shared.sender, sequence, &data))
                         .is_err()
                     {
                         return Err(WorkerError::Stopped("uplink"));
@@ -151,7 +152,9 @@ fn rollout_thread(
 }
 
 /// Runs a worker until `shutdown` resolves (or `max_shards` are made), then lets the uplink
-/// deliver what it holds. Returns the uplink's counters.
+/// deliver what it holds: after a `shutdown`, for at most `drain_deadline`, past which it
+/// fails with `Undelivered`, naming how many shards the learner never acked. Returns the
+/// uplink's counters.
 pub async fn run(
     config: WorkerConfig,
     device: Device,
@@ -168,14 +171,12 @@ pub async fn run(
         return Err(WorkerError::Config("the train split is empty".into()));
     }
     let experts = dataset.experts(&scenes);
-    // A restarted worker must not reuse the numbers of its earlier life (the learner would
-    // take its new shards for resends), so numbering starts from the clock.
-    let first_sequence = SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.as_millis() as u64 * 1000)
-        .unwrap_or(1)
-        .max(1);
+    // A restarted worker is a new incarnation, so its numbers start at 1 again (as the
+    // contract says) without the learner taking its shards for resends of its earlier life.
+    let sender = shard::Sender::new(&config.id);
+    let first_sequence = 1;
     let shared = Arc::new(Shared {
+        sender: sender.clone(),
         scenes,
         experts,
         sampler: dataset.meta.sampler,
@@ -187,7 +188,7 @@ pub async fn run(
         device,
         config: config.clone(),
     });
-    tracing::info!(id = %config.id, learner = %config.learner, threads = config.threads, "worker starting");
+    tracing::info!(id = %config.id, incarnation = sender.incarnation, learner = %config.learner, threads = config.threads, "worker starting");
 
     let (policy_tx, policy_rx) = watch::channel(None);
     let remote = neonav_proto::Remote::new(config.learner.clone(), config.token.clone())
@@ -205,7 +206,7 @@ pub async fn run(
             config: config.uplink,
             inbox: shard_rx,
             counters: counters_tx,
-            seed: mix_seed(&[config.seed, first_sequence]),
+            seed: mix_seed(&[config.seed, sender.incarnation]),
         }
         .run(),
     );
@@ -216,18 +217,33 @@ pub async fn run(
         })
         .collect();
     drop((shard_tx, policy_rx));
-    let all_done = futures_join(threads);
-    tokio::pin!(all_done);
-    let results = tokio::select! {
+    let uplink_abort = uplink.abort_handle();
+    // The rollouts end (at their next shard once stopped), then the uplink delivers.
+    let work = async move {
+        let results = futures_join(threads).await;
+        (results, uplink.await)
+    };
+    tokio::pin!(work);
+    let finished = tokio::select! {
+        out = &mut work => Some(out),
         _ = shutdown => {
-            tracing::info!("shutting down: delivering what is pending");
+            tracing::info!(deadline_s = config.drain_deadline.as_secs(), "shutting down: delivering what is pending");
             shared.stop.store(true, Ordering::Relaxed);
-            all_done.await
+            tokio::time::timeout(config.drain_deadline, &mut work).await.ok()
         }
-        results = &mut all_done => results,
     };
     follower.abort();
-    uplink.await.map_err(|_| WorkerError::Stopped("uplink"))?;
+    let Some((results, uplink_result)) = finished else {
+        // Dropping the uplink's inbox also frees rollout threads waiting to hand it a shard.
+        uplink_abort.abort();
+        let pending = counters_rx.borrow().pending;
+        tracing::error!(pending, "the learner did not take what was pending in time");
+        return Err(WorkerError::Undelivered {
+            pending,
+            deadline_s: config.drain_deadline.as_secs(),
+        });
+    };
+    uplink_result.map_err(|_| WorkerError::Stopped("uplink"))?;
     for r in results {
         r.map_err(|_| WorkerError::Stopped("rollout thread"))??;
     }

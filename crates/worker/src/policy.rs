@@ -1,5 +1,7 @@
 //! Policy snapshots from the learner: fetched in chunks, checked against their length and
-//! SHA-256, and offered to the rollout threads through a watch channel.
+//! SHA-256, and offered to the rollout threads through a watch channel. Every wait on the
+//! learner has a deadline, so a link that died silently costs one failed poll, not the
+//! follower.
 
 use std::sync::Arc;
 use std::time::Duration;
@@ -11,6 +13,13 @@ use tokio::sync::watch;
 use tokio_stream::StreamExt;
 
 use crate::error::{Result, WorkerError};
+
+/// The longest wait for the next chunk of a snapshot once it has started.
+const CHUNK_DEADLINE: Duration = Duration::from_secs(30);
+
+/// Larger snapshots are refused before any memory is reserved for them: the size comes
+/// from the learner, and a policy is megabytes.
+const MAX_POLICY_BYTES: u64 = 2 * 1024 * 1024 * 1024;
 
 /// A policy as the rollout threads need it.
 #[derive(Debug, Clone)]
@@ -25,12 +34,28 @@ pub async fn fetch(
     client: &mut neonav_proto::auth::Learner,
     newer_than: u64,
 ) -> Result<Option<FetchedPolicy>> {
-    let mut stream = client
-        .get_policy(GetPolicyRequest { newer_than })
+    let opening = client.get_policy(GetPolicyRequest { newer_than });
+    let mut stream = tokio::time::timeout(neonav_proto::OPEN_DEADLINE, opening)
         .await
+        .map_err(|_| {
+            WorkerError::Learner(format!(
+                "no policy answer within {} s",
+                neonav_proto::OPEN_DEADLINE.as_secs()
+            ))
+        })?
         .map_err(|s| WorkerError::Learner(s.to_string()))?
         .into_inner();
-    let Some(first) = stream.next().await else {
+    let mut next = async || {
+        tokio::time::timeout(CHUNK_DEADLINE, stream.next())
+            .await
+            .map_err(|_| {
+                WorkerError::Learner(format!(
+                    "the policy stream stalled for {} s",
+                    CHUNK_DEADLINE.as_secs()
+                ))
+            })
+    };
+    let Some(first) = next().await? else {
         return Err(WorkerError::Policy("empty policy stream".into()));
     };
     let first = first.map_err(|s| WorkerError::Learner(s.to_string()))?;
@@ -42,13 +67,27 @@ pub async fn fetch(
     if header.unchanged {
         return Ok(None);
     }
+    if header.total_bytes > MAX_POLICY_BYTES {
+        return Err(WorkerError::Policy(format!(
+            "total_bytes: {} is over the {MAX_POLICY_BYTES}-byte limit",
+            header.total_bytes
+        )));
+    }
     let mut weights = Vec::with_capacity(header.total_bytes as usize);
-    while let Some(chunk) = stream.next().await {
+    while let Some(chunk) = next().await? {
         match chunk
             .map_err(|s| WorkerError::Learner(s.to_string()))?
             .chunk
         {
-            Some(policy_chunk::Chunk::Data(d)) => weights.extend_from_slice(&d),
+            Some(policy_chunk::Chunk::Data(d)) => {
+                if (weights.len() + d.len()) as u64 > header.total_bytes {
+                    return Err(WorkerError::Policy(format!(
+                        "more bytes of weights than the header's {}",
+                        header.total_bytes
+                    )));
+                }
+                weights.extend_from_slice(&d)
+            }
             _ => return Err(WorkerError::Policy("a second header".into())),
         }
     }
@@ -83,7 +122,13 @@ pub async fn follow(
     let mut version = 0;
     while !updates.is_closed() {
         if client.is_none() {
-            client = learner.learner().await.ok();
+            client = match learner.learner().await {
+                Ok(c) => Some(c),
+                Err(e) => {
+                    tracing::debug!(error = %e, "policy: learner unreachable");
+                    None
+                }
+            };
         }
         if let Some(c) = client.as_mut() {
             match fetch(c, version).await {

@@ -11,11 +11,40 @@ use neonav_proto::v1::{Observation, Shard, ShardData, ShardStep};
 use prost::Message;
 use sha2::{Digest, Sha256};
 
+/// Who sends a shard: the worker's name and this process's incarnation.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Sender {
+    pub worker_id: String,
+    pub incarnation: u64,
+}
+
+impl Sender {
+    /// `worker_id` in a new incarnation: a random non-zero number, drawn from the
+    /// operating system's randomness (through std's hasher keys), the clock and the process
+    /// id, so that two processes, or one process before and after a restart, never share
+    /// one, whatever their clocks say.
+    pub fn new(worker_id: &str) -> Self {
+        use std::hash::{BuildHasher, Hasher};
+        let mut hasher = std::collections::hash_map::RandomState::new().build_hasher();
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos())
+            .unwrap_or(0);
+        hasher.write_u128(nanos);
+        hasher.write_u32(std::process::id());
+        Self {
+            worker_id: worker_id.into(),
+            incarnation: hasher.finish().max(1),
+        }
+    }
+}
+
 /// Wraps an encoded payload with its checksum.
-pub fn seal(worker_id: &str, sequence: u64, data: &ShardData) -> Shard {
+pub fn seal(sender: &Sender, sequence: u64, data: &ShardData) -> Shard {
     let payload = data.encode_to_vec();
     Shard {
-        worker_id: worker_id.into(),
+        worker_id: sender.worker_id.clone(),
+        incarnation: sender.incarnation,
         sequence,
         payload_sha256: Sha256::digest(&payload).to_vec().into(),
         payload: payload.into(),

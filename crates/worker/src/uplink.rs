@@ -3,7 +3,10 @@
 //! when the stream breaks it reconnects with exponential backoff and jitter and resends
 //! what was not acked (the learner drops any duplicate by worker id and sequence). At most
 //! `window` shards are unacked at once, so a slow learner slows the rollouts instead of
-//! growing memory.
+//! growing memory. A stream that takes longer than `OPEN_DEADLINE` to open, or that holds
+//! unacked shards for `ack_deadline` without an ack, counts as broken: a link that died
+//! silently (HTTP/2 keepalive catches most) or a learner that stopped taking shards must not
+//! hold the worker forever.
 
 use std::collections::VecDeque;
 use std::time::Duration;
@@ -20,6 +23,8 @@ pub struct UplinkConfig {
     pub window: usize,
     pub backoff_initial: Duration,
     pub backoff_max: Duration,
+    /// With shards unacked, the longest wait for the next ack before reconnecting.
+    pub ack_deadline: Duration,
 }
 
 impl Default for UplinkConfig {
@@ -27,7 +32,9 @@ impl Default for UplinkConfig {
         Self {
             window: 32,
             backoff_initial: Duration::from_millis(100),
-            backoff_max: Duration::from_secs(5),
+            // Short enough that a healed link carries shards again within seconds.
+            backoff_max: Duration::from_secs(2),
+            ack_deadline: Duration::from_secs(15),
         }
     }
 }
@@ -172,15 +179,35 @@ impl Uplink {
                 return StreamEnd::Broken("resend queue full".into());
             }
         }
-        let mut acks = match client.push_shards(ReceiverStream::new(out_rx)).await {
-            Ok(r) => r.into_inner(),
-            Err(status) => return StreamEnd::Broken(status.to_string()),
+        let opening = client.push_shards(ReceiverStream::new(out_rx));
+        let mut acks = match tokio::time::timeout(neonav_proto::OPEN_DEADLINE, opening).await {
+            Ok(Ok(r)) => r.into_inner(),
+            Ok(Err(status)) => return StreamEnd::Broken(status.to_string()),
+            Err(_) => {
+                return StreamEnd::Broken(format!(
+                    "the stream did not open within {} s",
+                    neonav_proto::OPEN_DEADLINE.as_secs()
+                ));
+            }
         };
+        let mut last_ack = tokio::time::Instant::now();
         loop {
             if !*inbox_open && pending.is_empty() {
                 return StreamEnd::Drained;
             }
+            // Waiting counts only while something is unacked: an idle stream is healthy.
+            if pending.is_empty() {
+                last_ack = tokio::time::Instant::now();
+            }
+            let ack_deadline = tokio::time::sleep_until(last_ack + self.config.ack_deadline);
             tokio::select! {
+                _ = ack_deadline, if !pending.is_empty() => {
+                    return StreamEnd::Broken(format!(
+                        "no ack for {} s with {} shards unacked",
+                        self.config.ack_deadline.as_secs(),
+                        pending.len()
+                    ));
+                }
                 shard = self.inbox.recv(), if *inbox_open && pending.len() < self.config.window => {
                     match shard {
                         Some(s) => {
@@ -197,6 +224,7 @@ impl Uplink {
                 ack = acks.message() => match ack {
                     Ok(Some(ack)) => {
                         backoff.reset();
+                        last_ack = tokio::time::Instant::now();
                         Self::acked(pending, &ack, counters);
                     }
                     Ok(None) => return StreamEnd::Broken("the learner closed the stream".into()),

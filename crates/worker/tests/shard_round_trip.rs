@@ -7,7 +7,7 @@ use neonav_env::testing::corridor_with_images;
 use neonav_learner::validate::{Limits, validate};
 use neonav_model::batch::ImageSource;
 use neonav_model::data::{Collector, RolloutConfig};
-use neonav_worker::shard::{seal, shard_data, split_by_scene};
+use neonav_worker::shard::{Sender, seal, shard_data, split_by_scene};
 
 #[test]
 fn a_segment_survives_the_wire() {
@@ -55,7 +55,7 @@ fn a_segment_survives_the_wire() {
                 .flat_map(|s| s.panorama.into_iter().chain([s.target_view, s.next_view]))
                 .collect();
             assert_eq!(data.observations.len(), distinct.len(), "each view once");
-            let shard = seal("w-1", i as u64 + 1, &data);
+            let shard = seal(&Sender::new("w-1"), i as u64 + 1, &data);
             let valid = validate(&shard, &limits).unwrap();
             assert_eq!(valid.policy_version, 4);
             assert_eq!(valid.steps.len(), steps.len());

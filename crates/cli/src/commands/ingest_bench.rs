@@ -86,10 +86,11 @@ pub fn bench_ingest(args: IngestArgs) -> Result<()> {
     let payloads = make_shards(&args.data, args.shards)?;
     let streams: Vec<Vec<Shard>> = (0..args.workers)
         .map(|w| {
+            let sender = neonav_worker::shard::Sender::new(&format!("bench-{w}"));
             payloads
                 .iter()
                 .enumerate()
-                .map(|(i, d)| seal(&format!("bench-{w}"), i as u64 + 1, d))
+                .map(|(i, d)| seal(&sender, i as u64 + 1, d))
                 .collect()
         })
         .collect();

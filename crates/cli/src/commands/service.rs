@@ -265,6 +265,10 @@ pub struct WorkerArgs {
     /// Stop after this many shards.
     #[arg(long)]
     max_shards: Option<u64>,
+    /// After SIGTERM or Ctrl-C, seconds to go on delivering unacked shards before exiting
+    /// with an error that says how many were lost.
+    #[arg(long, default_value_t = 30)]
+    drain_deadline_secs: u64,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     #[command(flatten)]
@@ -284,6 +288,7 @@ pub fn run_worker(args: WorkerArgs) -> Result<()> {
     };
     config.uplink.window = args.window.max(1);
     config.max_shards = args.max_shards;
+    config.drain_deadline = std::time::Duration::from_secs(args.drain_deadline_secs);
     config.seed = args.seed;
     config.token = args.auth.token.clone();
     config.tls_ca = args.auth.ca_pem()?;
