@@ -808,6 +808,72 @@ fn with_a_token_a_call_without_it_or_with_another_is_unauthenticated() {
     assert_eq!(s["shards_accepted"], 1);
 }
 
+#[test]
+fn worker_and_client_tokens_are_each_refused_outside_their_role() {
+    let (_tmp, data, run) = fixture();
+    let (_learner, url) = learner(
+        &data,
+        &run,
+        &[
+            "--worker-token",
+            "for-workers",
+            "--client-token",
+            "for-clients",
+        ],
+    );
+    let client = |token: &str| {
+        let remote = neonav_proto::Remote::new(&url, Some(token.into()));
+        async move { remote.learner().await.unwrap() }
+    };
+    rt().block_on(async {
+        let mut worker = client("for-workers").await;
+        let ack = worker.push_shard(seal(1, &shard_data())).await.unwrap();
+        assert_eq!(ack.into_inner().status, AckStatus::Accepted as i32);
+        let err = worker.get_status(GetStatusRequest {}).await.unwrap_err();
+        assert_eq!(err.code(), tonic::Code::PermissionDenied, "{err}");
+        assert!(err.message().contains("GetStatus"), "{err}");
+        let err = worker
+            .list_checkpoints(neonav_proto::v1::ListCheckpointsRequest {})
+            .await
+            .unwrap_err();
+        assert_eq!(err.code(), tonic::Code::PermissionDenied, "{err}");
+
+        let mut reader = client("for-clients").await;
+        let status = reader.get_status(GetStatusRequest {}).await.unwrap();
+        assert_eq!(status.into_inner().shards_accepted, 1);
+        let err = reader.push_shard(seal(2, &shard_data())).await.unwrap_err();
+        assert_eq!(err.code(), tonic::Code::PermissionDenied, "{err}");
+
+        let err = client("neither")
+            .await
+            .get_status(GetStatusRequest {})
+            .await
+            .unwrap_err();
+        assert_eq!(err.code(), tonic::Code::Unauthenticated, "{err}");
+    });
+    // A worker process with its role's token trains the learner.
+    let w = Proc(
+        Command::new(BIN)
+            .args([
+                "worker",
+                "--learner",
+                &url,
+                "--id",
+                "w",
+                "--max-shards",
+                "5",
+                "--data",
+            ])
+            .arg(&data)
+            .env("NEONAV_TOKEN", "for-workers")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .unwrap(),
+    );
+    assert_eq!(worker_counters(w)["accepted"], 5);
+}
+
 /// A certificate authority and a `localhost` certificate it signed: (ca, cert, key) PEM.
 fn tls_files(dir: &Path) -> (std::path::PathBuf, std::path::PathBuf, std::path::PathBuf) {
     use rcgen::{BasicConstraints, CertificateParams, CertifiedIssuer, IsCa, KeyPair};
@@ -1094,4 +1160,154 @@ fn sigterm_stops_a_learner_with_workers_connected_and_a_worker_on_a_dead_link_wi
     let log = cut_off_log.join().unwrap();
     assert!(!exit.success(), "undelivered shards are a failure");
     assert!(log.contains("were not delivered"), "{log}");
+}
+
+#[test]
+fn an_evaluation_waits_out_a_cut_link_to_the_learner_and_then_finishes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (data, run) = (tmp.path().join("data"), tmp.path().join("run"));
+    // Many tasks, so that a first job is still running when the second is asked for.
+    succeeds(
+        Command::new(BIN)
+            .args([
+                "scenes", "generate", "--preset", "tiny", "--train", "1", "--test", "1",
+            ])
+            .args(["--tasks", "3000", "--out"])
+            .arg(&data),
+    );
+    let (_learner, url) = learner(
+        &data,
+        &run,
+        &[
+            "--steps",
+            "4",
+            "--checkpoint-every",
+            "2",
+            "--variant",
+            "no-tc",
+        ],
+    );
+    feed_until_checkpoint(&url, &data, &run, "60", "step-0000000004");
+    let link = proxy::FaultProxy::start(url.trim_start_matches("http://"));
+    let (_evaluator, eval_url) = evaluator(&link.url(), &data, &tmp.path().join("store"));
+    let request = |checkpoint: &str, tasks: &str| -> String {
+        let req = succeeds(Command::new(BIN).args([
+            "eval",
+            "request",
+            "--json",
+            "--checkpoint",
+            checkpoint,
+            "--tasks",
+            tasks,
+            "--evaluator",
+            &eval_url,
+        ]));
+        let job: serde_json::Value = serde_json::from_slice(&req.stdout).unwrap();
+        job["job_id"].as_str().unwrap().to_string()
+    };
+    let show = |job: &str| -> serde_json::Value {
+        let out = succeeds(Command::new(BIN).args([
+            "eval",
+            "show",
+            "--json",
+            "--evaluator",
+            &eval_url,
+            job,
+        ]));
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    let long = request("step-0000000002", "3000");
+    wait_for("the first job to run", Duration::from_secs(60), || {
+        show(&long)["state"] == "running"
+    });
+    // Queued behind the first, the second job copies its checkpoint once that one is done:
+    // by then the link is dead.
+    let second = request("step-0000000004", "10");
+    link.cut();
+    // Asking while the link is dead gets a clear answer within the call deadline.
+    let refused = Command::new(BIN)
+        .args([
+            "eval",
+            "request",
+            "--checkpoint",
+            "latest",
+            "--evaluator",
+            &eval_url,
+        ])
+        .output()
+        .unwrap();
+    assert!(!refused.status.success());
+    let why = String::from_utf8_lossy(&refused.stderr);
+    assert!(why.contains("learner"), "{why}");
+    wait_for("the first job to finish", Duration::from_secs(300), || {
+        show(&long)["state"] == "done"
+    });
+    std::thread::sleep(Duration::from_secs(8));
+    let during = show(&second);
+    assert!(
+        during["state"] != "failed" && during["state"] != "done",
+        "an unreachable learner is no reason to fail a job: {during}"
+    );
+
+    link.heal();
+    wait_for(
+        "the job to finish after the heal",
+        Duration::from_secs(90),
+        || show(&second)["state"] == "done",
+    );
+    assert_eq!(show(&second)["episodes_done"], 10);
+}
+
+/// The services a server lists through reflection in version `$v` (`v1` or `v1alpha`).
+macro_rules! reflected_services {
+    ($v:ident, $url:expr) => {{
+        use tonic_reflection::pb::$v::{
+            ServerReflectionRequest, server_reflection_client::ServerReflectionClient,
+            server_reflection_request::MessageRequest, server_reflection_response::MessageResponse,
+        };
+        rt().block_on(async {
+            let channel = tonic::transport::Channel::from_shared($url.to_string())
+                .unwrap()
+                .connect()
+                .await
+                .unwrap();
+            let request = ServerReflectionRequest {
+                host: String::new(),
+                message_request: Some(MessageRequest::ListServices(String::new())),
+            };
+            let mut answers = ServerReflectionClient::new(channel)
+                .server_reflection_info(tokio_stream::iter([request]))
+                .await
+                .unwrap()
+                .into_inner();
+            let answer = answers.message().await.unwrap().unwrap();
+            match answer.message_response {
+                Some(MessageResponse::ListServicesResponse(list)) => list
+                    .service
+                    .into_iter()
+                    .map(|s| s.name)
+                    .collect::<Vec<String>>(),
+                other => panic!("not a service list: {other:?}"),
+            }
+        })
+    }};
+}
+
+#[test]
+fn reflection_answers_v1_and_v1alpha_clients_even_with_a_token() {
+    let (_tmp, data, run) = fixture();
+    let (_learner, url) = learner(&data, &run, &["--token", "secret"]);
+    for services in [
+        reflected_services!(v1, url),
+        reflected_services!(v1alpha, url),
+    ] {
+        assert!(
+            services.iter().any(|s| s == "neonav.v1.Learner"),
+            "{services:?}"
+        );
+        assert!(
+            services.iter().any(|s| s == "grpc.health.v1.Health"),
+            "{services:?}"
+        );
+    }
 }

@@ -13,7 +13,8 @@ spec:
     metadata:
       labels: {app: neonav, component: worker}
     spec:
-      # SIGTERM: stop rolling out, deliver what is unacked.
+      # SIGTERM: stop rolling out, deliver what is unacked for at most the drain deadline
+      # (20 s), which ends well inside the grace period.
       terminationGracePeriodSeconds: 30
       initContainers:
         - name: benchmark
@@ -31,6 +32,7 @@ spec:
             - --id=$(POD_NAME)
             - --threads=$(WORKER_THREADS)
             - --expert-mix=$(EXPERT_MIX)
+            - --drain-deadline-secs=20
             - --log-format=json
           envFrom: [{configMapRef: {name: neonav-config}}]
           env:

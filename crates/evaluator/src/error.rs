@@ -10,6 +10,9 @@ pub enum EvaluatorError {
     Store { path: PathBuf, reason: String },
     #[error("the learner: {0}")]
     Learner(String),
+    /// The learner could not be reached or did not answer in time: worth trying again.
+    #[error("the learner is unreachable: {0}")]
+    Unreachable(String),
     #[error("checkpoint download: {0}")]
     Download(String),
     #[error("configuration: {0}")]
@@ -23,6 +26,26 @@ pub enum EvaluatorError {
     Serve { addr: String, reason: String },
     #[error("the {0} stopped unexpectedly")]
     Stopped(&'static str),
+}
+
+impl EvaluatorError {
+    /// A learner answering a call with `status`: unreachable for the codes that say
+    /// "not now" (the link, the learner's load or restart), otherwise the learner's answer.
+    pub fn from_status(status: &tonic::Status) -> Self {
+        use tonic::Code::*;
+        let text = format!("{}: {}", status.code(), status.message());
+        match status.code() {
+            Unavailable | DeadlineExceeded | Unknown | Cancelled | Aborted | ResourceExhausted => {
+                Self::Unreachable(text)
+            }
+            _ => Self::Learner(text),
+        }
+    }
+
+    /// Whether the job that met this error should be tried again rather than failed.
+    pub fn is_transient(&self) -> bool {
+        matches!(self, Self::Unreachable(_))
+    }
 }
 
 pub type Result<T> = std::result::Result<T, EvaluatorError>;

@@ -12,6 +12,9 @@ use tokio_stream::StreamExt;
 
 use crate::error::{EvaluatorError, Result};
 
+/// The longest wait for the next chunk of a download once it has started.
+const CHUNK_DEADLINE: std::time::Duration = std::time::Duration::from_secs(30);
+
 fn fail(reason: impl Into<String>) -> EvaluatorError {
     EvaluatorError::Download(reason.into())
 }
@@ -32,16 +35,36 @@ pub async fn download_checkpoint(
     let mut client = learner
         .learner()
         .await
-        .map_err(|e| EvaluatorError::Learner(e.to_string()))?;
-    let mut stream = client
-        .download_checkpoint(DownloadCheckpointRequest { id: id.into() })
+        .map_err(|e| EvaluatorError::Unreachable(e.to_string()))?;
+    let opening = client.download_checkpoint(DownloadCheckpointRequest { id: id.into() });
+    let mut stream = tokio::time::timeout(neonav_proto::OPEN_DEADLINE, opening)
         .await
-        .map_err(|s| EvaluatorError::Learner(format!("{}: {}", s.code(), s.message())))?
+        .map_err(|_| {
+            EvaluatorError::Unreachable(format!(
+                "no answer within {} s",
+                neonav_proto::OPEN_DEADLINE.as_secs()
+            ))
+        })?
+        .map_err(|s| EvaluatorError::from_status(&s))?
         .into_inner();
-    let Some(first) = stream.next().await else {
-        return Err(fail("the learner sent nothing"));
+    // Between chunks the link may die silently; keepalive ends the stream then, and this
+    // deadline covers a learner that stalls.
+    let mut next = async || {
+        tokio::time::timeout(CHUNK_DEADLINE, stream.next())
+            .await
+            .map_err(|_| {
+                EvaluatorError::Unreachable(format!(
+                    "the download stalled for {} s",
+                    CHUNK_DEADLINE.as_secs()
+                ))
+            })
     };
-    let first = first.map_err(|s| EvaluatorError::Learner(s.to_string()))?;
+    let Some(first) = next().await? else {
+        return Err(EvaluatorError::Unreachable(
+            "the learner sent nothing".into(),
+        ));
+    };
+    let first = first.map_err(|s| EvaluatorError::from_status(&s))?;
     let Some(checkpoint_chunk::Chunk::Info(info)) = first.chunk else {
         return Err(fail("the first chunk is not the checkpoint description"));
     };
@@ -65,8 +88,8 @@ pub async fn download_checkpoint(
             Vec::with_capacity(f.bytes.min(1 << 30) as usize),
         );
     }
-    while let Some(chunk) = stream.next().await {
-        let chunk = chunk.map_err(|s| EvaluatorError::Learner(s.to_string()))?;
+    while let Some(chunk) = next().await? {
+        let chunk = chunk.map_err(|s| EvaluatorError::from_status(&s))?;
         let Some(checkpoint_chunk::Chunk::File(part)) = chunk.chunk else {
             return Err(fail("a second checkpoint description"));
         };

@@ -1,7 +1,9 @@
 //! The job runner: takes job ids from a queue, copies the job's checkpoint from the learner
 //! (verified), loads the split and runs the episodes still missing, in parallel on rayon,
 //! storing each finished chunk. A job interrupted by a restart resumes from what the store
-//! holds.
+//! holds. A job that meets a transient error (the learner unreachable, restarting or slow)
+//! is tried again with backoff; only a permanent cause (a damaged or missing checkpoint, a
+//! split that does not fit) fails it. Copies of checkpoints are kept to `KEEP_COPIES`.
 
 use std::collections::BTreeSet;
 use std::path::PathBuf;
@@ -19,6 +21,13 @@ use crate::error::{EvaluatorError, Result};
 use crate::fetch::download_checkpoint;
 use crate::store::{Row, State, StoreHandle};
 
+/// Downloaded checkpoint copies kept after a job; older ones are deleted.
+pub const KEEP_COPIES: usize = 4;
+
+/// Waits between tries of a job that met a transient error.
+const RETRY_FIRST: std::time::Duration = std::time::Duration::from_secs(1);
+const RETRY_MAX: std::time::Duration = std::time::Duration::from_secs(60);
+
 pub struct Runner {
     pub store: StoreHandle,
     pub learner: neonav_proto::Remote,
@@ -34,7 +43,20 @@ impl Runner {
             let span = tracing::info_span!("job", job = %id);
             let _guard = span.enter();
             tracing::info!("evaluation started");
-            match self.run_job(&id).await {
+            let mut wait = RETRY_FIRST;
+            let outcome = loop {
+                match self.run_job(&id).await {
+                    Err(e) if e.is_transient() => {
+                        metrics::counter!("neonav_evaluator_retries_total").increment(1);
+                        tracing::warn!(error = %e, retry_in_s = wait.as_secs(), "evaluation interrupted; trying again");
+                        tokio::time::sleep(wait).await;
+                        wait = (wait * 2).min(RETRY_MAX);
+                    }
+                    outcome => break outcome,
+                }
+            };
+            self.prune_copies();
+            match outcome {
                 Ok(()) => {
                     metrics::counter!("neonav_evaluator_jobs_total", "outcome" => "done")
                         .increment(1);
@@ -49,6 +71,14 @@ impl Runner {
                     }
                 }
             }
+        }
+    }
+
+    /// Deletes all but the newest `KEEP_COPIES` downloaded checkpoints (by step; jobs run
+    /// one at a time, so none is in use between them). Failing to is only logged.
+    fn prune_copies(&self) {
+        if let Err(e) = checkpoint::prune(&self.checkpoints, KEEP_COPIES) {
+            tracing::warn!(error = %e, "cannot prune the downloaded checkpoints");
         }
     }
 

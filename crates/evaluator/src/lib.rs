@@ -72,7 +72,11 @@ async fn follow(service: EvaluatorService, follow: Follow) {
         let evaluated = service.store.evaluated().await;
         let listed = async {
             let mut c = service.learner.learner().await.ok()?;
-            c.list_checkpoints(ListCheckpointsRequest {}).await.ok()
+            let call = c.list_checkpoints(ListCheckpointsRequest {});
+            tokio::time::timeout(neonav_proto::OPEN_DEADLINE, call)
+                .await
+                .ok()?
+                .ok()
         }
         .await;
         if let (Ok(evaluated), Some(listed)) = (evaluated, listed) {
@@ -127,10 +131,7 @@ pub async fn serve(
         .collect::<Result<_>>()?;
     let store = StoreHandle::open(&config.store.join("results.sqlite"))?;
     let (queue, queue_rx) = mpsc::channel(4096);
-    for job in store.unfinished().await? {
-        tracing::info!(job = %job.id, "resuming an unfinished evaluation");
-        let _ = queue.send(job.id).await;
-    }
+    let unfinished = store.unfinished().await?;
     let runner = Runner {
         store: store.clone(),
         learner: neonav_proto::Remote::new(config.learner.clone(), config.token.clone())
@@ -140,6 +141,17 @@ pub async fn serve(
         device,
     };
     tokio::spawn(runner.run(queue_rx));
+    // Queued from a task of its own, with the runner already taking jobs: any number of
+    // unfinished jobs fits through the bounded queue, and serving starts at once.
+    let resume = queue.clone();
+    tokio::spawn(async move {
+        for job in unfinished {
+            tracing::info!(job = %job.id, "resuming an unfinished evaluation");
+            if resume.send(job.id).await.is_err() {
+                break;
+            }
+        }
+    });
     let service = EvaluatorService {
         store,
         queue,
@@ -155,7 +167,7 @@ pub async fn serve(
             .max_decoding_message_size(MAX_MESSAGE_BYTES)
             .max_encoding_message_size(MAX_MESSAGE_BYTES),
         config.tls.as_ref(),
-        config.token.clone(),
+        neonav_proto::auth::Tokens::single(config.token.clone()),
         listener,
         shutdown,
     )

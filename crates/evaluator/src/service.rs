@@ -111,9 +111,15 @@ impl EvaluatorService {
             .learner()
             .await
             .map_err(|e| Status::unavailable(format!("the learner: {e}")))?;
-        let list = client
-            .list_checkpoints(ListCheckpointsRequest {})
-            .await?
+        let call = client.list_checkpoints(ListCheckpointsRequest {});
+        let list = tokio::time::timeout(neonav_proto::OPEN_DEADLINE, call)
+            .await
+            .map_err(|_| {
+                Status::unavailable(format!(
+                    "the learner did not list its checkpoints within {} s",
+                    neonav_proto::OPEN_DEADLINE.as_secs()
+                ))
+            })??
             .into_inner()
             .checkpoints;
         let found = if requested == "latest" {

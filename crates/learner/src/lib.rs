@@ -70,8 +70,14 @@ pub struct LearnerConfig {
     pub max_payload_bytes: usize,
     pub max_steps_per_shard: usize,
     pub seed: u64,
-    /// Bearer token required of clients (none: open).
+    /// Bearer token that may make every call (with no token of any kind: open).
     pub token: Option<String>,
+    /// Bearer tokens limited to the worker's calls and to the client's
+    /// (`neonav_proto::auth::Role`).
+    #[serde(default, skip_serializing)]
+    pub worker_token: Option<String>,
+    #[serde(default, skip_serializing)]
+    pub client_token: Option<String>,
     /// Serve TLS with this certificate and key (none: plaintext).
     #[serde(skip)]
     pub tls: Option<neonav_proto::auth::ServerTls>,
@@ -98,6 +104,8 @@ impl LearnerConfig {
             max_steps_per_shard: 1024,
             seed: 0,
             token: None,
+            worker_token: None,
+            client_token: None,
             tls: None,
         }
     }
@@ -244,7 +252,11 @@ pub async fn serve(
     neonav_proto::serving::serve(
         learner,
         config.tls.as_ref(),
-        config.token.clone(),
+        neonav_proto::auth::Tokens {
+            any: config.token.clone(),
+            worker: config.worker_token.clone(),
+            client: config.client_token.clone(),
+        },
         listener,
         stopping,
     )

@@ -301,7 +301,7 @@ impl Replay {
     fn insert(&mut self, shard: ValidShard) -> Insertion {
         let now = now_s();
         self.inserts += 1;
-        if self.inserts % SWEEP_EVERY == 0 {
+        if self.inserts.is_multiple_of(SWEEP_EVERY) {
             self.sweep(now);
         }
         let key = sender_key(&shard.worker_id, shard.incarnation);

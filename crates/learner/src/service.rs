@@ -279,11 +279,21 @@ impl Learner for LearnerService {
         if !dir.is_dir() {
             return Err(Status::not_found(format!("id: no checkpoint {id:?}")));
         }
+        let latest = id == "latest";
         let chunks = tokio::task::spawn_blocking(move || -> Result<Vec<_>, Status> {
             // Refuse to serve a damaged checkpoint rather than let a client find out; the
-            // bytes that were checked are the bytes sent.
+            // bytes that were checked are the bytes sent. One pruned while it was read is
+            // not damage: `latest` is worth asking again, a named one is gone.
             let mut verified =
-                checkpoint::read_verified(&dir).map_err(|e| Status::data_loss(e.to_string()))?;
+                checkpoint::read_verified(&dir).map_err(|e| match (dir.exists(), latest) {
+                    (true, _) => Status::data_loss(e.to_string()),
+                    (false, true) => Status::unavailable(
+                        "the latest checkpoint was pruned while being read; ask again",
+                    ),
+                    (false, false) => {
+                        Status::not_found(format!("id: checkpoint {id:?} was pruned"))
+                    }
+                })?;
             let info = Self::checkpoint_info(&dir, &verified.meta, &verified.meta_json);
             let mut chunks = Vec::new();
             for f in &info.files {

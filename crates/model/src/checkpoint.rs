@@ -147,18 +147,54 @@ fn write_atomically(dir: &Path, files: &[(&str, &[u8])], mut meta: CheckpointMet
     let json = serde_json::to_vec_pretty(&meta)
         .map_err(|e| ModelError::checkpoint(&tmp, e.to_string()))?;
     write_synced(&tmp.join(META), &json)?;
-    if let Ok(d) = fs::File::open(&tmp) {
-        d.sync_all().map_err(|e| ModelError::io(&tmp, e))?;
-    }
+    sync_dir(&tmp)?;
+    // A checkpoint being replaced moves aside first, so that a crash at any point leaves
+    // either the old or the new one whole (the old one under its aside name at worst,
+    // which `prune` clears), never neither.
+    let aside = parent.join(format!(".{}.old", name.to_string_lossy()));
     if dir.exists() {
-        fs::remove_dir_all(dir).map_err(|e| ModelError::io(dir, e))?;
+        if aside.exists() {
+            fs::remove_dir_all(&aside).map_err(|e| ModelError::io(&aside, e))?;
+        }
+        fs::rename(dir, &aside).map_err(|e| ModelError::io(dir, e))?;
     }
     fs::rename(&tmp, dir).map_err(|e| ModelError::io(dir, e))?;
-    if let Ok(d) = fs::File::open(&parent) {
-        // Make the rename itself durable.
-        let _ = d.sync_all();
+    // Make the renames themselves durable.
+    sync_dir(&parent)?;
+    if aside.exists() {
+        fs::remove_dir_all(&aside).map_err(|e| ModelError::io(&aside, e))?;
     }
     Ok(())
+}
+
+/// fsync of a directory, so that the entries written or renamed in it survive a crash.
+fn sync_dir(dir: &Path) -> Result<()> {
+    fs::File::open(dir)
+        .and_then(|d| d.sync_all())
+        .map_err(|e| ModelError::io(dir, e))
+}
+
+/// Temporary and set-aside directories that a crash in `write_atomically` left in `root`.
+fn leftovers(root: &Path) -> Result<Vec<PathBuf>> {
+    let entries = match fs::read_dir(root) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) => return Err(ModelError::io(root, e)),
+    };
+    let mut found = Vec::new();
+    for entry in entries {
+        let entry = entry.map_err(|e| ModelError::io(root, e))?;
+        let name = entry.file_name().to_string_lossy().to_string();
+        // `.download`: an evaluator's copy cut off half-way.
+        let left = name.starts_with(".step-")
+            && [".tmp", ".old", ".download"]
+                .iter()
+                .any(|s| name.ends_with(s));
+        if left && entry.path().is_dir() {
+            found.push(entry.path());
+        }
+    }
+    Ok(found)
 }
 
 /// Loss options added after a checkpoint was written take their defaults, so older
@@ -457,12 +493,28 @@ pub fn latest_valid(root: &Path) -> Result<Option<(PathBuf, CheckpointMeta)>> {
     Ok(None)
 }
 
-/// Deletes all but the newest `keep` checkpoints.
+/// Deletes all but the newest `keep` checkpoints, and what interrupted writes left behind.
+/// The newest checkpoint that verifies is always kept, even when damaged ones are newer,
+/// so pruning can never leave a run with nothing to resume from. For the run's one writer,
+/// after it has written: a write in progress would lose its temporary directory.
 pub fn prune(root: &Path, keep: usize) -> Result<()> {
+    for left in leftovers(root)? {
+        tracing::info!(path = %left.display(), "removing what an interrupted checkpoint write left");
+        fs::remove_dir_all(&left).map_err(|e| ModelError::io(&left, e))?;
+    }
     let dirs = list(root)?;
     if dirs.len() > keep {
+        let newest_valid = latest_valid(root)?.map(|(dir, _)| dir);
         for d in &dirs[..dirs.len() - keep] {
-            fs::remove_dir_all(d).map_err(|e| ModelError::io(d, e))?;
+            if Some(d) == newest_valid.as_ref() {
+                continue;
+            }
+            match fs::remove_dir_all(d) {
+                Ok(()) => {}
+                // Gone already (another pruner, an operator): nothing to do.
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                Err(e) => return Err(ModelError::io(d, e)),
+            }
         }
     }
     Ok(())

@@ -140,8 +140,28 @@ fn checkpoints_round_trip_and_reject_damage() {
     checkpoint::save(root.path(), &trainer, "tiny", serde_json::json!({})).unwrap();
     let (newest, _) = checkpoint::latest_valid(root.path()).unwrap().unwrap();
     assert!(newest.ends_with("step-0000000007"));
+    // Pruning to one keeps the newest by step (42, damaged) and never the newest valid
+    // one (7) away; it also clears what crashed writes left (a temporary directory, a
+    // checkpoint set aside).
+    for left in [".step-0000000011.tmp", ".step-0000000007.old"] {
+        std::fs::create_dir_all(root.path().join(left)).unwrap();
+    }
     checkpoint::prune(root.path(), 1).unwrap();
-    assert_eq!(checkpoint::list(root.path()).unwrap().len(), 1);
+    let names = || {
+        let mut names: Vec<String> = std::fs::read_dir(root.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        names
+    };
+    assert_eq!(names(), vec!["step-0000000007", "step-0000000042"]);
+    // Saving a step again replaces it whole: the damaged one verifies once rewritten.
+    trainer.step = 42;
+    checkpoint::save(root.path(), &trainer, "tiny", serde_json::json!({})).unwrap();
+    checkpoint::verify(&dir).unwrap();
+    checkpoint::prune(root.path(), 1).unwrap();
+    assert_eq!(names(), vec!["step-0000000042"]);
 }
 
 /// A corridor scene with images, its experts and `n` sampled test tasks.

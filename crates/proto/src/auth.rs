@@ -1,7 +1,8 @@
-//! Reaching a service and proving who calls. With a token configured, every server requires
+//! Reaching a service and proving who calls. With tokens configured, every server requires
 //! `authorization: Bearer <token>` on its neonav services (health and reflection stay open
-//! for probes and `grpcurl list`); a call without it, or with another token, fails with
-//! UNAUTHENTICATED. Clients attach the token to every request.
+//! for probes and `grpcurl list`); a call without one, or with an unknown one, fails with
+//! UNAUTHENTICATED, and one with a token of the wrong role with PERMISSION_DENIED. Tokens
+//! are compared in constant time. Clients attach their token to every request.
 
 use std::time::Duration;
 
@@ -38,28 +39,144 @@ impl Interceptor for AttachToken {
     }
 }
 
-/// Server side: lets a request through only with the expected bearer token (or always,
-/// when none is configured).
-#[derive(Debug, Clone)]
-pub struct RequireToken(Option<String>);
+/// What a caller may do. Workers push shards and read the policy; clients ask for status,
+/// checkpoints and evaluations. A token of one role is refused (PERMISSION_DENIED) on the
+/// other's calls, so a leaked worker credential cannot download the model and a client's
+/// cannot feed the learner.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    Worker,
+    Client,
+}
 
-impl RequireToken {
-    pub fn new(token: Option<String>) -> Self {
-        Self(token.map(|t| format!("Bearer {t}")))
+impl Role {
+    /// The role a gRPC method (`/package.Service/Method`) belongs to.
+    pub fn of_path(path: &str) -> Role {
+        match path {
+            "/neonav.v1.Learner/PushShards"
+            | "/neonav.v1.Learner/PushShard"
+            | "/neonav.v1.Learner/GetPolicy"
+            | "/neonav.v1.Learner/WatchPolicy" => Role::Worker,
+            _ => Role::Client,
+        }
     }
 }
 
-impl Interceptor for RequireToken {
-    fn call(&mut self, request: Request<()>) -> Result<Request<()>, Status> {
-        let Some(expected) = &self.0 else {
-            return Ok(request);
-        };
-        match request.metadata().get("authorization") {
-            Some(v) if v.as_bytes() == expected.as_bytes() => Ok(request),
-            Some(_) => Err(Status::unauthenticated("authorization: wrong bearer token")),
-            None => Err(Status::unauthenticated(
+/// The bearer tokens a server accepts: `any` for every call (an operator's), `worker` and
+/// `client` for their role's calls only. With none set the server is open.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Tokens {
+    pub any: Option<String>,
+    pub worker: Option<String>,
+    pub client: Option<String>,
+}
+
+impl Tokens {
+    /// One token for everything (the single `--token` of earlier versions).
+    pub fn single(token: Option<String>) -> Self {
+        Self {
+            any: token,
+            ..Self::default()
+        }
+    }
+
+    pub fn is_open(&self) -> bool {
+        self.any.is_none() && self.worker.is_none() && self.client.is_none()
+    }
+
+    /// Whether `authorization` (the header's value) may call `path`; the error says why not.
+    pub fn check(&self, path: &str, authorization: Option<&[u8]>) -> Result<(), Status> {
+        if self.is_open() {
+            return Ok(());
+        }
+        let Some(presented) = authorization else {
+            return Err(Status::unauthenticated(
                 "authorization: a bearer token is required",
-            )),
+            ));
+        };
+        let matches = |token: &Option<String>| {
+            token.as_ref().is_some_and(|t| {
+                let expected = format!("Bearer {t}");
+                constant_time_eq(presented, expected.as_bytes())
+            })
+        };
+        // Every configured token is compared, whichever matches, so that the time taken
+        // tells nothing about which one (or how much of one) was right.
+        let (any, worker, client) = (
+            matches(&self.any),
+            matches(&self.worker),
+            matches(&self.client),
+        );
+        let role = Role::of_path(path);
+        if any || (worker && role == Role::Worker) || (client && role == Role::Client) {
+            return Ok(());
+        }
+        if worker || client {
+            return Err(Status::permission_denied(format!(
+                "authorization: a {} token may not call {path}",
+                if worker { "worker" } else { "client" }
+            )));
+        }
+        Err(Status::unauthenticated("authorization: wrong bearer token"))
+    }
+}
+
+/// Equality whose time depends on the lengths only, not on where the bytes differ.
+pub fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
+    if a.len() != b.len() {
+        return false;
+    }
+    a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+/// Server side: a service behind the token check of `Tokens`, which needs the method path
+/// (a tonic interceptor sees only the metadata).
+#[derive(Debug, Clone)]
+pub struct RoleGate<S> {
+    inner: S,
+    tokens: std::sync::Arc<Tokens>,
+}
+
+impl<S> RoleGate<S> {
+    pub fn new(inner: S, tokens: Tokens) -> Self {
+        Self {
+            inner,
+            tokens: std::sync::Arc::new(tokens),
+        }
+    }
+}
+
+impl<S: tonic::server::NamedService> tonic::server::NamedService for RoleGate<S> {
+    const NAME: &'static str = S::NAME;
+}
+
+impl<S, B> tonic::codegen::Service<tonic::codegen::http::Request<B>> for RoleGate<S>
+where
+    S: tonic::codegen::Service<
+            tonic::codegen::http::Request<B>,
+            Response = tonic::codegen::http::Response<tonic::body::Body>,
+        >,
+    S::Future: Send + 'static,
+{
+    type Response = tonic::codegen::http::Response<tonic::body::Body>;
+    type Error = S::Error;
+    type Future = tonic::codegen::BoxFuture<Self::Response, Self::Error>;
+
+    fn poll_ready(
+        &mut self,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<Result<(), Self::Error>> {
+        self.inner.poll_ready(cx)
+    }
+
+    fn call(&mut self, request: tonic::codegen::http::Request<B>) -> Self::Future {
+        let authorization = request.headers().get("authorization").map(|v| v.as_bytes());
+        match self.tokens.check(request.uri().path(), authorization) {
+            Ok(()) => Box::pin(self.inner.call(request)),
+            Err(status) => {
+                let response = status.into_http();
+                Box::pin(async move { Ok(response) })
+            }
         }
     }
 }
@@ -126,7 +243,7 @@ impl Remote {
                     reason: format!("TLS: {e}"),
                 })?;
         }
-        let channel = endpoint
+        let endpoint = endpoint
             .connect_timeout(Duration::from_secs(5))
             .http2_keep_alive_interval(crate::KEEPALIVE_INTERVAL)
             .keep_alive_timeout(crate::KEEPALIVE_TIMEOUT)
@@ -134,9 +251,16 @@ impl Remote {
             .tcp_keepalive(Some(crate::KEEPALIVE_INTERVAL))
             .tcp_nodelay(true)
             .initial_stream_window_size(crate::STREAM_WINDOW_BYTES)
-            .initial_connection_window_size(crate::CONNECTION_WINDOW_BYTES)
-            .connect()
+            .initial_connection_window_size(crate::CONNECTION_WINDOW_BYTES);
+        let connecting = endpoint.connect();
+        // The TCP connect has its own timeout; this one also covers a peer that accepts
+        // and then never speaks (a half-dead link, a frozen process).
+        let channel = tokio::time::timeout(crate::OPEN_DEADLINE, connecting)
             .await
+            .map_err(|_| RemoteError::Connect {
+                url: self.url.clone(),
+                reason: format!("no answer within {} s", crate::OPEN_DEADLINE.as_secs()),
+            })?
             .map_err(|e| RemoteError::Connect {
                 url: self.url.clone(),
                 reason: e.to_string(),
@@ -158,5 +282,65 @@ impl Remote {
         Ok(EvaluatorClient::with_interceptor(channel, token)
             .max_decoding_message_size(MAX_MESSAGE_BYTES)
             .max_encoding_message_size(MAX_MESSAGE_BYTES))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn each_token_calls_its_role_and_the_any_token_everything() {
+        let tokens = Tokens {
+            any: Some("root".into()),
+            worker: Some("w".into()),
+            client: Some("c".into()),
+        };
+        let push = "/neonav.v1.Learner/PushShards";
+        let status = "/neonav.v1.Learner/GetStatus";
+        let evaluate = "/neonav.v1.Evaluator/RequestEvaluation";
+        let code = |path: &str, header: Option<&str>| {
+            tokens
+                .check(path, header.map(str::as_bytes))
+                .err()
+                .map(|s| s.code())
+        };
+        assert_eq!(code(push, Some("Bearer w")), None);
+        assert_eq!(code(status, Some("Bearer c")), None);
+        assert_eq!(code(evaluate, Some("Bearer c")), None);
+        for path in [push, status, evaluate] {
+            assert_eq!(code(path, Some("Bearer root")), None);
+            assert_eq!(code(path, None), Some(tonic::Code::Unauthenticated));
+            assert_eq!(
+                code(path, Some("Bearer x")),
+                Some(tonic::Code::Unauthenticated)
+            );
+            // A prefix of a token, or a token without its scheme, is no token.
+            assert_eq!(
+                code(path, Some("Bearer roo")),
+                Some(tonic::Code::Unauthenticated)
+            );
+            assert_eq!(code(path, Some("root")), Some(tonic::Code::Unauthenticated));
+        }
+        assert_eq!(
+            code(status, Some("Bearer w")),
+            Some(tonic::Code::PermissionDenied)
+        );
+        assert_eq!(
+            code(push, Some("Bearer c")),
+            Some(tonic::Code::PermissionDenied)
+        );
+        assert_eq!(
+            Tokens::default().check(push, None).err().map(|s| s.code()),
+            None
+        );
+    }
+
+    #[test]
+    fn constant_time_equality_is_equality() {
+        assert!(constant_time_eq(b"abc", b"abc"));
+        assert!(!constant_time_eq(b"abc", b"abd"));
+        assert!(!constant_time_eq(b"abc", b"ab"));
+        assert!(constant_time_eq(b"", b""));
     }
 }

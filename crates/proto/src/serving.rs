@@ -1,5 +1,5 @@
 //! Serving one neonav service the same way everywhere: `grpc.health.v1` (serving) and
-//! server reflection beside it, the bearer-token check in front of it, message limits,
+//! server reflection (`v1` and `v1alpha`) beside it, the bearer-token check in front of it, message limits,
 //! HTTP/2 windows and keepalive (so that streams of peers that vanished are closed), optional
 //! TLS, and graceful shutdown when `shutdown` resolves: health turns NOT_SERVING, and open
 //! connections get `DRAIN_DEADLINE` to finish before they are dropped, so that a client
@@ -13,9 +13,8 @@ use tokio_stream::wrappers::TcpListenerStream;
 use tonic::body::Body;
 use tonic::codegen::{Service, http};
 use tonic::server::NamedService;
-use tonic::service::interceptor::InterceptedService;
 
-use crate::auth::{RequireToken, ServerTls};
+use crate::auth::{RoleGate, ServerTls, Tokens};
 use crate::{CONNECTION_WINDOW_BYTES, STREAM_WINDOW_BYTES};
 
 /// After shutdown is asked for, how long open calls may go on before the server stops anyway.
@@ -36,7 +35,7 @@ pub struct ServeError {
 pub async fn serve<S>(
     service: S,
     tls: Option<&ServerTls>,
-    token: Option<String>,
+    tokens: Tokens,
     listener: TcpListener,
     shutdown: impl Future<Output = ()>,
 ) -> Result<(), ServeError>
@@ -59,18 +58,24 @@ where
     };
     let (health, health_service) = tonic_health::server::health_reporter();
     health.set_serving::<S>().await;
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(crate::v1::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1()
+    // Reflection in both versions: `v1` for current clients, `v1alpha` for the many that
+    // speak only it (Python's grpcio-reflection, older grpcurl and GUI clients).
+    let reflection = || {
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(crate::v1::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+    };
+    let reflection_v1alpha = reflection()
+        .build_v1alpha()
         .map_err(|e| fail(e.to_string()))?;
+    let reflection = reflection().build_v1().map_err(|e| fail(e.to_string()))?;
     let mut server = tonic::transport::Server::builder();
     if let Some(tls) = tls {
         server = server
             .tls_config(tls.config())
             .map_err(|e| fail(format!("TLS: {e}")))?;
     }
-    tracing::info!(%addr, service = S::NAME, tls = tls.is_some(), auth = token.is_some(), "serving");
+    tracing::info!(%addr, service = S::NAME, tls = tls.is_some(), auth = !tokens.is_open(), "serving");
     let (draining, drain_started) = tokio::sync::oneshot::channel::<()>();
     let shutdown = async move {
         shutdown.await;
@@ -94,7 +99,8 @@ where
         .initial_connection_window_size(CONNECTION_WINDOW_BYTES)
         .add_service(health_service)
         .add_service(reflection)
-        .add_service(InterceptedService::new(service, RequireToken::new(token)))
+        .add_service(reflection_v1alpha)
+        .add_service(RoleGate::new(service, tokens))
         .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown);
     tokio::select! {
         served = serving => served.map_err(|e| fail(e.to_string())),

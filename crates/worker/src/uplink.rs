@@ -134,7 +134,11 @@ impl Uplink {
                             _ = &mut deadline => break,
                             shard = self.inbox.recv(), if inbox_open && pending.len() < self.config.window => {
                                 match shard {
-                                    Some(s) => { counters.queued += 1; pending.push_back(s); }
+                                    Some(s) => {
+                                        if let Some(s) = Self::admit(s, &mut counters) {
+                                            pending.push_back(s);
+                                        }
+                                    }
                                     None => inbox_open = false,
                                 }
                                 counters.pending = pending.len() as u64;
@@ -145,6 +149,24 @@ impl Uplink {
                 }
             }
         }
+    }
+
+    /// Counts a shard handed over and keeps it, unless no learner could ever take it: one
+    /// over the message limit would break every stream it is resent on, forever.
+    fn admit(shard: Shard, counters: &mut UplinkCounters) -> Option<Shard> {
+        counters.queued += 1;
+        let bytes = prost::Message::encoded_len(&shard);
+        if bytes > neonav_proto::MAX_MESSAGE_BYTES {
+            counters.rejected += 1;
+            tracing::error!(
+                sequence = shard.sequence,
+                bytes,
+                limit = neonav_proto::MAX_MESSAGE_BYTES,
+                "a shard over the message limit is dropped, not sent"
+            );
+            return None;
+        }
+        Some(shard)
     }
 
     fn acked(pending: &mut VecDeque<Shard>, ack: &ShardAck, counters: &mut UplinkCounters) {
@@ -211,7 +233,7 @@ impl Uplink {
                 shard = self.inbox.recv(), if *inbox_open && pending.len() < self.config.window => {
                     match shard {
                         Some(s) => {
-                            counters.queued += 1;
+                            let Some(s) = Self::admit(s, counters) else { continue };
                             pending.push_back(s.clone());
                             counters.pending = pending.len() as u64;
                             if out.send(s).await.is_err() {

@@ -146,7 +146,7 @@ pub fn bench_ingest(args: IngestArgs) -> Result<()> {
                 .max_decoding_message_size(neonav_proto::MAX_MESSAGE_BYTES)
                 .max_encoding_message_size(neonav_proto::MAX_MESSAGE_BYTES),
             None,
-            None,
+            neonav_proto::auth::Tokens::default(),
             listener,
             async {
                 let _ = stopped.await;

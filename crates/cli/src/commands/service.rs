@@ -183,9 +183,22 @@ pub struct LearnerArgs {
     #[command(flatten)]
     auth: Auth,
     #[command(flatten)]
+    roles: RoleTokens,
+    #[command(flatten)]
     metrics: MetricsArgs,
     #[command(flatten)]
     tls: ServerTlsArgs,
+}
+
+/// Tokens of one role each, beside `--token` (which may call everything).
+#[derive(Args, Clone, Debug, Default)]
+pub struct RoleTokens {
+    /// A token that may only push shards and read the policy (give it to workers).
+    #[arg(long, env = "NEONAV_WORKER_TOKEN", hide_env_values = true)]
+    worker_token: Option<String>,
+    /// A token that may only read status and checkpoints (give it to evaluators and users).
+    #[arg(long, env = "NEONAV_CLIENT_TOKEN", hide_env_values = true)]
+    client_token: Option<String>,
 }
 
 pub fn run_learner(args: LearnerArgs) -> Result<()> {
@@ -209,6 +222,8 @@ pub fn run_learner(args: LearnerArgs) -> Result<()> {
     config.replay.max_reuse = args.max_reuse;
     config.seed = args.seed;
     config.token = args.auth.token.clone();
+    config.worker_token = args.roles.worker_token.clone();
+    config.client_token = args.roles.client_token.clone();
     config.tls = args.tls.load()?;
     if !args.max_reuse.is_finite() || args.max_reuse <= 0.0 {
         bail!("--max-reuse must be positive");
