@@ -82,9 +82,21 @@ esac
 
 case " $STAGES " in *" table "*)
   # The collision curves of one seed of each model, in one picture.
+  # Summaries from before `running_per_step` get it from their episodes (an episode runs
+  # at step t when it took more than t actions), so that thin late steps are left out.
   curves=()
   for run in paper-s0 $(for v in ours no-vg no-cp no-tc neonav td-a3c-il; do echo "recipe-$v-s0"; done) random; do
-    [ -f "$OUT/$run.json" ] && curves+=("$run=$OUT/$run.json")
+    [ -f "$OUT/$run.json" ] || continue
+    python3 - "$OUT/$run.json" "$OUT/$run.csv" "$OUT/$run.curve.json" <<'PY'
+import csv, json, sys
+summary, episodes, out = sys.argv[1:]
+s = json.load(open(summary))
+if "running_per_step" not in s:
+    actions = [int(e["actions"]) for e in csv.DictReader(open(episodes))]
+    s["running_per_step"] = [sum(a > t for a in actions) for t in range(len(s["collision_rate_per_step"]))]
+json.dump(s, open(out, "w"))
+PY
+    curves+=("$run=$OUT/$run.curve.json")
   done
   if [ ${#curves[@]} -gt 0 ]; then
     "$BIN" collision-curves --out "$PLOT" "${curves[@]}" > "$OUT/collisions.md"

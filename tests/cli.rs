@@ -645,7 +645,8 @@ fn collision_curves_draw_evaluations_and_refuse_bad_summaries() {
     ]);
     std::fs::write(&random, &summary).unwrap();
     // A hand-made curve whose span averages are known: always colliding over steps 1–10,
-    // never over 11–50, every other episode over 51–100.
+    // never over 11–50, every other episode over 51–100, where only 10 episodes still run
+    // (too few at the default --min-running 30: left out, unless the floor is lowered).
     let rates: Vec<f64> = (0..100)
         .map(|t| match t {
             0..10 => 1.0,
@@ -654,9 +655,11 @@ fn collision_curves_draw_evaluations_and_refuse_bad_summaries() {
         })
         .collect();
     let known = tmp.path().join("known.json");
+    let running: Vec<u32> = (0..100).map(|t| if t < 50 { 100 } else { 10 }).collect();
     std::fs::write(
         &known,
-        serde_json::json!({ "collision_rate_per_step": rates }).to_string(),
+        serde_json::json!({ "collision_rate_per_step": rates, "running_per_step": running })
+            .to_string(),
     )
     .unwrap();
     let png = tmp.path().join("collisions.png");
@@ -667,9 +670,18 @@ fn collision_curves_draw_evaluations_and_refuse_bad_summaries() {
         &format!("random={}", random.display()),
         &format!("known={}", known.display()),
     ]);
+    assert!(table.contains("| known | 1.000 | 0.000 | – |"), "{table}");
+    let lowered = ok(&[
+        "collision-curves",
+        "--min-running",
+        "5",
+        "--out",
+        png.to_str().unwrap(),
+        &format!("known={}", known.display()),
+    ]);
     assert!(
-        table.contains("| known | 1.000 | 0.000 | 0.500 |"),
-        "{table}"
+        lowered.contains("| known | 1.000 | 0.000 | 0.500 |"),
+        "{lowered}"
     );
     assert!(table.contains("| random | "), "{table}");
     assert!(png_size(&png).0 >= 800, "the picture is drawn");
@@ -704,5 +716,17 @@ fn collision_curves_draw_evaluations_and_refuse_bad_summaries() {
         &format!("x={}", not_summary.display()),
     ]);
     assert!(err.contains("collision_rate_per_step[3]"), "{err}");
+    std::fs::write(
+        &not_summary,
+        "{\"collision_rate_per_step\": [0.1, 0.2], \"running_per_step\": [5]}",
+    )
+    .unwrap();
+    let err = fails(&[
+        "collision-curves",
+        "--out",
+        none.to_str().unwrap(),
+        &format!("x={}", not_summary.display()),
+    ]);
+    assert!(err.contains("running_per_step has 1 steps"), "{err}");
     assert!(!none.exists(), "no picture from bad input");
 }

@@ -142,8 +142,8 @@ const PALETTE: [RGBColor; 8] = [
     RGBColor(60, 60, 60),
 ];
 
-/// Draws each curve's share of running episodes colliding at step t into `out`. The
-/// curves are smoothed over 5 steps: late steps have few running episodes and jump.
+/// Draws each curve's share of running episodes colliding at step t into `out`, smoothed
+/// over 5 steps, each line ending at its first step left out.
 pub fn plot_collision_curves(
     curves: &[crate::commands::collisions::LabelledCurve],
     out: &Path,
@@ -159,7 +159,7 @@ pub fn plot_collision_curves(
         .max(1) as f64;
     let top = curves
         .iter()
-        .flat_map(|c| c.rates.iter().copied())
+        .flat_map(|c| c.rates.iter().flatten().copied())
         .fold(0.05, f64::max)
         .min(1.0)
         * 1.05;
@@ -179,13 +179,20 @@ pub fn plot_collision_curves(
         .draw()?;
     for (i, curve) in curves.iter().enumerate() {
         let color = PALETTE[i % PALETTE.len()];
+        // A step left out (too few episodes running) ends the line there.
         let points: Vec<(f64, f64)> = (0..curve.rates.len())
-            .map(|t| {
-                let window = &curve.rates[t.saturating_sub(2)..(t + 3).min(curve.rates.len())];
-                (
+            .map_while(|t| {
+                curve.rates[t]?;
+                let window: Vec<f64> = curve.rates
+                    [t.saturating_sub(2)..(t + 3).min(curve.rates.len())]
+                    .iter()
+                    .flatten()
+                    .copied()
+                    .collect();
+                Some((
                     (t + 1) as f64,
                     window.iter().sum::<f64>() / window.len() as f64,
-                )
+                ))
             })
             .collect();
         chart

@@ -63,6 +63,10 @@ pub struct Summary {
     pub per_scene: BTreeMap<String, Metrics>,
     /// Index t: collided / running at step t.
     pub collision_rate_per_step: Vec<f64>,
+    /// Index t: episodes still running at step t, the denominator above (late steps have
+    /// few, and their rates are noise).
+    #[serde(default)]
+    pub running_per_step: Vec<u32>,
 }
 
 impl Summary {
@@ -79,8 +83,17 @@ impl Summary {
             overall: Metrics::of(results),
             per_scene,
             collision_rate_per_step: collision_curve(results),
+            running_per_step: running_per_step(results),
         }
     }
+}
+
+/// Index t: how many of `results` took an action at step t.
+pub fn running_per_step(results: &[EpisodeResult]) -> Vec<u32> {
+    let len = results.iter().map(|r| r.trace.len()).max().unwrap_or(0);
+    (0..len)
+        .map(|t| results.iter().filter(|r| r.trace.len() > t).count() as u32)
+        .collect()
 }
 
 pub fn collision_curve(results: &[EpisodeResult]) -> Vec<f64> {

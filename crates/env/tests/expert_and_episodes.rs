@@ -197,6 +197,7 @@ fn spl_and_success_rate_arithmetic() {
     assert_eq!(Metrics::pooled([]), Metrics::default());
     // Step 0: 2 of 4 collided; step 1: 1 of 3 running; step 2: 1 of 2; step 3: 0 of 1.
     assert_eq!(s.collision_rate_per_step, vec![0.5, 1.0 / 3.0, 0.5, 0.0]);
+    assert_eq!(s.running_per_step, vec![4, 3, 2, 1]);
 }
 
 #[test]

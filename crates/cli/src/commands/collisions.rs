@@ -1,7 +1,9 @@
 //! `neonav collision-curves`: the paper's collision curve (the share of still-running
 //! episodes whose action at step t collided) of several evaluations in one picture, so that
 //! variants are compared on one set of axes. It reads the summaries `neonav eval --json`
-//! prints, which carry the curve, rather than re-running anything.
+//! prints, which carry the curve, rather than re-running anything. Steps where fewer than
+//! `--min-running` episodes are still running are left out: their rates are a handful of
+//! episodes' noise.
 
 use std::path::PathBuf;
 
@@ -14,15 +16,20 @@ pub struct CollisionCurveArgs {
     /// The picture to write (PNG).
     #[arg(long)]
     out: PathBuf,
+    /// Leave out the steps where fewer episodes than this are still running (when the
+    /// summary says how many are: `running_per_step`).
+    #[arg(long, default_value_t = 30)]
+    min_running: u32,
     /// Evaluations to draw, each as LABEL=SUMMARY.json (the output of `neonav eval --json`).
     #[arg(required = true, value_name = "LABEL=SUMMARY")]
     summaries: Vec<String>,
 }
 
-/// One evaluation's curve: index t is collided / running at step t.
+/// One evaluation's curve: index t is collided / running at step t, `None` where too few
+/// episodes were running to tell.
 pub struct LabelledCurve {
     pub label: String,
-    pub rates: Vec<f64>,
+    pub rates: Vec<Option<f64>>,
 }
 
 /// Steps over which the printed table averages the curve.
@@ -32,7 +39,7 @@ pub fn run(args: CollisionCurveArgs) -> Result<()> {
     let curves = args
         .summaries
         .iter()
-        .map(|arg| read_curve(arg))
+        .map(|arg| read_curve(arg, args.min_running))
         .collect::<Result<Vec<_>>>()?;
     plot::plot_collision_curves(&curves, &args.out)?;
     let header: Vec<String> = SPANS
@@ -44,14 +51,21 @@ pub fn run(args: CollisionCurveArgs) -> Result<()> {
     for curve in &curves {
         let cells: Vec<String> = SPANS
             .iter()
-            .map(
-                |&(lo, hi)| match curve.rates.get(lo..hi.min(curve.rates.len())) {
-                    Some(span) if !span.is_empty() => {
-                        format!("{:.3}", span.iter().sum::<f64>() / span.len() as f64)
-                    }
-                    _ => "–".to_string(),
-                },
-            )
+            .map(|&(lo, hi)| {
+                let known: Vec<f64> = curve
+                    .rates
+                    .get(lo..hi.min(curve.rates.len()))
+                    .unwrap_or_default()
+                    .iter()
+                    .flatten()
+                    .copied()
+                    .collect();
+                if known.is_empty() {
+                    "–".to_string()
+                } else {
+                    format!("{:.3}", known.iter().sum::<f64>() / known.len() as f64)
+                }
+            })
             .collect();
         println!("| {} | {} |", curve.label, cells.join(" | "));
     }
@@ -59,7 +73,7 @@ pub fn run(args: CollisionCurveArgs) -> Result<()> {
     Ok(())
 }
 
-fn read_curve(arg: &str) -> Result<LabelledCurve> {
+fn read_curve(arg: &str, min_running: u32) -> Result<LabelledCurve> {
     let Some((label, path)) = arg.split_once('=') else {
         bail!("{arg:?}: expected LABEL=SUMMARY.json");
     };
@@ -87,6 +101,28 @@ fn read_curve(arg: &str) -> Result<LabelledCurve> {
                 })
         })
         .collect::<Result<Vec<f64>>>()?;
+    let running: Vec<u64> = match summary.get("running_per_step") {
+        None => Vec::new(),
+        Some(v) => v
+            .as_array()
+            .and_then(|a| a.iter().map(|n| n.as_u64()).collect::<Option<Vec<u64>>>())
+            .with_context(|| format!("{path}: running_per_step is not a list of counts"))?,
+    };
+    if !running.is_empty() && running.len() != rates.len() {
+        bail!(
+            "{path}: running_per_step has {} steps, collision_rate_per_step {}",
+            running.len(),
+            rates.len()
+        );
+    }
+    let rates = rates
+        .into_iter()
+        .enumerate()
+        .map(|(t, r)| match running.get(t) {
+            Some(&n) if n < min_running as u64 => None,
+            _ => Some(r),
+        })
+        .collect();
     Ok(LabelledCurve {
         label: label.to_string(),
         rates,
