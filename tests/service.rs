@@ -599,17 +599,17 @@ fn two_live_workers_under_one_id_lose_nothing_and_are_reported() {
                 &url,
                 &data,
                 "twin",
-                &["--max-shards", "40", "--window", "4"],
+                &["--max-shards", "60", "--window", "4"],
             )
         })
         .collect();
     let counters: Vec<serde_json::Value> = twins.into_iter().map(worker_counters).collect();
     for c in &counters {
-        assert_eq!(c["accepted"], 40, "{c}");
+        assert_eq!(c["accepted"], 60, "{c}");
         assert_eq!(c["duplicate"], 0, "{c}");
     }
     let s = status(&url);
-    assert_eq!(s.shards_accepted, 80, "both processes' shards were kept");
+    assert_eq!(s.shards_accepted, 120, "both processes' shards were kept");
     assert_eq!(s.shards_duplicate, 0);
     assert!(
         s.worker_id_conflicts > 0,
