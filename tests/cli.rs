@@ -696,37 +696,25 @@ fn collision_curves_draw_evaluations_and_refuse_bad_summaries() {
     ]);
     assert!(no_label.contains("LABEL=SUMMARY"), "{no_label}");
     let not_summary = tmp.path().join("other.json");
-    std::fs::write(&not_summary, "{\"success\": 0.5}").unwrap();
-    let err = fails(&[
-        "collision-curves",
-        "--out",
-        none.to_str().unwrap(),
-        &format!("x={}", not_summary.display()),
-    ]);
-    assert!(err.contains("no collision_rate_per_step"), "{err}");
-    std::fs::write(
-        &not_summary,
-        "{\"collision_rate_per_step\": [0.1, 0.2, 0.3, 1.5]}",
-    )
-    .unwrap();
-    let err = fails(&[
-        "collision-curves",
-        "--out",
-        none.to_str().unwrap(),
-        &format!("x={}", not_summary.display()),
-    ]);
-    assert!(err.contains("collision_rate_per_step[3]"), "{err}");
-    std::fs::write(
-        &not_summary,
-        "{\"collision_rate_per_step\": [0.1, 0.2], \"running_per_step\": [5]}",
-    )
-    .unwrap();
-    let err = fails(&[
-        "collision-curves",
-        "--out",
-        none.to_str().unwrap(),
-        &format!("x={}", not_summary.display()),
-    ]);
-    assert!(err.contains("running_per_step has 1 steps"), "{err}");
+    for (summary, expected) in [
+        ("{\"success\": 0.5}", "no collision_rate_per_step"),
+        (
+            "{\"collision_rate_per_step\": [0.1, 0.2, 0.3, 1.5]}",
+            "collision_rate_per_step[3]",
+        ),
+        (
+            "{\"collision_rate_per_step\": [0.1, 0.2], \"running_per_step\": [5]}",
+            "running_per_step has 1 steps",
+        ),
+    ] {
+        std::fs::write(&not_summary, summary).unwrap();
+        let err = fails(&[
+            "collision-curves",
+            "--out",
+            none.to_str().unwrap(),
+            &format!("x={}", not_summary.display()),
+        ]);
+        assert!(err.contains(expected), "{summary}: {err}");
+    }
     assert!(!none.exists(), "no picture from bad input");
 }

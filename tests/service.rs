@@ -182,6 +182,27 @@ fn feed_until_checkpoint(url: &str, data: &Path, run: &Path, max_shards: &str, i
     });
 }
 
+/// SIGTERMs a worker that has reconnected at least once and checks, from the counters it
+/// prints, that it left nothing pending and every shard it queued was acked.
+fn stop_reconnected_worker_with_every_shard_acked(w: Proc) {
+    let term = Command::new("kill")
+        .args(["-TERM", &w.0.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(term.success());
+    let c = worker_counters(w);
+    assert_eq!(c["pending"], 0, "{c}");
+    assert!(
+        c["connects"].as_u64().unwrap() >= 2,
+        "the worker reconnected: {c}"
+    );
+    assert_eq!(
+        c["accepted"].as_u64().unwrap() + c["duplicate"].as_u64().unwrap(),
+        c["queued"].as_u64().unwrap(),
+        "every shard was acked: {c}"
+    );
+}
+
 fn checkpoint_ids(run: &Path) -> Vec<String> {
     let mut ids: Vec<String> = std::fs::read_dir(run.join("checkpoints"))
         .map(|d| {
@@ -533,22 +554,7 @@ fn a_learner_killed_and_restarted_resumes_and_workers_reconnect() {
         status(&url).step > newest
     });
     // A gracefully stopped worker delivers what it holds before it exits.
-    let term = Command::new("kill")
-        .args(["-TERM", &w.0.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(term.success());
-    let c = worker_counters(w);
-    assert_eq!(c["pending"], 0, "{c}");
-    assert!(
-        c["connects"].as_u64().unwrap() >= 2,
-        "the worker reconnected: {c}"
-    );
-    assert_eq!(
-        c["accepted"].as_u64().unwrap() + c["duplicate"].as_u64().unwrap(),
-        c["queued"].as_u64().unwrap(),
-        "every shard was acked: {c}"
-    );
+    stop_reconnected_worker_with_every_shard_acked(w);
     let s = status(&url);
     assert!(
         s.step > newest,
@@ -1055,22 +1061,7 @@ fn a_silent_cut_is_noticed_and_delivery_resumes_within_10_s_of_the_heal() {
     );
 
     // Nothing acked was lost, and what the cut swallowed was sent again.
-    let term = Command::new("kill")
-        .args(["-TERM", &w.0.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(term.success());
-    let c = worker_counters(w);
-    assert_eq!(c["pending"], 0, "{c}");
-    assert!(
-        c["connects"].as_u64().unwrap() >= 2,
-        "the worker reconnected: {c}"
-    );
-    assert_eq!(
-        c["accepted"].as_u64().unwrap() + c["duplicate"].as_u64().unwrap(),
-        c["queued"].as_u64().unwrap(),
-        "every shard was acked: {c}"
-    );
+    stop_reconnected_worker_with_every_shard_acked(w);
 }
 
 #[test]
