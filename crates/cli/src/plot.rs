@@ -37,6 +37,27 @@ pub fn read_metrics(path: &Path) -> Result<Vec<MetricsLine>> {
         .collect()
 }
 
+/// The legend of every chart here: the series' labels on a light box at `position`.
+fn draw_legend<'a, DB: DrawingBackend + 'a>(
+    chart: &mut ChartContext<
+        'a,
+        DB,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+    >,
+    position: SeriesLabelPosition,
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    chart
+        .configure_series_labels()
+        .position(position)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(|e| anyhow::anyhow!("drawing the legend: {e}"))
+}
+
 /// Draws the curves of `metrics` into `out`.
 pub fn plot_curves(metrics: &[MetricsLine], out: &Path) -> Result<()> {
     register_font();
@@ -86,11 +107,7 @@ pub fn plot_curves(metrics: &[MetricsLine], out: &Path) -> Result<()> {
                 PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
             });
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()?;
+    draw_legend(&mut chart, SeriesLabelPosition::MiddleRight)?;
 
     let evals: Vec<(f64, f64, f64)> = metrics
         .iter()
@@ -120,11 +137,7 @@ pub fn plot_curves(metrics: &[MetricsLine], out: &Path) -> Result<()> {
             });
         chart.draw_series(pts.into_iter().map(|p| Circle::new(p, 4, color.filled())))?;
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()?;
+    draw_legend(&mut chart, SeriesLabelPosition::MiddleRight)?;
     root.present()
         .with_context(|| format!("writing {}", out.display()))?;
     Ok(())
@@ -202,12 +215,7 @@ pub fn plot_collision_curves(
                 PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
             });
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()?;
+    draw_legend(&mut chart, SeriesLabelPosition::UpperRight)?;
     root.present()
         .with_context(|| format!("writing {}", out.display()))?;
     Ok(())

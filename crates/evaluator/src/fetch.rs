@@ -8,7 +8,6 @@ use std::path::{Path, PathBuf};
 use neonav_model::checkpoint;
 use neonav_proto::v1::{DownloadCheckpointRequest, checkpoint_chunk};
 use sha2::{Digest, Sha256};
-use tokio_stream::StreamExt;
 
 use crate::error::{EvaluatorError, Result};
 
@@ -37,27 +36,17 @@ pub async fn download_checkpoint(
         .await
         .map_err(|e| EvaluatorError::Unreachable(e.to_string()))?;
     let opening = client.download_checkpoint(DownloadCheckpointRequest { id: id.into() });
-    let mut stream = tokio::time::timeout(neonav_proto::OPEN_DEADLINE, opening)
+    let mut stream = neonav_proto::opened(opening)
         .await
-        .map_err(|_| {
-            EvaluatorError::Unreachable(format!(
-                "no answer within {} s",
-                neonav_proto::OPEN_DEADLINE.as_secs()
-            ))
-        })?
+        .map_err(|e| EvaluatorError::Unreachable(e.to_string()))?
         .map_err(|s| EvaluatorError::from_status(&s))?
         .into_inner();
     // Between chunks the link may die silently; keepalive ends the stream then, and this
     // deadline covers a learner that stalls.
     let mut next = async || {
-        tokio::time::timeout(CHUNK_DEADLINE, stream.next())
+        neonav_proto::next_within(&mut stream, CHUNK_DEADLINE)
             .await
-            .map_err(|_| {
-                EvaluatorError::Unreachable(format!(
-                    "the download stalled for {} s",
-                    CHUNK_DEADLINE.as_secs()
-                ))
-            })
+            .map_err(|e| EvaluatorError::Unreachable(format!("the download stalled: {e}")))
     };
     let Some(first) = next().await? else {
         return Err(EvaluatorError::Unreachable(

@@ -72,8 +72,7 @@ async fn follow(service: EvaluatorService, follow: Follow) {
         let evaluated = service.store.evaluated().await;
         let listed = async {
             let mut c = service.learner.learner().await.ok()?;
-            let call = c.list_checkpoints(ListCheckpointsRequest {});
-            tokio::time::timeout(neonav_proto::OPEN_DEADLINE, call)
+            neonav_proto::opened(c.list_checkpoints(ListCheckpointsRequest {}))
                 .await
                 .ok()?
                 .ok()

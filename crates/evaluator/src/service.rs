@@ -111,15 +111,9 @@ impl EvaluatorService {
             .learner()
             .await
             .map_err(|e| Status::unavailable(format!("the learner: {e}")))?;
-        let call = client.list_checkpoints(ListCheckpointsRequest {});
-        let list = tokio::time::timeout(neonav_proto::OPEN_DEADLINE, call)
+        let list = neonav_proto::opened(client.list_checkpoints(ListCheckpointsRequest {}))
             .await
-            .map_err(|_| {
-                Status::unavailable(format!(
-                    "the learner did not list its checkpoints within {} s",
-                    neonav_proto::OPEN_DEADLINE.as_secs()
-                ))
-            })??
+            .map_err(|e| Status::unavailable(format!("the learner's checkpoint list: {e}")))??
             .into_inner()
             .checkpoints;
         let found = if requested == "latest" {

@@ -291,11 +291,15 @@ impl Replay {
         }
     }
 
-    /// Forgets senders silent for longer than `DEDUP_RETENTION`.
+    /// Forgets senders silent for longer than `DEDUP_RETENTION`, and the ids whose newest
+    /// incarnation is among them.
     fn sweep(&mut self, now: u64) {
         let retention = DEDUP_RETENTION.as_secs();
         self.seen
             .retain(|_, seen| now.saturating_sub(seen.last_seen_s) <= retention);
+        let seen = &self.seen;
+        self.newest_incarnation
+            .retain(|id, incarnation| seen.contains_key(&sender_key(id, *incarnation)));
     }
 
     fn insert(&mut self, shard: ValidShard) -> Insertion {
@@ -430,6 +434,8 @@ mod tests {
         r.sweep(now);
         let left: Vec<&String> = r.seen.keys().collect();
         assert_eq!(left, vec![&sender_key("fresh", 2)]);
+        let ids: Vec<&String> = r.newest_incarnation.keys().collect();
+        assert_eq!(ids, vec!["fresh"], "the silent id is forgotten too");
         // A table from before incarnations and last-seen times: its senders count from now.
         let mut table = DedupTable::new();
         table.insert(

@@ -255,11 +255,11 @@ impl Remote {
         let connecting = endpoint.connect();
         // The TCP connect has its own timeout; this one also covers a peer that accepts
         // and then never speaks (a half-dead link, a frozen process).
-        let channel = tokio::time::timeout(crate::OPEN_DEADLINE, connecting)
+        let channel = crate::opened(connecting)
             .await
-            .map_err(|_| RemoteError::Connect {
+            .map_err(|e| RemoteError::Connect {
                 url: self.url.clone(),
-                reason: format!("no answer within {} s", crate::OPEN_DEADLINE.as_secs()),
+                reason: e.to_string(),
             })?
             .map_err(|e| RemoteError::Connect {
                 url: self.url.clone(),

@@ -55,3 +55,29 @@ pub const KEEPALIVE_TIMEOUT: std::time::Duration = std::time::Duration::from_sec
 /// the headers that open a stream). A live service answers in milliseconds; past this the
 /// link or the service is taken as gone and the client retries.
 pub const OPEN_DEADLINE: std::time::Duration = std::time::Duration::from_secs(5);
+
+/// A wait on a peer that passed its deadline: the message every deadline in the clients
+/// reports, so that logs and errors read the same everywhere.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("no answer within {} s", .0.as_secs())]
+pub struct NoAnswer(pub std::time::Duration);
+
+/// `call` (a unary reply, or the headers that open a stream), given `OPEN_DEADLINE`.
+pub async fn opened<F: std::future::Future>(call: F) -> Result<F::Output, NoAnswer> {
+    tokio::time::timeout(OPEN_DEADLINE, call)
+        .await
+        .map_err(|_| NoAnswer(OPEN_DEADLINE))
+}
+
+/// The next item of `stream`, given `deadline`: a stream that stalls mid-way counts as gone.
+pub async fn next_within<S>(
+    stream: &mut S,
+    deadline: std::time::Duration,
+) -> Result<Option<S::Item>, NoAnswer>
+where
+    S: tokio_stream::Stream + Unpin,
+{
+    tokio::time::timeout(deadline, tokio_stream::StreamExt::next(stream))
+        .await
+        .map_err(|_| NoAnswer(deadline))
+}

@@ -10,7 +10,6 @@ use neonav_model::config::NetworkConfig;
 use neonav_proto::v1::{GetPolicyRequest, policy_chunk};
 use sha2::{Digest, Sha256};
 use tokio::sync::watch;
-use tokio_stream::StreamExt;
 
 use crate::error::{Result, WorkerError};
 
@@ -34,26 +33,15 @@ pub async fn fetch(
     client: &mut neonav_proto::auth::Learner,
     newer_than: u64,
 ) -> Result<Option<FetchedPolicy>> {
-    let opening = client.get_policy(GetPolicyRequest { newer_than });
-    let mut stream = tokio::time::timeout(neonav_proto::OPEN_DEADLINE, opening)
+    let mut stream = neonav_proto::opened(client.get_policy(GetPolicyRequest { newer_than }))
         .await
-        .map_err(|_| {
-            WorkerError::Learner(format!(
-                "no policy answer within {} s",
-                neonav_proto::OPEN_DEADLINE.as_secs()
-            ))
-        })?
+        .map_err(|e| WorkerError::Learner(format!("policy: {e}")))?
         .map_err(|s| WorkerError::Learner(s.to_string()))?
         .into_inner();
     let mut next = async || {
-        tokio::time::timeout(CHUNK_DEADLINE, stream.next())
+        neonav_proto::next_within(&mut stream, CHUNK_DEADLINE)
             .await
-            .map_err(|_| {
-                WorkerError::Learner(format!(
-                    "the policy stream stalled for {} s",
-                    CHUNK_DEADLINE.as_secs()
-                ))
-            })
+            .map_err(|e| WorkerError::Learner(format!("the policy stream stalled: {e}")))
     };
     let Some(first) = next().await? else {
         return Err(WorkerError::Policy("empty policy stream".into()));

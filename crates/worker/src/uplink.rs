@@ -202,15 +202,10 @@ impl Uplink {
             }
         }
         let opening = client.push_shards(ReceiverStream::new(out_rx));
-        let mut acks = match tokio::time::timeout(neonav_proto::OPEN_DEADLINE, opening).await {
+        let mut acks = match neonav_proto::opened(opening).await {
             Ok(Ok(r)) => r.into_inner(),
             Ok(Err(status)) => return StreamEnd::Broken(status.to_string()),
-            Err(_) => {
-                return StreamEnd::Broken(format!(
-                    "the stream did not open within {} s",
-                    neonav_proto::OPEN_DEADLINE.as_secs()
-                ));
-            }
+            Err(e) => return StreamEnd::Broken(format!("opening the stream: {e}")),
         };
         let mut last_ack = tokio::time::Instant::now();
         loop {
