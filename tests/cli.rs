@@ -226,6 +226,120 @@ fn import_avd_writes_a_loadable_scene() {
 }
 
 #[test]
+fn imported_homes_assemble_into_a_dataset_that_baselines_run_on() {
+    let tmp = tempfile::tempdir().unwrap();
+    // Home_a with its images; Home_b from the metadata alone, with blank images of AVD's
+    // size, on which the fixture's small boxes make no targets: its tasks come from a list.
+    let with_images = tmp.path().join("full");
+    let metadata_only = tmp.path().join("metadata");
+    for src in [&with_images, &metadata_only] {
+        neonav_env::avd::write_fixture(src).unwrap();
+    }
+    std::fs::remove_dir_all(metadata_only.join(neonav_env::avd::RGB_DIR)).unwrap();
+    let scenes: Vec<String> = [("Home_a", &with_images), ("Home_b", &metadata_only)]
+        .iter()
+        .map(|(name, src)| {
+            let out = tmp.path().join(name);
+            let mut args = vec![
+                "scenes",
+                "import-avd",
+                src.to_str().unwrap(),
+                "--out",
+                out.to_str().unwrap(),
+                "--name",
+                name,
+                "--resolution",
+                "8",
+            ];
+            if *name == "Home_b" {
+                args.push("--placeholder-images");
+            }
+            let msg = ok(&args);
+            assert!(
+                msg.contains("at 6 positions") && msg.contains("300 mm"),
+                "{msg}"
+            );
+            out.to_str().unwrap().to_string()
+        })
+        .collect();
+    let list = tmp.path().join("tasks.txt");
+    std::fs::write(
+        &list,
+        "Home_b 000110000000101 000110000006101\nHome_b 000110000000401 000110000002501\n",
+    )
+    .unwrap();
+    let ds = tmp.path().join("dataset");
+    let (train, test) = (
+        format!("train={}", scenes[0]),
+        format!("test={}", scenes[1]),
+    );
+    let task_list = format!("test={}", list.display());
+    let d = ds.to_str().unwrap();
+    let msg = ok(&[
+        "scenes",
+        "assemble",
+        "--out",
+        d,
+        "--split",
+        &train,
+        "--split",
+        &test,
+        "--rule",
+        "paper",
+        "--task-list",
+        &task_list,
+        "--tasks",
+        "20",
+    ]);
+    assert!(msg.contains("rule paper") && msg.contains("lists"), "{msg}");
+    let out = ok(&["scenes", "baseline", d, "--policy", "oracle", "--json"]);
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(
+        (v["episodes"].as_u64(), v["success"].as_f64()),
+        (Some(2), Some(1.0))
+    );
+    let out = ok(&["scenes", "baseline", d, "--split", "train", "--json"]);
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(v["episodes"].as_u64(), Some(20));
+
+    let err = fails(&["scenes", "assemble", "--out", d, "--split", "train"]);
+    assert!(err.contains("NAME=VALUE"), "{err}");
+    let err = fails(&[
+        "scenes", "assemble", "--out", d, "--split", &train, "--rule", "nearby",
+    ]);
+    assert!(err.contains("nearby"), "{err}");
+    // The paper's rule needs AVD camera centres; procedural homes have none.
+    let bench = tmp.path().join("bench");
+    ok(&[
+        "scenes",
+        "generate",
+        "--out",
+        bench.to_str().unwrap(),
+        "--preset",
+        "tiny",
+        "--train",
+        "1",
+        "--test",
+        "1",
+        "--tasks",
+        "5",
+    ]);
+    let procedural = format!("test={}", bench.join("scenes/test_000").display());
+    let err = fails(&[
+        "scenes",
+        "assemble",
+        "--out",
+        d,
+        "--force",
+        "--split",
+        &procedural,
+        "--rule",
+        "paper",
+    ]);
+    assert!(err.contains("camera centres"), "{err}");
+}
+
+#[test]
 fn bench_render_prints_its_figures_as_json() {
     let out = ok(&[
         "bench",

@@ -147,7 +147,12 @@ impl Dataset {
                 name: name.to_string(),
             });
         }
-        io::load_scene(&self.scene_dir(name))
+        let scene = io::load_scene(&self.scene_dir(name))?;
+        self.meta
+            .success
+            .check(&scene)
+            .map_err(|reason| EnvError::invalid(self.root.join(DATASET_JSON), "success", reason))?;
+        Ok(scene)
     }
 
     /// The expert of every target of `scenes`, under this dataset's success criterion.
@@ -257,7 +262,7 @@ pub enum GenerateEvent {
 }
 
 /// Refuses to write a dataset into a directory that holds anything, unless `overwrite`.
-fn check_output_dir(out: &Path, overwrite: bool) -> Result<()> {
+pub(crate) fn check_output_dir(out: &Path, overwrite: bool) -> Result<()> {
     if out.join(DATASET_JSON).exists() && !overwrite {
         return Err(EnvError::config(
             "output directory",

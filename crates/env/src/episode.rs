@@ -4,13 +4,15 @@
 //! A blocked move is a collision: the agent stays where it is and the step still counts.
 //! Success needs a stop inside the target's success region; SPL weighs success by
 //! l / max(l, p), with l the shortest path in actions and p the actions taken, both
-//! counting the final stop.
+//! counting the final stop. The dataset's rule says whether l leads into the success region
+//! (the default) or to where the agent stopped (the paper's code).
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::action::Action;
-use crate::expert::{Expert, SceneExperts};
+use crate::expert::{Expert, SceneExperts, SplPath};
+use crate::graph;
 use crate::rng::{Rng, mix_seed};
 use crate::scene::Scene;
 use crate::tasks::Task;
@@ -119,6 +121,12 @@ pub fn spl(success: bool, shortest: u32, taken: u32) -> f64 {
     shortest as f64 / shortest.max(taken) as f64
 }
 
+/// The fewest moves from view `from` to view `to` (`to` is reachable: the agent got there).
+fn moves_between(scene: &Scene, from: u32, to: u32) -> u32 {
+    let dist = graph::bfs_distances(&graph::successors(&scene.transition_table()), &[from]);
+    dist[to as usize] as u32
+}
+
 /// Runs one episode of `policy` on `task`.
 pub fn run_episode(
     scene: &Scene,
@@ -170,10 +178,15 @@ pub fn run_episode(
     }
     let success = stopped && expert.in_success_region(view);
     let actions = trace.len() as u32;
-    let shortest = expert
-        .distance(task.start)
-        .map(|d| d + 1)
-        .unwrap_or(task.shortest_actions());
+    let shortest = match expert.spl {
+        SplPath::ToRegion => expert
+            .distance(task.start)
+            .map(|d| d + 1)
+            .unwrap_or(task.shortest_actions()),
+        // Only a success scores, so only then is the path to the stop worth a search.
+        SplPath::ToStop if success => moves_between(scene, task.start, view) + 1,
+        SplPath::ToStop => task.shortest_actions(),
+    };
     EpisodeResult {
         scene: scene.name().to_string(),
         task: task.id,

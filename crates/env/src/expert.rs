@@ -13,29 +13,121 @@ use crate::geometry::distance;
 use crate::graph::{self, UNREACHABLE};
 use crate::scene::{Scene, yaw_difference_deg};
 
-/// When a stop counts as success: within `radius_m` of the target's position and with a
-/// heading difference under `max_heading_deg`.
+/// What distance the success radius measures.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DistanceUnit {
+    /// Metres between the views' positions (a position is shared by all its headings).
+    #[default]
+    Metres,
+    /// AVD's raw `world_pos` units between the images' own camera centres, as the
+    /// paper's evaluation (`senv3.py`) measures it, `scale` unused. Needs scenes imported
+    /// from AVD, which record every image's camera centre.
+    AvdWorldPos,
+}
+
+/// Which shortest path SPL divides by.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SplPath {
+    /// The fewest actions from the start into the success region, plus the stop.
+    #[default]
+    ToRegion,
+    /// The fewest actions from the start to the view where the agent stopped, plus the
+    /// stop: the paper's evaluation code (`eva_checkpointd1.py`).
+    ToStop,
+}
+
+/// When a stop counts as success: within `radius` (in `unit`s) of the target and with a
+/// heading difference under `max_heading_deg`; and how SPL is measured. It belongs to the
+/// dataset: the expert, the target checker's labels, task sampling and evaluation all read
+/// the dataset's rule.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SuccessCriterion {
-    pub radius_m: f64,
+    /// Datasets written before the unit existed call it `radius_m`.
+    #[serde(alias = "radius_m")]
+    pub radius: f64,
+    #[serde(default)]
+    pub unit: DistanceUnit,
     pub max_heading_deg: f64,
+    #[serde(default)]
+    pub spl: SplPath,
 }
 
 impl Default for SuccessCriterion {
     fn default() -> Self {
         Self {
-            radius_m: 1.0,
+            radius: 1.0,
+            unit: DistanceUnit::Metres,
             max_heading_deg: 90.0,
+            spl: SplPath::ToRegion,
         }
     }
 }
 
+/// The named rules a user can pick on the command line.
+pub const RULE_NAMES: [&str; 2] = ["default", "paper"];
+
 impl SuccessCriterion {
+    /// The paper's test rule (`senv3.py`): squared distance between the camera centres
+    /// at most 1.0 in raw `world_pos` units and a heading difference under 61°, with SPL
+    /// over the path to where the agent stopped.
+    pub fn paper() -> Self {
+        Self {
+            radius: 1.0,
+            unit: DistanceUnit::AvdWorldPos,
+            max_heading_deg: 61.0,
+            spl: SplPath::ToStop,
+        }
+    }
+
+    /// A rule by name: `default` (1 m, under 90°) or `paper`.
+    pub fn named(name: &str) -> Option<Self> {
+        match name {
+            "default" => Some(Self::default()),
+            "paper" => Some(Self::paper()),
+            _ => None,
+        }
+    }
+
+    /// Refuses a rule that cannot be applied: a radius that is not a positive finite
+    /// number, a heading limit outside (0, 180], or camera-centre distances on a scene
+    /// whose views do not record camera centres.
+    pub fn check(&self, scene: &Scene) -> Result<(), String> {
+        if !(self.radius.is_finite() && self.radius > 0.0) {
+            return Err(format!("radius {} is not a positive number", self.radius));
+        }
+        if !(self.max_heading_deg > 0.0 && self.max_heading_deg <= 180.0) {
+            return Err(format!(
+                "max_heading_deg {} is outside (0, 180]",
+                self.max_heading_deg
+            ));
+        }
+        if self.unit == DistanceUnit::AvdWorldPos
+            && let Some(v) = scene.meta.views.iter().find(|v| v.camera_world.is_none())
+        {
+            return Err(format!(
+                "the rule measures AVD camera centres, but view {} of scene {} records none \
+                 (only scenes imported from AVD do)",
+                v.id,
+                scene.name()
+            ));
+        }
+        Ok(())
+    }
+
     pub fn contains(&self, scene: &Scene, target_view: u32, view: u32) -> bool {
         let (t, v) = (scene.view(target_view), scene.view(view));
-        distance(t.position, v.position) <= self.radius_m + 1e-9
-            && yaw_difference_deg(t.yaw_deg, v.yaw_deg) < self.max_heading_deg
+        let d = match self.unit {
+            DistanceUnit::Metres => distance(t.position, v.position),
+            DistanceUnit::AvdWorldPos => match (t.camera_world, v.camera_world) {
+                (Some(a), Some(b)) => distance(a, b),
+                // `check` refuses such scenes; a view without a centre is never close.
+                _ => f64::INFINITY,
+            },
+        };
+        d <= self.radius + 1e-9 && yaw_difference_deg(t.yaw_deg, v.yaw_deg) < self.max_heading_deg
     }
 }
 
@@ -48,6 +140,8 @@ pub struct Expert {
     /// All optimal actions per view: stop inside the success region, else every move that
     /// lowers the distance by one.
     pub optimal: Vec<ActionSet>,
+    /// Which shortest path the episode's SPL divides by.
+    pub spl: SplPath,
 }
 
 impl Expert {
@@ -84,6 +178,7 @@ impl Expert {
             target,
             distance: dist,
             optimal,
+            spl: criterion.spl,
         }
     }
 
@@ -117,13 +212,7 @@ pub struct SceneExperts {
 
 impl SceneExperts {
     pub fn new(scene: &Scene, criterion: SuccessCriterion) -> SceneExperts {
-        let transitions: Vec<_> = scene
-            .meta
-            .views
-            .iter()
-            .map(|v| v.transitions.to_array())
-            .collect();
-        let pred = graph::predecessors(&transitions);
+        let pred = graph::predecessors(&scene.transition_table());
         let experts = (0..scene.meta.targets.len() as u32)
             .into_par_iter()
             .map(|t| Expert::new(scene, &pred, t, &criterion))

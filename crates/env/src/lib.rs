@@ -8,6 +8,7 @@
 //! the paper's metrics. It knows nothing of tensor libraries, async runtimes or networks.
 
 pub mod action;
+pub mod assemble;
 pub mod avd;
 pub mod dataset;
 pub mod episode;
@@ -22,6 +23,7 @@ pub mod picture;
 pub mod render;
 pub mod rng;
 pub mod scene;
+pub mod task_list;
 pub mod tasks;
 pub mod testing;
 

@@ -83,6 +83,16 @@ pub struct View {
     /// The exact yaw in degrees, counter-clockwise from +x (AVD views are not quantised).
     pub yaw_deg: f64,
     pub transitions: Transitions,
+    /// The source image's name, for scenes imported from files (AVD's `…0101.jpg`): task
+    /// lists name starts and goals by it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub image: Option<String>,
+    /// This image's own camera centre in the source's raw floor coordinates (AVD's
+    /// `world_pos` x and z, before `scale`). AVD's camera sits off the robot's axis, so
+    /// the headings at one position have centres a few centimetres apart; the paper's
+    /// success rule measures between these.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera_world: Option<[f64; 2]>,
 }
 
 /// A room of a procedural home (axis-aligned rectangle).
@@ -186,6 +196,11 @@ pub struct SceneMeta {
     pub objects: Vec<Object>,
     pub views: Vec<View>,
     pub targets: Vec<Target>,
+    /// The images are blank stand-ins (an AVD import from the metadata alone): the graph,
+    /// poses and targets are real, so graph-only baselines run, but no learned policy
+    /// can see anything.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub placeholder_images: bool,
 }
 
 /// Per-view images, view-major: `depth[v*H*W + r*W + c]`.
@@ -263,6 +278,16 @@ pub struct Scene {
 impl Scene {
     pub fn name(&self) -> &str {
         &self.meta.name
+    }
+
+    /// Every view's six transitions, indexed by view id: the form the graph algorithms
+    /// take.
+    pub fn transition_table(&self) -> Vec<[Option<u32>; NUM_MOVES]> {
+        self.meta
+            .views
+            .iter()
+            .map(|v| v.transitions.to_array())
+            .collect()
     }
 
     pub fn num_views(&self) -> usize {

@@ -55,9 +55,46 @@ pub struct Task {
     /// Shortest travelled distance from the start's position to the target's position.
     pub geodesic_m: f64,
     pub euclidean_m: f64,
+    /// Where a task read from a task list came from: its start and goal image names.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source: Option<TaskSource>,
+}
+
+/// A listed task's start and goal, by the source images' names.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TaskSource {
+    pub start_image: String,
+    pub goal_image: String,
 }
 
 impl Task {
+    /// A task with its distances: `geodesic` is [`geodesic_metres`] to the target's view.
+    pub fn measured(
+        id: u32,
+        scene: &Scene,
+        target: u32,
+        start: u32,
+        shortest_moves: u32,
+        geodesic: &[f64],
+    ) -> Task {
+        let round = |x: f64| (x * 1e4).round() / 1e4;
+        let target_view = scene.target(target).view;
+        Task {
+            id,
+            scene: scene.name().to_string(),
+            target,
+            start,
+            shortest_moves,
+            geodesic_m: round(geodesic[start as usize]),
+            euclidean_m: round(distance(
+                scene.view(start).position,
+                scene.view(target_view).position,
+            )),
+            source: None,
+        }
+    }
+
     /// The paper's SPL path length l: the shortest moves plus the final stop.
     pub fn shortest_actions(&self) -> u32 {
         self.shortest_moves + 1
@@ -85,6 +122,24 @@ pub struct TaskFile {
     pub difficulty_p: f64,
     pub mean_shortest_moves: f64,
     pub tasks: Vec<Task>,
+}
+
+impl TaskFile {
+    /// A task file of `tasks`, with their difficulty figures.
+    pub fn new(split: &str, seed: u64, sampler: SamplerConfig, tasks: Vec<Task>) -> TaskFile {
+        let mean =
+            tasks.iter().map(|t| t.shortest_moves as f64).sum::<f64>() / tasks.len().max(1) as f64;
+        TaskFile {
+            format: TASKS_FORMAT.into(),
+            version: TASKS_VERSION,
+            split: split.into(),
+            seed,
+            sampler,
+            difficulty_p: (difficulty_p(&tasks) * 1e4).round() / 1e4,
+            mean_shortest_moves: (mean * 1e3).round() / 1e3,
+            tasks,
+        }
+    }
 }
 
 /// Share of straight tasks (the paper's P).
@@ -245,31 +300,8 @@ impl<'a> TaskSampler<'a> {
             let geo = geodesic_cache
                 .entry((s, target))
                 .or_insert_with(|| geodesic_metres(scene, target_view));
-            let round = |x: f64| (x * 1e4).round() / 1e4;
-            tasks.push(Task {
-                id: id as u32,
-                scene: scene.name().to_string(),
-                target,
-                start,
-                shortest_moves: moves,
-                geodesic_m: round(geo[start as usize]),
-                euclidean_m: round(distance(
-                    scene.view(start).position,
-                    scene.view(target_view).position,
-                )),
-            });
+            tasks.push(Task::measured(id as u32, scene, target, start, moves, geo));
         }
-        let mean =
-            tasks.iter().map(|t| t.shortest_moves as f64).sum::<f64>() / tasks.len().max(1) as f64;
-        TaskFile {
-            format: TASKS_FORMAT.into(),
-            version: TASKS_VERSION,
-            split: split.into(),
-            seed,
-            sampler: self.config,
-            difficulty_p: (difficulty_p(&tasks) * 1e4).round() / 1e4,
-            mean_shortest_moves: (mean * 1e3).round() / 1e3,
-            tasks,
-        }
+        TaskFile::new(split, seed, self.config, tasks)
     }
 }

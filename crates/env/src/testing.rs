@@ -42,6 +42,8 @@ pub fn corridor_with_images(len: usize, side: u32) -> Scene {
                     rotate_ccw: Some(id(p, (h + 1) % headings)),
                     rotate_cw: Some(id(p, (h + headings - 1) % headings)),
                 },
+                image: None,
+                camera_world: None,
             });
         }
     }
@@ -70,6 +72,7 @@ pub fn corridor_with_images(len: usize, side: u32) -> Scene {
                 class: "thing".into(),
                 coverage: 0.5,
             }],
+            placeholder_images: false,
         },
         observations: Observations {
             resolution: res,

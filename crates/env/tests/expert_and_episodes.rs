@@ -15,6 +15,7 @@ fn task(scene: &Scene, start: u32, moves: u32) -> Task {
         shortest_moves: moves,
         geodesic_m: 0.0,
         euclidean_m: 0.0,
+        source: None,
     }
 }
 
@@ -233,6 +234,7 @@ fn difficulty_counts_the_share_of_straight_tasks() {
         shortest_moves: 1,
         geodesic_m: geo,
         euclidean_m: euc,
+        source: None,
     };
     let tasks = vec![
         t(1.0, 1.0),
@@ -258,4 +260,58 @@ fn evaluation_is_deterministic_for_a_seed() {
     };
     assert_eq!(run(5), run(5));
     assert_ne!(run(5), run(6));
+}
+
+#[test]
+fn spl_divides_by_the_path_to_the_region_or_to_the_stop_as_the_rule_says() {
+    // Corridor of 5; the region is {x=3, x=4} facing +x. The agent walks to x=4 (4 moves)
+    // and stops: 5 actions. Into the region takes 3 moves (l = 4); to where it stopped, 4
+    // (l = 5), which it walked exactly.
+    let scene = neonav_env::testing::corridor(5);
+    let walk = vec![Action::Forward; 4];
+    for (spl_path, expected) in [
+        (neonav_env::expert::SplPath::ToRegion, 4.0 / 5.0),
+        (neonav_env::expert::SplPath::ToStop, 1.0),
+    ] {
+        let rule = SuccessCriterion {
+            spl: spl_path,
+            ..SuccessCriterion::default()
+        };
+        let experts = SceneExperts::new(&scene, rule);
+        let r = run_episode(
+            &scene,
+            experts.target(0),
+            &task(&scene, 0, 3),
+            &mut Scripted(walk.clone(), 0),
+            episode::MAX_ACTIONS,
+        );
+        assert!(r.success && r.actions == 5, "{r:?}");
+        assert!((r.spl - expected).abs() < 1e-12, "{spl_path:?}: {}", r.spl);
+    }
+}
+
+#[test]
+fn a_rule_on_camera_centres_refuses_scenes_without_them() {
+    let scene = neonav_env::testing::corridor(3);
+    let msg = SuccessCriterion::paper().check(&scene).unwrap_err();
+    assert!(
+        msg.contains("camera centres") && msg.contains("view 0"),
+        "{msg}"
+    );
+    assert!(SuccessCriterion::default().check(&scene).is_ok());
+    let bad = SuccessCriterion {
+        radius: f64::NAN,
+        ..SuccessCriterion::default()
+    };
+    assert!(bad.check(&scene).unwrap_err().contains("radius"));
+}
+
+#[test]
+fn datasets_written_before_the_unit_existed_still_read() {
+    let old: SuccessCriterion =
+        serde_json::from_str(r#"{"radius_m": 1.0, "max_heading_deg": 90.0}"#).unwrap();
+    assert_eq!(old, SuccessCriterion::default());
+    let paper: SuccessCriterion =
+        serde_json::from_str(&serde_json::to_string(&SuccessCriterion::paper()).unwrap()).unwrap();
+    assert_eq!(paper, SuccessCriterion::paper());
 }

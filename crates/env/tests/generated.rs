@@ -121,13 +121,7 @@ fn check_graph(scene: &Scene, step: f64) {
             }
         }
     }
-    let transitions: Vec<_> = scene
-        .meta
-        .views
-        .iter()
-        .map(|v| v.transitions.to_array())
-        .collect();
-    let succ = graph::successors(&transitions);
+    let succ = graph::successors(&scene.transition_table());
     assert_eq!(
         graph::largest_scc(&succ).len(),
         scene.num_views(),

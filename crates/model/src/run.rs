@@ -212,6 +212,12 @@ pub fn train(
     let test_file = eval_dataset.load_tasks("test", &test_scenes)?;
     check_modality(&test_scenes, opts.modality)?;
     let (train_scenes, pooled) = load_training_scenes(&dataset, &network)?;
+    if train_scenes.iter().any(|s| s.meta.placeholder_images) {
+        tracing::warn!(
+            "some training scenes have blank stand-in images (imported from AVD's metadata \
+             alone): the policy will learn from nothing"
+        );
+    }
     let train_experts: Vec<SceneExperts> = dataset.experts(&train_scenes);
     let test_experts: Vec<SceneExperts> = eval_dataset.experts(&test_scenes);
     let train_pairs: Vec<(&Scene, &SceneExperts)> =

@@ -45,6 +45,9 @@ pub enum ScenesCommand {
     },
     /// Import a real Active Vision Dataset scene folder into the scene format.
     ImportAvd(ImportAvdArgs),
+    /// Build a dataset from scene directories (imported AVD homes): named splits, a
+    /// success rule, and tasks sampled or read from task lists (such as the paper's).
+    Assemble(AssembleArgs),
     /// Run a built-in policy (random or oracle) on a split's task file.
     Baseline {
         dir: PathBuf,
@@ -129,6 +132,73 @@ pub struct ImportAvdArgs {
     /// Scene name (defaults to the folder's name).
     #[arg(long)]
     name: Option<String>,
+    /// The share of an image's central region an object's box must cover for the object
+    /// to become a target (at its best view).
+    #[arg(long, default_value_t = neonav_env::avd::DEFAULT_MIN_COVERAGE)]
+    min_coverage: f64,
+    /// Import the metadata alone, with blank images of AVD's size: for graph-only work
+    /// (the random baseline under the paper's rule) when the images are not at hand.
+    #[arg(long)]
+    placeholder_images: bool,
+}
+
+#[derive(Args)]
+pub struct AssembleArgs {
+    #[arg(long)]
+    out: PathBuf,
+    /// A split and its scene directories, `NAME=DIR,DIR,…`; repeat for each split.
+    #[arg(long = "split", required = true, value_parser = parse_split)]
+    splits: Vec<(String, Vec<PathBuf>)>,
+    /// The success rule: `default` (1 m between positions, heading under 90°, SPL to the
+    /// success region) or `paper` (the paper's senv3.py: camera centres at most 1.0 apart
+    /// in AVD's raw world_pos units, heading under 61°, SPL to where the agent stopped).
+    #[arg(long, default_value = "default", value_parser = neonav_env::expert::RULE_NAMES)]
+    rule: String,
+    /// Override the rule's radius (in its unit: metres, or raw units for `paper`).
+    #[arg(long)]
+    radius: Option<f64>,
+    /// Override the rule's heading limit, in degrees.
+    #[arg(long)]
+    max_heading_deg: Option<f64>,
+    /// A task list for a split, `NAME=FILE` (a pickle like the paper's testdata lists, or
+    /// text lines `scene start goal`); repeat to concatenate. A split with lists takes its
+    /// tasks from them, in order; the others are sampled.
+    #[arg(long = "task-list", value_parser = parse_task_list)]
+    task_lists: Vec<(String, PathBuf)>,
+    /// Take only the first N tasks of each list.
+    #[arg(long)]
+    list_take: Option<usize>,
+    /// Tasks per sampled split.
+    #[arg(long, default_value_t = 1000)]
+    tasks: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Replace a dataset already in the output directory.
+    #[arg(long)]
+    force: bool,
+}
+
+fn split_pair(text: &str) -> std::result::Result<(&str, &str), String> {
+    match text.split_once('=') {
+        Some((name, rest)) if !name.is_empty() && !rest.is_empty() => Ok((name, rest)),
+        _ => Err(format!("{text:?} is not NAME=VALUE")),
+    }
+}
+
+fn parse_split(text: &str) -> std::result::Result<(String, Vec<PathBuf>), String> {
+    let (name, dirs) = split_pair(text)?;
+    Ok((
+        name.to_string(),
+        dirs.split(',')
+            .filter(|d| !d.is_empty())
+            .map(PathBuf::from)
+            .collect(),
+    ))
+}
+
+fn parse_task_list(text: &str) -> std::result::Result<(String, PathBuf), String> {
+    let (name, file) = split_pair(text)?;
+    Ok((name.to_string(), PathBuf::from(file)))
 }
 
 pub fn run(cmd: ScenesCommand) -> Result<()> {
@@ -143,6 +213,7 @@ pub fn run(cmd: ScenesCommand) -> Result<()> {
         } => render(&dir, &scene, view, &out),
         ScenesCommand::Map { dir, scene, out } => map(&dir, &scene, &out),
         ScenesCommand::ImportAvd(args) => import_avd(args),
+        ScenesCommand::Assemble(args) => assemble(args),
         ScenesCommand::Baseline {
             dir,
             policy,
@@ -400,22 +471,93 @@ fn import_avd(args: ImportAvdArgs) -> Result<()> {
             .map(str::to_string)
             .context("cannot take a scene name from the source path; pass --name")?,
     };
+    let options = neonav_env::avd::ImportOptions {
+        resolution: args.resolution,
+        min_coverage: args.min_coverage,
+        images: match args.placeholder_images {
+            true => neonav_env::avd::ImageSource::Placeholder,
+            false => neonav_env::avd::ImageSource::Files,
+        },
+    };
     let bar = progress::bar(0, "images");
-    let scene =
-        neonav_env::avd::import_with_progress(&args.src, &name, args.resolution, &|done, total| {
-            bar.set_length(total as u64);
-            bar.set_position(done as u64);
-        })
-        .with_context(|| format!("importing AVD scene {}", args.src.display()))?;
+    let imported = neonav_env::avd::import_with(&args.src, &name, &options, &|done, total| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    })
+    .with_context(|| format!("importing AVD scene {}", args.src.display()))?;
     bar.finish_and_clear();
+    let (scene, report) = (imported.scene, imported.report);
     io::save_scene(&args.out, &scene)?;
+    for warning in &report.warnings {
+        tracing::warn!(scene = %name, "{warning}");
+    }
     println!(
-        "imported {} views and {} targets from {} into {}",
+        "imported {} views at {} positions and {} targets from {} into {} (median step {})",
         scene.num_views(),
+        report.positions,
         scene.meta.targets.len(),
         args.src.display(),
-        args.out.display()
+        args.out.display(),
+        report
+            .median_step_mm
+            .map_or("unknown".into(), |mm| format!("{mm:.0} mm"))
     );
+    Ok(())
+}
+
+fn assemble(args: AssembleArgs) -> Result<()> {
+    use neonav_env::assemble::{AssembleOptions, assemble};
+    let mut success = neonav_env::expert::SuccessCriterion::named(&args.rule)
+        .with_context(|| format!("unknown success rule {:?}", args.rule))?;
+    if let Some(radius) = args.radius {
+        success.radius = radius;
+    }
+    if let Some(limit) = args.max_heading_deg {
+        success.max_heading_deg = limit;
+    }
+    let mut splits = std::collections::BTreeMap::new();
+    for (name, dirs) in args.splits {
+        if splits.insert(name.clone(), dirs).is_some() {
+            bail!("--split {name} is given twice");
+        }
+    }
+    let mut task_lists: std::collections::BTreeMap<String, Vec<PathBuf>> = Default::default();
+    for (name, file) in args.task_lists {
+        task_lists.entry(name).or_default().push(file);
+    }
+    let options = AssembleOptions {
+        splits,
+        success,
+        sampler: Default::default(),
+        task_lists,
+        list_take: args.list_take,
+        tasks_per_split: args.tasks,
+        seed: args.seed,
+        overwrite: args.force,
+    };
+    let spinner = progress::spinner("assembling");
+    let (_, reports) = assemble(&options, &args.out, |what| {
+        spinner.set_message(what.to_string())
+    })
+    .with_context(|| format!("assembling a dataset into {}", args.out.display()))?;
+    spinner.finish_and_clear();
+    println!("wrote {} with rule {}", args.out.display(), args.rule);
+    println!(
+        "{:<10} {:>6} {:>6} {:>8} {:>7} {:>11} {:>13}",
+        "split", "scenes", "tasks", "from", "P", "mean moves", "goals added"
+    );
+    for r in reports {
+        println!(
+            "{:<10} {:>6} {:>6} {:>8} {:>7.3} {:>11.2} {:>13}",
+            r.split,
+            r.scenes,
+            r.tasks,
+            if r.listed { "lists" } else { "sampled" },
+            r.difficulty_p,
+            r.mean_shortest_moves,
+            r.goals_registered
+        );
+    }
     Ok(())
 }
 

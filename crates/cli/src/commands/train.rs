@@ -415,6 +415,18 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
     let pairs: Vec<(&Scene, &SceneExperts)> = scenes.iter().zip(&experts).collect();
     let span = tracing::info_span!("job", split = %args.split, tasks = tasks.len());
     let _guard = span.enter();
+    let blank: Vec<&str> = scenes
+        .iter()
+        .filter(|s| s.meta.placeholder_images)
+        .map(|s| s.name())
+        .collect();
+    if args.checkpoint.is_some() && !blank.is_empty() {
+        tracing::warn!(
+            scenes = ?blank,
+            "these scenes have blank stand-in images (imported from AVD's metadata alone): \
+             a learned policy sees nothing there"
+        );
+    }
     let (label, results) = match (&args.checkpoint, &args.variant) {
         (Some(path), _) => {
             let dir = resolve_checkpoint(path)?;

@@ -167,6 +167,8 @@ fn try_generate(
             heading: h,
             yaw_deg: h as f64 * ROTATION_DEG,
             transitions: Transitions::from_array(*t),
+            image: None,
+            camera_world: None,
         })
         .collect();
 
@@ -185,6 +187,7 @@ fn try_generate(
         objects,
         views,
         targets: Vec::new(),
+        placeholder_images: false,
     };
     let world = World::from_meta(&meta).map_err(|e| e.to_string())?;
     let (observations, candidates) = render_all(cfg, &meta, &world, seed);
