@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The paper's comparison rerun under one budget, and written to docs/results.md:
-#   - the paper-faithful model (`ours`, `small` preset, DESIGN.md's training on the default
+#   - the paper-faithful model (`ours`, `small` preset, docs/design.md's training on the default
 #     benchmark's 8 training homes), three seeds;
 #   - every variant under the transfer recipe (pooled encoder, comparison fusion,
 #     expert-labelled states on 200 homes; scripts/transfer.sh), the recipe's own variant

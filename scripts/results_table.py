@@ -82,7 +82,7 @@ def main():
         return found
 
     rows = [
-        ("paper-faithful `ours` (`small` CNN, 8 homes, DESIGN.md's training)", group([f"paper-s{s}" for s in SEEDS])),
+        ("paper-faithful `ours` (`small` CNN, 8 homes, docs/design.md's training)", group([f"paper-s{s}" for s in SEEDS])),
         (f"`{WINNER}`, transfer recipe", group([f"recipe-{WINNER}-s{s}" for s in SEEDS])),
     ]
     rows += [(f"`{v}`, transfer recipe", group([f"recipe-{v}-s0"])) for v in VARIANTS if v != WINNER]
@@ -94,7 +94,7 @@ def main():
     print(f"evaluated once on the first {tasks} tasks of the default benchmark's test split (3 homes that")
     print("no run trained or selected on), acting as `neonav eval` does: actions sampled, the same")
     print("per-episode seeds for every model.\n")
-    print("- **Paper-faithful**: DESIGN.md's model (`ours`, `small` preset, the CNN) and training: the")
+    print("- **Paper-faithful**: docs/design.md's model (`ours`, `small` preset, the CNN) and training: the")
     print("  default benchmark's 8 training homes, on-policy rollouts relabelled by the expert, 60")
     print("  steps from 6 trajectories an update, RMSprop with the paper's settings.")
     print("- **Transfer recipe** (docs/learning.md, `scripts/transfer.sh`): the pooled encoder, the")

@@ -247,7 +247,7 @@ impl LatentStd {
 }
 
 impl NetworkConfig {
-    /// Sizes by preset: `paper` (DESIGN.md's shapes), `small` (CPU training in minutes),
+    /// Sizes by preset: `paper` (docs/design.md's shapes), `small` (CPU training in minutes),
     /// `pooled` (no CNN: every channel averaged to 8×8, then two learned layers; updates
     /// are MLP work), `tiny` (tests, 16×16 images) and `tiny-pooled` (tests, pooled to 4×4).
     pub fn preset(name: &str) -> Result<Self> {

@@ -1,4 +1,4 @@
-//! The Enhanced NeoNav model in burn: the network exactly as DESIGN.md specifies it, its
+//! The Enhanced NeoNav model in burn: the network exactly as docs/design.md specifies it, its
 //! loss, the training step with on-policy rollouts and expert relabelling, checkpoints, and
 //! a policy that acts in the environment crate's episodes.
 //!

@@ -1,7 +1,7 @@
 //! The Enhanced NeoNav network: CNN φ, per-view fusion with the target, the conditional
 //! VAE (posterior q(z|x,g), prior p(z|x,a), shared decoder) that imagines the next view's
 //! feature, the controller, the collision head (CPM) and the target checker (TCM).
-//! Shapes for the `paper` preset are DESIGN.md's; other presets scale F and the CNN width.
+//! Shapes for the `paper` preset are docs/design.md's; other presets scale F and the CNN width.
 
 use burn::config::Config;
 use burn::module::Module;
