@@ -33,9 +33,10 @@ timed_train() {
   echo $(( $(date +%s) - start )) > "$run.seconds"
 }
 
-# The transfer recipe (docs/learning.md says how it was found) without its variant and
-# modality, which the result table varies; scripts/transfer.sh adds both.
-TRANSFER_FLAGS="--preset pooled --fusion compare --expert-states --segments 256 --segment-len 1 --lr 1e-3 --max-grad-norm none --stop-weight 2"
+# The transfer recipe (docs/learning.md says how it was found), the file models/navigator
+# was trained with. Its variant and modality are spelt out too, because the result table
+# varies them with flags, which override the file.
+TRANSFER_FLAGS="--recipe recipes/transfer.json"
 TRANSFER_VARIANT=no-vg
 TRANSFER_MODALITY=rgb-d
 

@@ -340,6 +340,62 @@ fn imported_homes_assemble_into_a_dataset_that_baselines_run_on() {
 }
 
 #[test]
+fn a_recipe_file_with_flags_on_top_is_what_the_checkpoint_keeps() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = tmp.path().join("bench");
+    tiny(&ds);
+    let recipe = tmp.path().join("recipe.json");
+    std::fs::write(
+        &recipe,
+        r#"{"preset": "tiny", "loss": "paper", "rollout": {"segments": 2, "segment_len": 2}}"#,
+    )
+    .unwrap();
+    let run = tmp.path().join("run");
+    let (d, r, f) = (
+        ds.to_str().unwrap(),
+        run.to_str().unwrap(),
+        recipe.to_str().unwrap(),
+    );
+    ok(&[
+        "train",
+        "--data",
+        d,
+        "--out",
+        r,
+        "--recipe",
+        f,
+        "--loss",
+        "balanced",
+        "--steps",
+        "1",
+        "--eval-every",
+        "0",
+        "--checkpoint-every",
+        "1",
+    ]);
+    let meta: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(run.join("checkpoints/step-0000000001/meta.json")).unwrap(),
+    )
+    .unwrap();
+    let kept = &meta["extra"]["recipe"];
+    assert_eq!(kept["preset"], "tiny", "{meta}");
+    assert_eq!(kept["loss"], "balanced", "{meta}");
+    assert_eq!(kept["rollout"]["segments"], 2, "{meta}");
+    assert_eq!(meta["loss"]["stop_weight"], 10.0, "{meta}");
+
+    std::fs::write(&recipe, r#"{"preset": "tiny", "segmnets": 2}"#).unwrap();
+    let err = fails(&[
+        "train", "--data", d, "--out", r, "--recipe", f, "--steps", "1",
+    ]);
+    assert!(
+        err.contains("recipe.json") && err.contains("segmnets"),
+        "{err}"
+    );
+    let err = fails(&["train", "--data", d, "--out", r, "--preset", "huge"]);
+    assert!(err.contains("huge") && err.contains("tiny-pooled"), "{err}");
+}
+
+#[test]
 fn bench_render_prints_its_figures_as_json() {
     let out = ok(&[
         "bench",

@@ -41,9 +41,7 @@ spec:
             - --listen=0.0.0.0:50051
             - --data=/data/benchmark
             - --run=/run/neonav
-            - --preset=$(PRESET)
-            - --variant=$(VARIANT)
-            - --loss=$(LOSS)
+            - --recipe=/etc/neonav/recipe.json
             - --steps=$(STEPS)
             - --checkpoint-secs=$(CHECKPOINT_SECS)
             - --keep-checkpoints=$(KEEP_CHECKPOINTS)
@@ -69,9 +67,12 @@ spec:
           volumeMounts:
             - {name: checkpoints, mountPath: /run/neonav}
             - {name: data, mountPath: /data}
+            - {name: recipe, mountPath: /etc/neonav, readOnly: true}
       volumes:
         - name: data
           emptyDir: {}
+        - name: recipe
+          configMap: {name: neonav-recipe}
   volumeClaimTemplates:
     - metadata:
         name: checkpoints

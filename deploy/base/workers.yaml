@@ -31,7 +31,7 @@ spec:
             - --data=/data/benchmark
             - --id=$(POD_NAME)
             - --threads=$(WORKER_THREADS)
-            - --expert-mix=$(EXPERT_MIX)
+            - --recipe=/etc/neonav/recipe.json
             - --drain-deadline-secs=20
             - --log-format=json
           envFrom: [{configMapRef: {name: neonav-config}}]
@@ -43,7 +43,11 @@ spec:
           resources:
             requests: {cpu: "2", memory: 2Gi}
             limits: {memory: 4Gi}
-          volumeMounts: [{name: data, mountPath: /data}]
+          volumeMounts:
+            - {name: data, mountPath: /data}
+            - {name: recipe, mountPath: /etc/neonav, readOnly: true}
       volumes:
         - name: data
           emptyDir: {}
+        - name: recipe
+          configMap: {name: neonav-recipe}

@@ -22,10 +22,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use burn::tensor::Device;
 use neonav_env::dataset::Dataset;
+use neonav_model::Recipe;
 use neonav_model::checkpoint;
-use neonav_model::config::{Fusion, LatentStd, LossConfig, NetworkConfig, Variant};
+use neonav_model::config::{NetworkConfig, Variant};
 use neonav_model::run::{check_dataset_fits, checkpoints_dir};
-use neonav_model::train::{OptimConfig, Trainer};
+use neonav_model::train::Trainer;
 use neonav_proto::MAX_MESSAGE_BYTES;
 use neonav_proto::v1::learner_server::LearnerServer;
 use serde::{Deserialize, Serialize};
@@ -42,27 +43,11 @@ use validate::Limits;
 pub struct LearnerConfig {
     pub data: PathBuf,
     pub run: PathBuf,
-    pub preset: String,
-    pub variant: Variant,
-    pub loss: String,
-    /// Stop gradients through the reconstruction target (see `LossConfig`).
-    pub detach_neo_target: bool,
-    /// How the Gaussian heads sample (absent: the reference code's σ = exp(s/2)).
-    #[serde(default)]
-    pub latent_std: Option<LatentStd>,
-    /// Centre the input by a mean image of training views (see `Encoder::input_mean`).
-    #[serde(default)]
-    pub center_input: bool,
-    /// The input images (depth by default).
-    #[serde(default)]
-    pub modality: neonav_env::Modality,
-    /// How each view meets the goal in the fusion (the paper's concatenation by default).
-    #[serde(default)]
-    pub fusion: Fusion,
+    /// What the run learns (its rollout part is the workers').
+    pub recipe: Recipe,
     /// A new run starts from this checkpoint's weights (see `checkpoint::init_from`).
     #[serde(default)]
     pub init_from: Option<PathBuf>,
-    pub optim: OptimConfig,
     pub replay: ReplayConfig,
     pub trainer: TrainerSettings,
     /// Largest shard payload accepted (below the gRPC message limit, so an oversized
@@ -88,16 +73,8 @@ impl LearnerConfig {
         Self {
             data,
             run,
-            preset: "small".into(),
-            variant: Variant::Ours,
-            loss: "reference".into(),
-            detach_neo_target: false,
-            latent_std: None,
-            center_input: false,
-            modality: neonav_env::Modality::Depth,
-            fusion: Fusion::Concat,
+            recipe: Recipe::default(),
             init_from: None,
-            optim: OptimConfig::default(),
             replay: ReplayConfig::default(),
             trainer: TrainerSettings::default(),
             max_payload_bytes: 16 << 20,
@@ -122,12 +99,13 @@ struct Start {
 /// The trainer for `config`'s run: resumed from the newest valid checkpoint when there is
 /// one, new otherwise; with the de-duplication table that checkpoint kept.
 fn open_trainer(config: &LearnerConfig, network: &NetworkConfig, device: &Device) -> Result<Start> {
-    config.optim.check()?;
+    config.recipe.check()?;
+    let optim = config.recipe.optim;
     let root = checkpoints_dir(&config.run);
     match checkpoint::latest_valid(&root)? {
         Some((dir, meta)) => {
             let trainer = checkpoint::resume_matching(&dir, &meta, network, device)?;
-            neonav_model::train::warn_unless_kept(&trainer.optim_config, &config.optim);
+            neonav_model::train::warn_unless_kept(&trainer.optim_config, &optim);
             let dedup = match meta.extra.get(DEDUP_KEY) {
                 Some(v) => serde_json::from_value(v.clone()).map_err(|e| {
                     LearnerError::Config(format!("{}: unreadable {DEDUP_KEY}: {e}", dir.display()))
@@ -142,13 +120,10 @@ fn open_trainer(config: &LearnerConfig, network: &NetworkConfig, device: &Device
         }
         None => Ok(Start {
             trainer: {
-                let loss = LossConfig::named(&config.loss)?
-                    .with_detach_neo_target(config.detach_neo_target);
+                let loss = config.recipe.loss_config()?;
                 match &config.init_from {
-                    Some(dir) => checkpoint::init_from(dir, network, loss, config.optim, device)?,
-                    None => {
-                        Trainer::seeded(network.clone(), loss, config.optim, device, config.seed)?
-                    }
+                    Some(dir) => checkpoint::init_from(dir, network, loss, optim, device)?,
+                    None => Trainer::seeded(network.clone(), loss, optim, device, config.seed)?,
                 }
             },
             dedup: DedupTable::new(),
@@ -165,20 +140,16 @@ pub async fn serve(
     device: Device,
     shutdown: impl Future<Output = ()> + Send,
 ) -> Result<()> {
-    if config.variant == Variant::Random {
+    let recipe = &config.recipe;
+    if recipe.variant == Variant::Random {
         return Err(LearnerError::Config(
             "the random variant has nothing to train".into(),
         ));
     }
     let dataset = Dataset::open(&config.data)?;
-    let network = NetworkConfig::preset(&config.preset)?
-        .with_variant(config.variant)
-        .with_latent_std(LatentStd::recorded(config.latent_std))
-        .with_center_input(NetworkConfig::recorded_centering(config.center_input))
-        .with_modality(config.modality)
-        .with_fusion(Fusion::recorded(config.fusion));
+    let network = recipe.network();
     network.validate()?;
-    check_dataset_fits(&dataset, &config.preset, &network)?;
+    check_dataset_fits(&dataset, recipe.preset.as_str(), &network)?;
     std::fs::create_dir_all(&config.run).map_err(|source| LearnerError::Io {
         path: config.run.clone(),
         source,
@@ -206,8 +177,8 @@ pub async fn serve(
         policy: policy_rx,
         status: status_rx,
         checkpoints: checkpoints.clone(),
-        variant: config.variant.name().into(),
-        preset: config.preset.clone(),
+        variant: recipe.variant.name().into(),
+        preset: recipe.preset.as_str().into(),
         closing,
     };
     tokio::spawn(metrics::sample_forever(
@@ -218,7 +189,7 @@ pub async fn serve(
     let thread = TrainerThread {
         trainer,
         latest_checkpoint: checkpoint,
-        preset: config.preset.clone(),
+        recipe: recipe.clone(),
         checkpoints,
         settings: config.trainer,
         replay,

@@ -2,6 +2,8 @@
 //! batches from the replay, applies the model crate's update, publishes policy snapshots
 //! for the workers and writes checkpoints on a timer, every K updates and when it stops.
 
+use neonav_model::Recipe;
+use neonav_model::run::RECIPE_KEY;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -88,7 +90,8 @@ pub struct TrainerThread {
     pub trainer: Trainer,
     /// The checkpoint the trainer was restored from, if any.
     pub latest_checkpoint: Option<String>,
-    pub preset: String,
+    /// What the run learns; every checkpoint keeps it.
+    pub recipe: Recipe,
     pub checkpoints: PathBuf,
     pub settings: TrainerSettings,
     pub replay: ReplayHandle,
@@ -115,8 +118,14 @@ impl TrainerThread {
             .replay
             .dedup_blocking()
             .ok_or(LearnerError::Stopped("replay"))?;
-        let extra = serde_json::json!({ DEDUP_KEY: dedup });
-        let dir = checkpoint::save(&self.checkpoints, &self.trainer, &self.preset, extra)?;
+        let mut extra = serde_json::json!({ DEDUP_KEY: dedup });
+        extra[RECIPE_KEY] = serde_json::json!(self.recipe);
+        let dir = checkpoint::save(
+            &self.checkpoints,
+            &self.trainer,
+            self.recipe.preset.as_str(),
+            extra,
+        )?;
         checkpoint::prune(&self.checkpoints, self.settings.keep_checkpoints.max(1))?;
         tracing::info!(checkpoint = %dir.display(), "checkpoint written");
         status.latest_checkpoint = dir.file_name().map(|n| n.to_string_lossy().into_owned());

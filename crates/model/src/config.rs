@@ -251,21 +251,9 @@ impl NetworkConfig {
     /// `pooled` (no CNN: every channel averaged to 8×8, then two learned layers; updates
     /// are MLP work), `tiny` (tests, 16×16 images) and `tiny-pooled` (tests, pooled to 4×4).
     pub fn preset(name: &str) -> Result<Self> {
-        match name {
-            "paper" => Ok(Self::new()),
-            "small" => Ok(Self::new().with_cnn_width(16).with_feature(128)),
-            "pooled" => Ok(Self::new()
-                .with_feature(256)
-                .with_pooled_grid(Some(POOLED_GRID))),
-            "tiny" => Ok(Self::new()
-                .with_image_size(16)
-                .with_cnn_width(4)
-                .with_feature(16)),
-            "tiny-pooled" => Ok(Self::preset("tiny")?.with_pooled_grid(Some(4))),
-            other => Err(ModelError::Config(format!(
-                "unknown preset {other:?} (expected paper, small, pooled, tiny or tiny-pooled)"
-            ))),
-        }
+        name.parse::<crate::recipe::Preset>()
+            .map(crate::recipe::Preset::network)
+            .map_err(ModelError::Config)
     }
 
     /// Whether the CNN subtracts a mean image from its input.

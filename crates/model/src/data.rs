@@ -51,6 +51,7 @@ pub struct Segment {
 
 /// How actions are chosen during collection.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct RolloutConfig {
     pub segments: usize,
     pub segment_len: usize,

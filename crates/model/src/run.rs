@@ -18,40 +18,23 @@ use serde::{Deserialize, Serialize};
 
 use crate::batch::make_batch;
 use crate::checkpoint;
-use crate::config::{Fusion, LatentStd, LossConfig, NetworkConfig, Variant};
-use crate::data::{Collector, RolloutConfig, Step};
+use crate::config::{NetworkConfig, Variant};
+use crate::data::{Collector, Step};
 use crate::error::{ModelError, Result};
 use crate::evaluate::{Acting, evaluate_model_parallel};
 use crate::loss::LossTerms;
 use crate::policy::Agent;
 use crate::pooled::PooledImages;
-use crate::train::{OptimConfig, Trainer};
+use crate::recipe::Recipe;
+use crate::train::Trainer;
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct TrainOptions {
     pub data: PathBuf,
     pub run: PathBuf,
-    pub preset: String,
-    pub variant: Variant,
-    /// The input images (depth by default; RGB and RGB-D need a dataset with RGB images).
-    #[serde(default)]
-    pub modality: neonav_env::Modality,
-    pub loss: String,
-    /// Stop gradients through the reconstruction target (see `LossConfig`).
-    #[serde(default)]
-    pub detach_neo_target: bool,
-    /// Overrides the loss weights' stop-class weight in the target checker's BCE.
-    #[serde(default)]
-    pub stop_weight: Option<f64>,
-    /// How the Gaussian heads sample (absent: the reference code's σ = exp(s/2)).
-    #[serde(default)]
-    pub latent_std: Option<LatentStd>,
-    /// Centre the input by a mean image of training views (see `Encoder::input_mean`).
-    #[serde(default)]
-    pub center_input: bool,
-    /// How each view meets the goal in the fusion (the paper's concatenation by default).
-    #[serde(default)]
-    pub fusion: Fusion,
+    /// What the run learns (a resumed run keeps its checkpoint's network, loss and
+    /// optimiser, and says where they differ).
+    pub recipe: Recipe,
     /// Train until this many updates in total (a resumed run counts its earlier ones).
     pub steps: u64,
     pub checkpoint_every: u64,
@@ -62,8 +45,6 @@ pub struct TrainOptions {
     /// Validation homes go here, so that choosing a checkpoint never looks at test homes.
     #[serde(default)]
     pub eval_data: Option<PathBuf>,
-    pub rollout: RolloutConfig,
-    pub optim: OptimConfig,
     pub seed: u64,
     pub resume: bool,
     /// A fresh run starts from this checkpoint's weights (see `checkpoint::init_from`).
@@ -76,29 +57,22 @@ impl TrainOptions {
         Self {
             data,
             run,
-            preset: "small".into(),
-            variant: Variant::Ours,
-            modality: neonav_env::Modality::Depth,
-            loss: "reference".into(),
-            detach_neo_target: false,
-            stop_weight: None,
-            latent_std: None,
-            center_input: false,
-            fusion: Fusion::Concat,
+            recipe: Recipe::default(),
             steps: 1000,
             checkpoint_every: 100,
             keep_checkpoints: 3,
             eval_every: 100,
             eval_tasks: 100,
             eval_data: None,
-            rollout: RolloutConfig::default(),
-            optim: OptimConfig::default(),
             seed: 0,
             resume: false,
             init_from: None,
         }
     }
 }
+
+/// Where a checkpoint's `meta.json` keeps the recipe it was trained with (in `extra`).
+pub const RECIPE_KEY: &str = "recipe";
 
 /// One line of `metrics.jsonl`.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -191,26 +165,22 @@ pub fn train(
     device: &Device,
     mut progress: impl FnMut(&Progress),
 ) -> Result<Trainer> {
-    if opts.variant == Variant::Random {
+    let recipe = &opts.recipe;
+    if recipe.variant == Variant::Random {
         return Err(ModelError::Config("the random variant has nothing to train; evaluate it with `neonav eval --variant random`".into()));
     }
     let run_started = Instant::now();
     let dataset = Dataset::open(&opts.data)?;
-    let network = NetworkConfig::preset(&opts.preset)?
-        .with_variant(opts.variant)
-        .with_modality(opts.modality)
-        .with_latent_std(LatentStd::recorded(opts.latent_std))
-        .with_center_input(NetworkConfig::recorded_centering(opts.center_input))
-        .with_fusion(Fusion::recorded(opts.fusion));
+    let network = recipe.network();
     network.validate()?;
-    check_dataset_fits(&dataset, &opts.preset, &network)?;
+    check_dataset_fits(&dataset, recipe.preset.as_str(), &network)?;
     let eval_dataset = match &opts.eval_data {
         Some(dir) => Dataset::open(dir)?,
         None => dataset.clone(),
     };
     let test_scenes = eval_dataset.load_split("test")?;
     let test_file = eval_dataset.load_tasks("test", &test_scenes)?;
-    check_modality(&test_scenes, opts.modality)?;
+    check_modality(&test_scenes, recipe.modality)?;
     let (train_scenes, pooled) = load_training_scenes(&dataset, &network)?;
     if train_scenes.iter().any(|s| s.meta.placeholder_images) {
         tracing::warn!(
@@ -226,8 +196,8 @@ pub fn train(
     let eval_tasks = &test_file.tasks[..opts.eval_tasks.min(test_file.tasks.len())];
 
     // Checked before anything is written; a resumed run keeps its checkpoint's weights.
-    let weights = loss_weights(opts)?;
-    opts.optim.check()?;
+    recipe.check()?;
+    let weights = recipe.loss_config()?;
     let ckpt_root = checkpoints_dir(&opts.run);
     std::fs::create_dir_all(&opts.run).map_err(|e| ModelError::io(&opts.run, e))?;
     let mut trainer = match (opts.resume, checkpoint::latest_valid(&ckpt_root)?) {
@@ -240,17 +210,17 @@ pub fn train(
             )));
         }
         (_, None) => match &opts.init_from {
-            Some(dir) => checkpoint::init_from(dir, &network, weights, opts.optim, device)?,
-            None => Trainer::seeded(network.clone(), weights, opts.optim, device, opts.seed)?,
+            Some(dir) => checkpoint::init_from(dir, &network, weights, recipe.optim, device)?,
+            None => Trainer::seeded(network.clone(), weights, recipe.optim, device, opts.seed)?,
         },
     };
-    crate::train::warn_unless_kept(&trainer.optim_config, &opts.optim);
+    crate::train::warn_unless_kept(&trainer.optim_config, &recipe.optim);
     device.seed(mix_seed(&[opts.seed, trainer.step]));
     // Rollout streams are seeded by the step, so a resumed run draws fresh tasks.
     let mut collector = Collector::new(
         train_pairs.clone(),
         dataset.meta.sampler,
-        opts.rollout,
+        recipe.rollout,
         mix_seed(&[opts.seed, trainer.step, 1]),
     )?;
     let plain = device.clone().without_autodiff();
@@ -268,7 +238,7 @@ pub fn train(
         let span = tracing::info_span!("step", step = trainer.step + 1);
         let _guard = span.enter();
         let started = Instant::now();
-        let segments = if opts.rollout.expert_states {
+        let segments = if recipe.rollout.expert_states {
             collector.collect_states()?
         } else {
             let inference = trainer.model.valid();
@@ -313,8 +283,13 @@ pub fn train(
         if (opts.checkpoint_every > 0 && trainer.step % opts.checkpoint_every == 0)
             || trainer.step == opts.steps
         {
-            let extra = serde_json::json!({ "data": opts.data, "seed": opts.seed, "rollout": opts.rollout });
-            let dir = checkpoint::save(&ckpt_root, &trainer, &opts.preset, extra)?;
+            let mut extra = serde_json::json!({
+                "data": opts.data,
+                "seed": opts.seed,
+                "rollout": recipe.rollout,
+            });
+            extra[RECIPE_KEY] = serde_json::json!(recipe);
+            let dir = checkpoint::save(&ckpt_root, &trainer, recipe.preset.as_str(), extra)?;
             checkpoint::prune(&ckpt_root, opts.keep_checkpoints.max(1))?;
             tracing::info!(checkpoint = %dir.display(), "checkpoint written");
             saved = Some(dir);
@@ -365,18 +340,4 @@ fn load_training_scenes(
         scenes.push(scene.without_images());
     }
     Ok((scenes, pooled))
-}
-
-/// The named loss weights with the run's overrides.
-fn loss_weights(opts: &TrainOptions) -> Result<LossConfig> {
-    let mut weights = LossConfig::named(&opts.loss)?.with_detach_neo_target(opts.detach_neo_target);
-    if let Some(w) = opts.stop_weight {
-        if !(w.is_finite() && w > 0.0) {
-            return Err(ModelError::Config(format!(
-                "stop_weight must be a positive number, got {w}"
-            )));
-        }
-        weights.stop_weight = w;
-    }
-    Ok(weights)
 }

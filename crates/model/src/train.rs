@@ -15,6 +15,7 @@ use crate::network::{NeoNav, Outputs};
 
 /// Optimiser settings (the paper's by default).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct OptimConfig {
     pub learning_rate: f64,
     pub alpha: f64,

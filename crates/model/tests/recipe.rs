@@ -17,7 +17,8 @@ use neonav_model::data::{Collector, MAX_STATE_ACTIONS, NEAR_STATE_ACTIONS, Rollo
 use neonav_model::decision::fusion_input;
 use neonav_model::policy::Agent;
 use neonav_model::pooled::{PooledImages, pool_into};
-use neonav_model::run::{TrainOptions, checkpoints_dir, train};
+use neonav_model::recipe::{Preset, Recipe};
+use neonav_model::run::{RECIPE_KEY, TrainOptions, checkpoints_dir, train};
 
 use common::{Perturb, assert_close, values};
 
@@ -208,17 +209,17 @@ fn recipe_run() -> (tempfile::TempDir, tempfile::TempDir, TrainOptions) {
     neonav_env::testing::tiny_dataset(data.path(), 10).unwrap();
     let run = tempfile::tempdir().unwrap();
     let mut o = TrainOptions::new(data.path().to_path_buf(), run.path().to_path_buf());
-    o.preset = "tiny-pooled".into();
-    o.variant = Variant::NoVg;
-    o.modality = Modality::RgbD;
-    o.fusion = Fusion::Compare;
+    o.recipe.preset = "tiny-pooled".parse().unwrap();
+    o.recipe.variant = Variant::NoVg;
+    o.recipe.modality = Modality::RgbD;
+    o.recipe.fusion = Fusion::Compare;
     o.steps = 1;
     o.checkpoint_every = 1;
     o.eval_every = 1;
     o.eval_tasks = 2;
-    o.rollout.expert_states = true;
-    o.rollout.segments = 8;
-    o.rollout.segment_len = 1;
+    o.recipe.rollout.expert_states = true;
+    o.recipe.rollout.segments = 8;
+    o.recipe.rollout.segment_len = 1;
     (data, run, o)
 }
 
@@ -232,6 +233,9 @@ fn the_recipe_trains_and_a_resume_with_another_fusion_is_refused() {
         .unwrap();
     assert_eq!(meta.network.fusion, Some(Fusion::Compare));
     assert_eq!(meta.network.pooled_grid, Some(4));
+    // The checkpoint keeps the whole recipe.
+    let kept: Recipe = serde_json::from_value(meta.extra[RECIPE_KEY].clone()).unwrap();
+    assert_eq!(kept, o.recipe);
     assert!(
         checkpoint::load_model(&dir, &dev)
             .unwrap()
@@ -241,10 +245,10 @@ fn the_recipe_trains_and_a_resume_with_another_fusion_is_refused() {
     );
     o.resume = true;
     o.steps = 2;
-    o.fusion = Fusion::Concat;
+    o.recipe.fusion = Fusion::Concat;
     let err = train(&o, &dev, |_| {}).err().expect("refused").to_string();
     assert!(err.contains("fusion"), "{err}");
-    o.fusion = Fusion::Compare;
+    o.recipe.fusion = Fusion::Compare;
     assert_eq!(train(&o, &dev, |_| {}).unwrap().step, 2);
 }
 
@@ -279,7 +283,7 @@ fn an_export_holds_the_weights_only_and_a_new_run_starts_from_it() {
     assert!(err.contains("--init-from"), "{err}");
     let fine = tempfile::tempdir().unwrap();
     let mut o2 = TrainOptions::new(data.path().to_path_buf(), fine.path().to_path_buf());
-    o2.preset = "tiny".into();
+    o2.recipe.preset = "tiny".parse().unwrap();
     o2.init_from = Some(export.clone());
     o2.steps = 1;
     o2.eval_every = 0;
@@ -348,4 +352,57 @@ fn the_shipped_model_loads_verifies_and_finds_goals_in_the_test_homes() {
         success(&results),
         success(&random)
     );
+}
+
+#[test]
+fn a_recipe_file_names_only_what_it_changes_and_unknown_fields_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("r.json");
+    std::fs::write(&path, r#"{"preset": "pooled", "rollout": {"segments": 4}}"#).unwrap();
+    let r = Recipe::load(&path).unwrap();
+    assert_eq!(r.preset, Preset::Pooled);
+    assert_eq!(r.rollout.segments, 4);
+    assert_eq!(r.rollout.segment_len, Recipe::default().rollout.segment_len);
+    assert_eq!(r.optim, Recipe::default().optim);
+    // Saved and read back, it is the same recipe.
+    let again = dir.path().join("again.json");
+    r.save(&again).unwrap();
+    assert_eq!(Recipe::load(&again).unwrap(), r);
+
+    for (text, expect) in [
+        (r#"{"presett": "pooled"}"#, "presett"),
+        (r#"{"preset": "huge"}"#, "huge"),
+        (r#"{"optim": {"lr": 1e-3}}"#, "lr"),
+        (r#"{"rollout": {"segments": 0}}"#, "segments"),
+        (r#"{"stop_weight": -1}"#, "stop_weight"),
+        (r#"{"optim": {"learning_rate": 0}}"#, "learning_rate"),
+    ] {
+        std::fs::write(&path, text).unwrap();
+        let err = Recipe::load(&path).unwrap_err().to_string();
+        assert!(
+            err.contains(expect) && err.contains("r.json"),
+            "{text}: {err}"
+        );
+    }
+    let err = "huge".parse::<Preset>().unwrap_err();
+    assert!(
+        err.contains("paper, small, pooled, tiny, tiny-pooled"),
+        "{err}"
+    );
+}
+
+#[test]
+fn the_shipped_model_was_trained_with_the_shipped_recipe() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let recipe = Recipe::load(&root.join("recipes/transfer.json")).unwrap();
+    let meta: checkpoint::CheckpointMeta = serde_json::from_slice(
+        &std::fs::read(root.join("models/navigator").join(checkpoint::META)).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(meta.network, recipe.network());
+    assert_eq!(meta.loss, recipe.loss_config().unwrap());
+    assert_eq!(meta.optim, recipe.optim);
+    let rollout: RolloutConfig = serde_json::from_value(meta.extra["rollout"].clone()).unwrap();
+    assert_eq!(rollout, recipe.rollout);
+    assert_eq!(meta.preset, recipe.preset.as_str());
 }

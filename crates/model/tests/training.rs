@@ -186,7 +186,7 @@ fn tiny_run(tasks: usize) -> (tempfile::TempDir, tempfile::TempDir, TrainOptions
     neonav_env::testing::tiny_dataset(data.path(), tasks).unwrap();
     let run = tempfile::tempdir().unwrap();
     let mut o = TrainOptions::new(data.path().to_path_buf(), run.path().to_path_buf());
-    o.preset = "tiny".into();
+    o.recipe.preset = "tiny".parse().unwrap();
     (data, run, o)
 }
 
@@ -196,8 +196,8 @@ fn one_update_run() -> (tempfile::TempDir, tempfile::TempDir, TrainOptions) {
     o.steps = 1;
     o.checkpoint_every = 1;
     o.eval_every = 0;
-    o.rollout.segments = 1;
-    o.rollout.segment_len = 2;
+    o.recipe.rollout.segments = 1;
+    o.recipe.rollout.segment_len = 2;
     (data, run, o)
 }
 
@@ -205,11 +205,11 @@ fn one_update_run() -> (tempfile::TempDir, tempfile::TempDir, TrainOptions) {
 fn a_run_takes_the_stop_weight_it_is_given_and_refuses_a_bad_one() {
     let (_data, run, mut o) = one_update_run();
     let dev = Device::flex().autodiff();
-    o.loss = "balanced".into();
-    o.stop_weight = Some(0.0);
+    o.recipe.loss = "balanced".parse().unwrap();
+    o.recipe.stop_weight = Some(0.0);
     let err = train(&o, &dev, |_| {}).err().expect("refused").to_string();
     assert!(err.contains("stop_weight"), "{err}");
-    o.stop_weight = Some(3.0);
+    o.recipe.stop_weight = Some(3.0);
     train(&o, &dev, |_| {}).unwrap();
     let (_, meta) = checkpoint::latest_valid(&checkpoints_dir(run.path()))
         .unwrap()
@@ -225,12 +225,12 @@ fn a_run_takes_the_stop_weight_it_is_given_and_refuses_a_bad_one() {
 fn a_run_records_its_gradient_clip_and_refuses_a_bad_one_before_writing_anything() {
     let (_data, run, mut o) = one_update_run();
     let dev = Device::flex().autodiff();
-    o.optim.max_grad_norm = Some(-1.0);
+    o.recipe.optim.max_grad_norm = Some(-1.0);
     let err = train(&o, &dev, |_| {}).err().expect("refused").to_string();
     assert!(err.contains("max_grad_norm"), "{err}");
     assert!(!run.path().join("metrics.jsonl").exists());
     assert!(!checkpoints_dir(run.path()).exists());
-    o.optim.max_grad_norm = None;
+    o.recipe.optim.max_grad_norm = None;
     train(&o, &dev, |_| {}).unwrap();
     let (_, meta) = checkpoint::latest_valid(&checkpoints_dir(run.path()))
         .unwrap()
@@ -248,7 +248,7 @@ fn a_run_records_its_gradient_clip_and_refuses_a_bad_one_before_writing_anything
 fn a_run_keeps_its_latent_std_and_older_checkpoints_read_as_the_reference() {
     let (_data, run, mut o) = one_update_run();
     let dev = Device::flex().autodiff();
-    o.latent_std = Some(LatentStd::Softplus);
+    o.recipe.latent_std = LatentStd::Softplus;
     train(&o, &dev, |_| {}).unwrap();
     let (dir, meta) = checkpoint::latest_valid(&checkpoints_dir(run.path()))
         .unwrap()
@@ -259,10 +259,10 @@ fn a_run_keeps_its_latent_std_and_older_checkpoints_read_as_the_reference() {
     // Resuming with the other sampling is another network.
     o.resume = true;
     o.steps = 2;
-    o.latent_std = Some(LatentStd::ExpHalf);
+    o.recipe.latent_std = LatentStd::ExpHalf;
     let err = train(&o, &dev, |_| {}).err().expect("refused").to_string();
     assert!(err.contains("--latent-std"), "{err}");
-    o.latent_std = Some(LatentStd::Softplus);
+    o.recipe.latent_std = LatentStd::Softplus;
     assert_eq!(train(&o, &dev, |_| {}).unwrap().step, 2);
 
     // A network config written before the switch existed has no such field.
@@ -280,7 +280,7 @@ fn a_run_keeps_its_latent_std_and_older_checkpoints_read_as_the_reference() {
 fn a_centring_run_keeps_its_mean_image_in_checkpoints_and_refuses_to_resume_without_it() {
     let (_data, run, mut o) = one_update_run();
     let dev = Device::flex().autodiff();
-    o.center_input = true;
+    o.recipe.center_input = true;
     train(&o, &dev, |_| {}).unwrap();
     let (dir, meta) = checkpoint::latest_valid(&checkpoints_dir(run.path()))
         .unwrap()
@@ -311,7 +311,7 @@ fn a_centring_run_keeps_its_mean_image_in_checkpoints_and_refuses_to_resume_with
     assert_eq!(resumed.step, 2);
     assert_eq!(mean_of(&resumed.model), mean);
     // Without the switch it is another network.
-    o.center_input = false;
+    o.recipe.center_input = false;
     o.steps = 3;
     let err = train(&o, &dev, |_| {}).err().expect("refused").to_string();
     assert!(err.contains("--center-input"), "{err}");
@@ -462,8 +462,8 @@ fn a_killed_run_resumes_with_its_step_and_optimiser_state() {
     o.checkpoint_every = 2;
     o.eval_every = 4;
     o.eval_tasks = 5;
-    o.rollout.segments = 2;
-    o.rollout.segment_len = 4;
+    o.recipe.rollout.segments = 2;
+    o.recipe.rollout.segment_len = 4;
     let first = train(&o, &dev, |_| {}).unwrap();
     assert_eq!(first.step, 4);
     // Without --resume an existing run is not overwritten.

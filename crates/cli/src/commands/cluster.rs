@@ -14,8 +14,8 @@ use clap::{Args, Subcommand};
 use neonav_proto::v1::{GetStatusRequest, RequestEvaluationRequest};
 
 use crate::commands::evaluation::{evaluator_client, print_evaluation, wait_for};
+use crate::commands::recipe::{RecipeArgs, WorkerRecipeArgs};
 use crate::commands::service::{Auth, runtime};
-use crate::commands::train::{LatentStdArg, OptimArgs, RecipeSwitches};
 use crate::progress;
 
 #[derive(Subcommand)]
@@ -37,41 +37,11 @@ pub struct LocalArgs {
     /// Training updates (a run directory with checkpoints continues from them).
     #[arg(long, default_value_t = 300)]
     steps: u64,
-    #[arg(long, default_value = "small")]
-    preset: String,
-    #[arg(long, default_value = "ours")]
-    variant: String,
-    /// Loss weights: reference, paper or balanced.
-    #[arg(long, default_value = "reference")]
-    loss: String,
-    /// Probability of executing the expert's action in the workers' rollouts.
-    #[arg(long, default_value_t = 0.0)]
-    expert_mix: f64,
-    /// Share of the workers' rollout starts near the goal (default: the dataset's, 1/7).
-    #[arg(long)]
-    near_probability: Option<f64>,
-    /// Stop gradients through the reconstruction target φ(x_{t+1}).
-    #[arg(long)]
-    detach_neo_target: bool,
-    /// How the latent code is sampled: exp-half (the reference's) or softplus (σ = s).
-    #[arg(long, value_enum, default_value_t = LatentStdArg::ExpHalf)]
-    latent_std: LatentStdArg,
-    /// Centre the input by a per-pixel mean image of training views.
-    #[arg(long)]
-    center_input: bool,
     #[command(flatten)]
-    switches: RecipeSwitches,
-    /// The workers send expert-labelled states sampled around the goals instead of
-    /// rollouts (`worker --expert-states`).
+    recipe: RecipeArgs,
+    /// Start the learner from this checkpoint's weights (fine-tuning).
     #[arg(long)]
-    expert_states: bool,
-    /// Trajectory segments per worker round and steps per segment.
-    #[arg(long, default_value_t = 6)]
-    segments: usize,
-    #[arg(long, default_value_t = 10)]
-    segment_len: usize,
-    #[command(flatten)]
-    optim: OptimArgs,
+    init_from: Option<PathBuf>,
     /// Test tasks in the final evaluation.
     #[arg(long, default_value_t = 100)]
     eval_tasks: u32,
@@ -175,6 +145,11 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
     }
     let logs = args.run.join("logs");
     std::fs::create_dir_all(&logs).with_context(|| format!("cannot create {}", logs.display()))?;
+    // One recipe file for every process, so that the learner and the workers cannot
+    // disagree on what is being trained.
+    let recipe = args.recipe.resolve()?;
+    let recipe_file = args.run.join("recipe.json");
+    recipe.save(&recipe_file)?;
     let data = s(args.data.display());
     let mut learner_args = vec![
         s("learner"),
@@ -184,26 +159,14 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
         data.clone(),
         s("--run"),
         s(args.run.join("learner").display()),
-        s("--preset"),
-        args.preset.clone(),
-        s("--variant"),
-        args.variant.clone(),
-        s("--loss"),
-        args.loss.clone(),
         s("--steps"),
         s(args.steps),
         s("--checkpoint-every"),
         s((args.steps / 4).max(1)),
-        s("--latent-std"),
-        s(args.latent_std.name()),
     ];
-    learner_args.extend(args.optim.to_args());
-    learner_args.extend(args.switches.to_args());
-    if args.detach_neo_target {
-        learner_args.push(s("--detach-neo-target"));
-    }
-    if args.center_input {
-        learner_args.push(s("--center-input"));
+    learner_args.extend(WorkerRecipeArgs::for_file(&recipe_file));
+    if let Some(dir) = &args.init_from {
+        learner_args.extend([s("--init-from"), s(dir.display())]);
     }
     let (mut learner, addr) = start(
         "learner",
@@ -252,19 +215,8 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
             format!("local-{i}"),
             s("--seed"),
             s(i),
-            s("--expert-mix"),
-            s(args.expert_mix),
-            s("--segments"),
-            s(args.segments),
-            s("--segment-len"),
-            s(args.segment_len),
         ];
-        if args.expert_states {
-            worker_args.push(s("--expert-states"));
-        }
-        if let Some(p) = args.near_probability {
-            worker_args.extend([s("--near-probability"), s(p)]);
-        }
+        worker_args.extend(WorkerRecipeArgs::for_file(&recipe_file));
         let (w, _) = start(
             "worker",
             &worker_args,

@@ -37,7 +37,7 @@ pub struct IngestArgs {
     #[arg(long, default_value_t = 400)]
     shards: usize,
     #[arg(long, default_value = "small")]
-    preset: String,
+    preset: neonav_model::Preset,
     #[arg(long)]
     json: bool,
 }
@@ -99,7 +99,7 @@ pub fn bench_ingest(args: IngestArgs) -> Result<()> {
     // The learner's run directory, removed when the benchmark ends, whichever way.
     let run = tempfile::tempdir().context("cannot create a temporary run directory")?;
     let mut config = LearnerConfig::new(args.data.clone(), run.path().to_path_buf());
-    config.preset = args.preset.clone();
+    config.recipe.preset = args.preset;
     config.trainer.max_steps = Some(0);
     config.replay.capacity_bytes = 1 << 30;
 

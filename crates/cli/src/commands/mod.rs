@@ -5,6 +5,7 @@ pub mod device;
 pub mod evaluation;
 pub mod ingest_bench;
 pub mod navigate;
+pub mod recipe;
 pub mod scenes;
 pub mod service;
 pub mod train;

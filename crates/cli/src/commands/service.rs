@@ -8,13 +8,12 @@ use std::time::Duration;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use neonav_learner::LearnerConfig;
-use neonav_model::Variant;
-use neonav_model::data::RolloutConfig;
 use neonav_proto::v1::{GetStatusRequest, ListCheckpointsRequest};
 use neonav_worker::WorkerConfig;
 
 use crate::commands::device::{DeviceKind, device};
-use crate::commands::train::{LatentStdArg, OptimArgs, RecipeSwitches};
+use crate::commands::recipe::{RecipeArgs, WorkerRecipeArgs};
+use crate::commands::train::init_checkpoint;
 
 pub fn runtime() -> Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_multi_thread()
@@ -133,29 +132,12 @@ pub struct LearnerArgs {
     /// valid checkpoint.
     #[arg(long)]
     run: PathBuf,
-    #[arg(long, default_value = "small")]
-    preset: String,
-    #[arg(long, default_value = "ours")]
-    variant: String,
-    /// Loss weights: reference, paper or balanced.
-    #[arg(long, default_value = "reference")]
-    loss: String,
-    /// Stop gradients through the reconstruction target φ(x_{t+1}).
-    #[arg(long)]
-    detach_neo_target: bool,
-    /// How the posterior and prior sample the latent code: exp-half (σ = exp(s/2), the
-    /// reference's) or softplus (σ = s, as the KL term reads it). A restarted learner must
-    /// name the same as its checkpoints.
-    #[arg(long, value_enum, default_value_t = LatentStdArg::ExpHalf)]
-    latent_std: LatentStdArg,
-    /// Subtract a per-pixel mean image (of the first batch's training views, kept in the
-    /// checkpoint) from every input image. A restarted learner must say the same.
-    #[arg(long)]
-    center_input: bool,
     #[command(flatten)]
-    switches: RecipeSwitches,
-    #[command(flatten)]
-    optim: OptimArgs,
+    recipe: RecipeArgs,
+    /// Start a new run from this checkpoint's weights (a checkpoint or run directory), with
+    /// fresh optimiser state. Ignored by a run that already has checkpoints.
+    #[arg(long)]
+    init_from: Option<PathBuf>,
     /// Stop training after this many updates in total (the learner keeps serving).
     #[arg(long)]
     steps: Option<u64>,
@@ -203,16 +185,8 @@ pub struct RoleTokens {
 
 pub fn run_learner(args: LearnerArgs) -> Result<()> {
     let mut config = LearnerConfig::new(args.data, args.run);
-    config.preset = args.preset;
-    config.variant = Variant::parse(&args.variant)?;
-    config.loss = args.loss;
-    config.detach_neo_target = args.detach_neo_target;
-    config.latent_std = Some(args.latent_std.into());
-    config.center_input = args.center_input;
-    config.modality = args.switches.modality.into();
-    config.fusion = args.switches.fusion.into();
-    config.init_from = args.switches.init_checkpoint()?;
-    config.optim = args.optim.config();
+    config.recipe = args.recipe.resolve()?;
+    config.init_from = init_checkpoint(args.init_from.as_deref())?;
     config.trainer.max_steps = args.steps;
     config.trainer.checkpoint_every = args.checkpoint_every;
     config.trainer.checkpoint_interval = Duration::from_secs(args.checkpoint_secs.max(1));
@@ -259,21 +233,8 @@ pub struct WorkerArgs {
     /// Rollout threads.
     #[arg(long, default_value_t = 1)]
     threads: usize,
-    /// Probability of executing the expert's action (0 on-policy, 1 behaviour cloning).
-    #[arg(long, default_value_t = 0.0)]
-    expert_mix: f64,
-    /// Share of rollout starts near the goal (default: the dataset's, 1/7).
-    #[arg(long)]
-    near_probability: Option<f64>,
-    /// Send expert-labelled states sampled around the goals instead of rollouts (the
-    /// policy snapshots are then not acted on).
-    #[arg(long)]
-    expert_states: bool,
-    /// Segments per collection round and steps per segment (one shard each).
-    #[arg(long, default_value_t = 6)]
-    segments: usize,
-    #[arg(long, default_value_t = 10)]
-    segment_len: usize,
+    #[command(flatten)]
+    recipe: WorkerRecipeArgs,
     /// Unacked shards in flight, at most.
     #[arg(long, default_value_t = 32)]
     window: usize,
@@ -293,14 +254,7 @@ pub struct WorkerArgs {
 pub fn run_worker(args: WorkerArgs) -> Result<()> {
     let mut config = WorkerConfig::new(args.learner, args.data, args.id);
     config.threads = args.threads;
-    config.rollout = RolloutConfig {
-        segments: args.segments,
-        segment_len: args.segment_len,
-        expert_mix: args.expert_mix,
-        near_probability: args.near_probability,
-        expert_states: args.expert_states,
-        ..RolloutConfig::default()
-    };
+    config.rollout = args.recipe.resolve()?.rollout;
     config.uplink.window = args.window.max(1);
     config.max_shards = args.max_shards;
     config.drain_deadline = std::time::Duration::from_secs(args.drain_deadline_secs);

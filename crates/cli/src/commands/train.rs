@@ -9,14 +9,12 @@ use neonav_env::expert::SceneExperts;
 use neonav_env::metrics::Summary;
 use neonav_env::scene::Scene;
 use neonav_model::checkpoint;
-use neonav_model::data::RolloutConfig;
 use neonav_model::evaluate::{Acting, evaluate_model_parallel, evaluate_random};
 use neonav_model::run::{TrainOptions, checkpoints_dir, train};
-use neonav_model::train::OptimConfig;
-use neonav_model::{Fusion, LatentStd, Variant};
 use serde_json::json;
 
 use crate::commands::device::{DeviceKind, device};
+use crate::commands::recipe::RecipeArgs;
 use crate::progress;
 
 #[derive(Args)]
@@ -27,15 +25,13 @@ pub struct TrainArgs {
     /// Run directory: checkpoints, metrics.jsonl.
     #[arg(long)]
     out: PathBuf,
-    /// `paper`, `small` (CPU in minutes), `pooled` (no CNN: each channel averaged to 8×8,
-    /// then two learned layers) or `tiny` (tests, 16×16 images).
-    #[arg(long, default_value = "small")]
-    preset: String,
-    /// ours, no-vg, no-cp, no-tc, neonav, td-a3c-il.
-    #[arg(long, default_value = "ours")]
-    variant: String,
     #[command(flatten)]
-    switches: RecipeSwitches,
+    recipe: RecipeArgs,
+    /// Start a new run from this checkpoint's weights (a checkpoint or run directory; an
+    /// exported one will do), with fresh optimiser state: fine-tuning. Its network must be
+    /// the one the recipe describes. Ignored by a run that already has checkpoints.
+    #[arg(long)]
+    init_from: Option<PathBuf>,
     /// Total updates (a resumed run counts its earlier ones).
     #[arg(long, default_value_t = 1000)]
     steps: u64,
@@ -55,258 +51,31 @@ pub struct TrainArgs {
     eval_data: Option<PathBuf>,
     #[arg(long, default_value_t = 100)]
     eval_tasks: usize,
-    /// Probability of executing the expert's action (0 on-policy, 1 behaviour cloning).
-    #[arg(long, default_value_t = 0.0)]
-    expert_mix: f64,
-    /// Trajectory segments per update and steps per segment (the paper: 6 × 10).
-    #[arg(long, default_value_t = 6)]
-    segments: usize,
-    #[arg(long, default_value_t = 10)]
-    segment_len: usize,
-    /// Share of training starts near the goal (default: the dataset's, 1/7; with
-    /// --expert-states the share of states within 3 actions of the goal, 0.25).
-    #[arg(long)]
-    near_probability: Option<f64>,
-    /// Train on expert-labelled states sampled around the goals (each a new home, goal and
-    /// view) instead of rollouts: segments × segment-len states per update.
-    #[arg(long)]
-    expert_states: bool,
-    #[command(flatten)]
-    optim: OptimArgs,
-    /// Loss weights: `reference` (reconstruction 0.1), `paper` (0.01) or `balanced`
-    /// (reference, with the target checker's classes balanced).
-    #[arg(long, default_value = "reference")]
-    loss: String,
-    /// Stop gradients through the reconstruction target φ(x_{t+1}).
-    #[arg(long)]
-    detach_neo_target: bool,
-    /// Weight of steps inside the success region in the target checker's loss (overrides
-    /// the one of --loss: 1 for reference and paper, 10 for balanced). Like --loss, it is
-    /// the checkpoint's in a resumed run.
-    #[arg(long)]
-    stop_weight: Option<f64>,
-    /// How the posterior and prior sample the latent code: `exp-half` (σ = exp(s/2), the
-    /// reference code's) or `softplus` (σ = s, as the KL term reads it). Part of the
-    /// network: a resumed run must name the same.
-    #[arg(long, value_enum, default_value_t = LatentStdArg::ExpHalf)]
-    latent_std: LatentStdArg,
-    /// Subtract a per-pixel mean image (of the first batch's training views, kept in the
-    /// checkpoint) from every input image. Part of the network: a resumed run must say the
-    /// same.
-    #[arg(long)]
-    center_input: bool,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     #[arg(long, value_enum, default_value_t = DeviceKind::Cpu)]
     device: DeviceKind,
 }
 
-/// Settings of the commands that train (train, learner, cluster local) beyond the paper's:
-/// the input, the fusion, and a run that starts from another's weights.
-#[derive(Args, Clone)]
-pub struct RecipeSwitches {
-    /// Input images: depth (2 channels), rgb (3) or rgb-d (5), the paper's modality study.
-    #[arg(long, value_enum, default_value_t = ModalityArg::Depth)]
-    pub modality: ModalityArg,
-    /// How each view meets the goal in the fusion: `concat` (the paper's) or `compare`
-    /// (with |f(v) − f(g)| and f(v) ⊙ f(g) beside them). Part of the network: a resumed run
-    /// must say the same.
-    #[arg(long, value_enum, default_value_t = FusionArg::Concat)]
-    pub fusion: FusionArg,
-    /// Start a new run from this checkpoint's weights (a checkpoint or run directory; an
-    /// exported one will do), with fresh optimiser state: fine-tuning. Its network must be
-    /// the one the other flags describe. Ignored by a run that already has checkpoints.
-    #[arg(long)]
-    pub init_from: Option<PathBuf>,
-}
-
-impl RecipeSwitches {
-    /// The checkpoint `--init-from` names, resolved (a run directory gives its newest).
-    pub fn init_checkpoint(&self) -> Result<Option<PathBuf>> {
-        self.init_from
-            .as_deref()
-            .map(resolve_checkpoint)
-            .transpose()
-    }
-
-    /// The same settings as command-line arguments, for a child process.
-    pub fn to_args(&self) -> Vec<String> {
-        let mut args = vec![
-            "--modality".into(),
-            self.modality.name().into(),
-            "--fusion".into(),
-            self.fusion.name().into(),
-        ];
-        if let Some(dir) = &self.init_from {
-            args.extend(["--init-from".into(), dir.display().to_string()]);
-        }
-        args
-    }
-}
-
-/// `--fusion` of the commands that train.
-#[derive(Clone, Copy, clap::ValueEnum)]
-pub enum FusionArg {
-    Concat,
-    Compare,
-}
-
-impl FusionArg {
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Concat => "concat",
-            Self::Compare => "compare",
-        }
-    }
-}
-
-impl From<FusionArg> for Fusion {
-    fn from(f: FusionArg) -> Self {
-        match f {
-            FusionArg::Concat => Fusion::Concat,
-            FusionArg::Compare => Fusion::Compare,
-        }
-    }
-}
-
-#[derive(Clone, Copy, clap::ValueEnum)]
-pub enum ModalityArg {
-    Depth,
-    Rgb,
-    #[value(name = "rgb-d")]
-    RgbD,
-}
-
-impl ModalityArg {
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Depth => "depth",
-            Self::Rgb => "rgb",
-            Self::RgbD => "rgb-d",
-        }
-    }
-}
-
-/// RMSprop's flags of the commands that train (the paper's settings by default). Like the
-/// loss weights, a resumed run keeps its checkpoint's.
-#[derive(Args, Clone)]
-pub struct OptimArgs {
-    /// RMSprop's learning rate.
-    #[arg(long, default_value_t = 1e-4)]
-    lr: f64,
-    /// Global gradient-norm clip, or `none` to leave gradients unclipped.
-    #[arg(long, default_value = "0.5", value_parser = parse_max_grad_norm)]
-    max_grad_norm: MaxGradNorm,
-}
-
-/// `--max-grad-norm`: a positive number, or `none`.
-#[derive(Clone, Copy, Debug)]
-pub struct MaxGradNorm(Option<f64>);
-
-fn parse_max_grad_norm(text: &str) -> std::result::Result<MaxGradNorm, String> {
-    if text == "none" {
-        return Ok(MaxGradNorm(None));
-    }
-    match text.parse::<f64>() {
-        Ok(v) if v.is_finite() && v > 0.0 => Ok(MaxGradNorm(Some(v))),
-        _ => Err(format!(
-            "expected a positive number or `none`, got `{text}`"
-        )),
-    }
-}
-
-impl OptimArgs {
-    pub fn config(&self) -> OptimConfig {
-        OptimConfig {
-            learning_rate: self.lr,
-            max_grad_norm: self.max_grad_norm.0,
-            ..OptimConfig::default()
-        }
-    }
-
-    /// The same settings as command-line arguments, for a child process.
-    pub fn to_args(&self) -> Vec<String> {
-        let clip = self
-            .max_grad_norm
-            .0
-            .map_or_else(|| "none".to_string(), |v| v.to_string());
-        vec![
-            "--lr".into(),
-            self.lr.to_string(),
-            "--max-grad-norm".into(),
-            clip,
-        ]
-    }
-}
-
-/// `--latent-std` of the commands that train.
-#[derive(Clone, Copy, clap::ValueEnum)]
-pub enum LatentStdArg {
-    ExpHalf,
-    Softplus,
-}
-
-impl LatentStdArg {
-    /// The value as written on a command line.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::ExpHalf => "exp-half",
-            Self::Softplus => "softplus",
-        }
-    }
-}
-
-impl From<LatentStdArg> for LatentStd {
-    fn from(s: LatentStdArg) -> Self {
-        match s {
-            LatentStdArg::ExpHalf => LatentStd::ExpHalf,
-            LatentStdArg::Softplus => LatentStd::Softplus,
-        }
-    }
-}
-
-impl From<ModalityArg> for neonav_env::Modality {
-    fn from(m: ModalityArg) -> Self {
-        match m {
-            ModalityArg::Depth => neonav_env::Modality::Depth,
-            ModalityArg::Rgb => neonav_env::Modality::Rgb,
-            ModalityArg::RgbD => neonav_env::Modality::RgbD,
-        }
-    }
+/// The checkpoint `--init-from` names, resolved (a run directory gives its newest).
+pub fn init_checkpoint(init_from: Option<&Path>) -> Result<Option<PathBuf>> {
+    init_from.map(resolve_checkpoint).transpose()
 }
 
 pub fn run_train(args: TrainArgs) -> Result<()> {
-    let variant = Variant::parse(&args.variant)?;
     let mut opts = TrainOptions::new(args.data.clone(), args.out.clone());
-    opts.preset = args.preset.clone();
-    opts.variant = variant;
-    opts.modality = args.switches.modality.into();
-    opts.loss = args.loss.clone();
-    opts.detach_neo_target = args.detach_neo_target;
-    opts.stop_weight = args.stop_weight;
-    opts.latent_std = Some(args.latent_std.into());
-    opts.center_input = args.center_input;
-    opts.fusion = args.switches.fusion.into();
+    opts.recipe = args.recipe.resolve()?;
     opts.eval_data = args.eval_data.clone();
-    if args.resume && args.switches.init_from.is_some() {
+    if args.resume && args.init_from.is_some() {
         bail!("--init-from starts a new run; it cannot be combined with --resume");
     }
-    opts.init_from = args.switches.init_checkpoint()?;
+    opts.init_from = init_checkpoint(args.init_from.as_deref())?;
     opts.steps = args.steps;
     opts.resume = args.resume;
     opts.checkpoint_every = args.checkpoint_every;
     opts.keep_checkpoints = args.keep_checkpoints;
     opts.eval_every = args.eval_every;
     opts.eval_tasks = args.eval_tasks;
-    opts.rollout = RolloutConfig {
-        segments: args.segments,
-        segment_len: args.segment_len,
-        expert_mix: args.expert_mix,
-        near_probability: args.near_probability,
-        expert_states: args.expert_states,
-        ..RolloutConfig::default()
-    };
-    opts.optim = args.optim.config();
     opts.seed = args.seed;
     let dev = device(args.device)?.autodiff();
     let bar = progress::bar(args.steps, "train");

@@ -1,0 +1,303 @@
+//! The training recipe: every setting that decides what a run learns, declared once.
+//!
+//! `neonav train`, `neonav learner`, `neonav worker` and `neonav cluster local` all take a
+//! [`Recipe`], from a JSON file (`--recipe FILE`) with flags on top. A cluster hands its
+//! processes one file, never a re-spelt list of flags, and every checkpoint keeps the recipe
+//! it was trained with (`extra.recipe` in its `meta.json`). Names are parsed here, at the
+//! edge: a misspelt preset fails before any data is read.
+
+use std::path::Path;
+use std::str::FromStr;
+
+use neonav_env::Modality;
+use serde::{Deserialize, Serialize};
+
+use crate::config::{Fusion, LatentStd, LossConfig, NetworkConfig, POOLED_GRID, Variant};
+use crate::data::RolloutConfig;
+use crate::error::{ModelError, Result};
+use crate::train::OptimConfig;
+
+/// The network's size.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Preset {
+    /// The paper's shapes.
+    Paper,
+    /// CPU training in minutes (CNN width 16, F = 128).
+    #[default]
+    Small,
+    /// No CNN: every channel averaged to 8×8, then two learned layers.
+    Pooled,
+    /// Tests: 16×16 images.
+    Tiny,
+    /// Tests: 16×16 images pooled to 4×4.
+    TinyPooled,
+}
+
+/// The named loss weights.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LossWeights {
+    /// The reference code's (reconstruction 0.1).
+    #[default]
+    Reference,
+    /// The paper's stated reconstruction weight, 0.01.
+    Paper,
+    /// The reference's, with the target checker's classes balanced.
+    Balanced,
+}
+
+/// Names of a closed set of values, for parsing and for messages.
+trait Named: Sized + Copy + 'static {
+    const ALL: &'static [Self];
+    const WHAT: &'static str;
+    fn name(self) -> &'static str;
+
+    fn parse_name(text: &str) -> std::result::Result<Self, String> {
+        Self::ALL
+            .iter()
+            .copied()
+            .find(|v| v.name() == text)
+            .ok_or_else(|| {
+                let names: Vec<&str> = Self::ALL.iter().map(|v| v.name()).collect();
+                format!(
+                    "unknown {} {text:?} (expected one of {})",
+                    Self::WHAT,
+                    names.join(", ")
+                )
+            })
+    }
+}
+
+impl Named for Preset {
+    const ALL: &'static [Self] = &[
+        Self::Paper,
+        Self::Small,
+        Self::Pooled,
+        Self::Tiny,
+        Self::TinyPooled,
+    ];
+    const WHAT: &'static str = "preset";
+    fn name(self) -> &'static str {
+        match self {
+            Self::Paper => "paper",
+            Self::Small => "small",
+            Self::Pooled => "pooled",
+            Self::Tiny => "tiny",
+            Self::TinyPooled => "tiny-pooled",
+        }
+    }
+}
+
+impl Named for LossWeights {
+    const ALL: &'static [Self] = &[Self::Reference, Self::Paper, Self::Balanced];
+    const WHAT: &'static str = "loss weights";
+    fn name(self) -> &'static str {
+        match self {
+            Self::Reference => "reference",
+            Self::Paper => "paper",
+            Self::Balanced => "balanced",
+        }
+    }
+}
+
+impl Named for Fusion {
+    const ALL: &'static [Self] = &[Self::Concat, Self::Compare];
+    const WHAT: &'static str = "fusion";
+    fn name(self) -> &'static str {
+        match self {
+            Self::Concat => "concat",
+            Self::Compare => "compare",
+        }
+    }
+}
+
+impl Named for LatentStd {
+    const ALL: &'static [Self] = &[Self::ExpHalf, Self::Softplus];
+    const WHAT: &'static str = "latent std";
+    fn name(self) -> &'static str {
+        match self {
+            Self::ExpHalf => "exp-half",
+            Self::Softplus => "softplus",
+        }
+    }
+}
+
+/// `FromStr` (what clap parses with) and `name` for each closed set.
+macro_rules! named_from_str {
+    ($($t:ty),*) => {$(
+        impl FromStr for $t {
+            type Err = String;
+            fn from_str(text: &str) -> std::result::Result<Self, String> {
+                <$t as Named>::parse_name(text)
+            }
+        }
+        impl $t {
+            /// The value as a file or command line spells it.
+            pub fn as_str(self) -> &'static str {
+                <$t as Named>::name(self)
+            }
+        }
+    )*};
+}
+named_from_str!(Preset, LossWeights, Fusion, LatentStd);
+
+impl Preset {
+    /// The network sizes of this preset.
+    pub fn network(self) -> NetworkConfig {
+        match self {
+            Self::Paper => NetworkConfig::new(),
+            Self::Small => NetworkConfig::new().with_cnn_width(16).with_feature(128),
+            Self::Pooled => NetworkConfig::new()
+                .with_feature(256)
+                .with_pooled_grid(Some(POOLED_GRID)),
+            Self::Tiny => NetworkConfig::new()
+                .with_image_size(16)
+                .with_cnn_width(4)
+                .with_feature(16),
+            Self::TinyPooled => Self::Tiny.network().with_pooled_grid(Some(4)),
+        }
+    }
+}
+
+impl LossWeights {
+    pub fn config(self) -> LossConfig {
+        match self {
+            Self::Reference => LossConfig::reference(),
+            Self::Paper => LossConfig::paper(),
+            Self::Balanced => LossConfig::balanced(),
+        }
+    }
+}
+
+/// Parses a variant name (`ours`, `no-vg`, …) for a command line.
+pub fn parse_variant(text: &str) -> std::result::Result<Variant, String> {
+    Variant::parse(text).map_err(|e| e.to_string())
+}
+
+/// Parses a modality name (`depth`, `rgb`, `rgb-d`) for a command line.
+pub fn parse_modality(text: &str) -> std::result::Result<Modality, String> {
+    serde_json::from_value(serde_json::Value::String(text.into()))
+        .map_err(|_| format!("unknown modality {text:?} (expected one of depth, rgb, rgb-d)"))
+}
+
+/// Everything that decides what a run learns. Every field has the paper-faithful default,
+/// so a recipe file names only what it changes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Recipe {
+    pub preset: Preset,
+    pub variant: Variant,
+    /// The input images (RGB and RGB-D need a dataset with RGB images).
+    pub modality: Modality,
+    /// How each view meets the goal in the fusion.
+    pub fusion: Fusion,
+    pub loss: LossWeights,
+    /// Overrides the loss weights' stop-class weight in the target checker's BCE.
+    pub stop_weight: Option<f64>,
+    /// Stop gradients through the reconstruction target φ(x_{t+1}).
+    pub detach_neo_target: bool,
+    /// How the Gaussian heads sample the latent code.
+    pub latent_std: LatentStd,
+    /// Centre the input by a mean image of training views (see `Encoder::input_mean`).
+    pub center_input: bool,
+    pub optim: OptimConfig,
+    /// What each update is made of: rollout segments or sampled expert states.
+    pub rollout: RolloutConfig,
+}
+
+impl Default for Recipe {
+    fn default() -> Self {
+        Self {
+            preset: Preset::Small,
+            variant: Variant::Ours,
+            modality: Modality::Depth,
+            fusion: Fusion::Concat,
+            loss: LossWeights::Reference,
+            stop_weight: None,
+            detach_neo_target: false,
+            latent_std: LatentStd::ExpHalf,
+            center_input: false,
+            optim: OptimConfig::default(),
+            rollout: RolloutConfig::default(),
+        }
+    }
+}
+
+impl Recipe {
+    /// Reads a recipe file (JSON); fields it leaves out keep their defaults, fields it
+    /// does not know are refused by name.
+    pub fn load(path: &Path) -> Result<Recipe> {
+        let text = std::fs::read_to_string(path).map_err(|e| ModelError::io(path, e))?;
+        let recipe: Recipe = serde_json::from_str(&text)
+            .map_err(|e| ModelError::Config(format!("{}: not a recipe: {e}", path.display())))?;
+        recipe.check().map_err(|e| match e {
+            ModelError::Config(reason) => {
+                ModelError::Config(format!("{}: {reason}", path.display()))
+            }
+            other => other,
+        })?;
+        Ok(recipe)
+    }
+
+    /// Writes the recipe as JSON (what `load` reads).
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let text = serde_json::to_string_pretty(self)
+            .map_err(|e| ModelError::Config(format!("cannot write a recipe: {e}")))?;
+        std::fs::write(path, text + "\n").map_err(|e| ModelError::io(path, e))
+    }
+
+    /// Refuses settings no run can train with, naming the field.
+    pub fn check(&self) -> Result<()> {
+        self.optim.check()?;
+        self.loss_config()?;
+        let r = &self.rollout;
+        if r.segments == 0 || r.segment_len == 0 {
+            return Err(ModelError::Config(
+                "rollout.segments and rollout.segment_len must be at least 1".into(),
+            ));
+        }
+        if !(0.0..=1.0).contains(&r.expert_mix) {
+            return Err(ModelError::Config(format!(
+                "rollout.expert_mix {} is outside [0, 1]",
+                r.expert_mix
+            )));
+        }
+        if let Some(p) = r.near_probability
+            && !(0.0..=1.0).contains(&p)
+        {
+            return Err(ModelError::Config(format!(
+                "rollout.near_probability {p} is outside [0, 1]"
+            )));
+        }
+        Ok(())
+    }
+
+    /// The network this recipe trains.
+    pub fn network(&self) -> NetworkConfig {
+        self.preset
+            .network()
+            .with_variant(self.variant)
+            .with_modality(self.modality)
+            .with_latent_std(LatentStd::recorded(Some(self.latent_std)))
+            .with_center_input(NetworkConfig::recorded_centering(self.center_input))
+            .with_fusion(Fusion::recorded(self.fusion))
+    }
+
+    /// The named loss weights with the recipe's overrides.
+    pub fn loss_config(&self) -> Result<LossConfig> {
+        let mut weights = self
+            .loss
+            .config()
+            .with_detach_neo_target(self.detach_neo_target);
+        if let Some(w) = self.stop_weight {
+            if !(w.is_finite() && w > 0.0) {
+                return Err(ModelError::Config(format!(
+                    "stop_weight must be a positive number, got {w}"
+                )));
+            }
+            weights.stop_weight = w;
+        }
+        Ok(weights)
+    }
+}
