@@ -396,6 +396,38 @@ fn a_recipe_file_with_flags_on_top_is_what_the_checkpoint_keeps() {
 }
 
 #[test]
+fn recipe_prints_what_a_file_and_flags_resolve_to_and_check_args_parses_without_running() {
+    let shipped = concat!(env!("CARGO_MANIFEST_DIR"), "/../../recipes/transfer.json");
+    let out = ok(&["recipe", "--recipe", shipped, "--lr", "3e-4"]);
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["preset"], "pooled");
+    assert_eq!(v["optim"]["learning_rate"], 3e-4);
+    assert_eq!(v["rollout"]["segments"], 256);
+    let err = fails(&["recipe", "--segments", "0"]);
+    assert!(err.contains("segments"), "{err}");
+
+    let out = ok(&[
+        "check-args",
+        "--",
+        "worker",
+        "--learner=http://learner:50051",
+        "--data=/data",
+        "--id=w",
+    ]);
+    assert!(out.starts_with("ok: neonav worker"), "{out}");
+    let err = fails(&[
+        "check-args",
+        "--",
+        "worker",
+        "--learner=x",
+        "--data=/d",
+        "--id=w",
+        "--nope",
+    ]);
+    assert!(err.contains("--nope"), "{err}");
+}
+
+#[test]
 fn bench_render_prints_its_figures_as_json() {
     let out = ok(&[
         "bench",

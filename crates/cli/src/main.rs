@@ -58,6 +58,28 @@ enum Command {
     /// Benchmarks that print figures.
     #[command(subcommand)]
     Bench(commands::bench::BenchCommand),
+    /// Print the training recipe that a recipe file and flags resolve to, as JSON (what
+    /// `--recipe` reads), or refuse it with the reason.
+    Recipe(commands::recipe::RecipeArgs),
+    /// Check that a command line parses, without running it: `neonav check-args -- worker
+    /// --learner …`. Deployment checks run every container's arguments through it.
+    #[command(hide = true)]
+    CheckArgs {
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
+}
+
+/// Parses `args` as a `neonav` command line; the error is clap's own message.
+fn check_args(args: &[String]) -> anyhow::Result<()> {
+    let line = std::iter::once("neonav".to_string()).chain(args.iter().cloned());
+    match Cli::try_parse_from(line) {
+        Ok(_) => {
+            println!("ok: neonav {}", args.join(" "));
+            Ok(())
+        }
+        Err(e) => anyhow::bail!("neonav {}: {}", args.join(" "), e.render()),
+    }
 }
 
 #[derive(clap::Args)]
@@ -93,6 +115,8 @@ fn main() -> std::process::ExitCode {
         Command::Cluster(cmd) => commands::cluster::run(cmd),
         Command::Evaluator(args) => commands::evaluation::run_evaluator(args),
         Command::Checkpoint(cmd) => commands::service::run_checkpoint(cmd),
+        Command::Recipe(args) => commands::recipe::print(&args),
+        Command::CheckArgs { args } => check_args(&args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -194,3 +194,9 @@ fn base(file: Option<&Path>) -> Result<Recipe> {
         None => Ok(Recipe::default()),
     }
 }
+
+/// `neonav recipe`: the resolved recipe as JSON.
+pub fn print(args: &RecipeArgs) -> Result<()> {
+    println!("{}", serde_json::to_string_pretty(&args.resolve()?)?);
+    Ok(())
+}
