@@ -18,7 +18,7 @@ use tokio::sync::mpsc;
 use tonic::{Request, Response, Status};
 
 use crate::error::EvaluatorError;
-use crate::store::{Job, JobSpec, Row, State, StoreHandle};
+use crate::store::{DEFAULT_PAGE_SIZE, Job, JobSpec, MAX_PAGE_SIZE, Row, State, StoreHandle};
 
 use neonav_proto::serving::ResponseStream;
 
@@ -253,16 +253,41 @@ impl Evaluator for EvaluatorService {
 
     async fn list_evaluations(
         &self,
-        _request: Request<ListEvaluationsRequest>,
+        request: Request<ListEvaluationsRequest>,
     ) -> Result<Response<ListEvaluationsResponse>, Status> {
-        let evaluations = self
-            .store
-            .list_with_metrics()
-            .await
-            .map_err(internal)?
+        let request = request.into_inner();
+        let size = match request.page_size as usize {
+            0 => DEFAULT_PAGE_SIZE,
+            n if n > MAX_PAGE_SIZE => {
+                return Err(Status::invalid_argument(format!(
+                    "page_size: {n} is more than {MAX_PAGE_SIZE}"
+                )));
+            }
+            n => n,
+        };
+        let before = match request.page_token.as_str() {
+            "" => None,
+            token => Some(
+                token
+                    .parse::<i64>()
+                    .ok()
+                    .filter(|&t| t > 0)
+                    .ok_or_else(|| {
+                        Status::invalid_argument(format!(
+                            "page_token: {token:?} is not a token this evaluator gave"
+                        ))
+                    })?,
+            ),
+        };
+        let page = self.store.page(before, size).await.map_err(internal)?;
+        let evaluations = page
+            .jobs
             .iter()
             .map(|(job, per_scene)| evaluation(job, per_scene, &[]))
             .collect();
-        Ok(Response::new(ListEvaluationsResponse { evaluations }))
+        Ok(Response::new(ListEvaluationsResponse {
+            evaluations,
+            next_page_token: page.next.map(|seq| seq.to_string()).unwrap_or_default(),
+        }))
     }
 }

@@ -137,7 +137,11 @@ enum Command {
     Get(String, oneshot::Sender<Result<Option<JobWithRows>>>),
     Job(String, oneshot::Sender<Result<Option<Job>>>),
     List(oneshot::Sender<Result<Vec<Job>>>),
-    ListWithMetrics(oneshot::Sender<Result<Vec<JobWithMetrics>>>),
+    Page {
+        before: Option<i64>,
+        size: usize,
+        reply: oneshot::Sender<Result<JobPage>>,
+    },
     Unfinished(oneshot::Sender<Result<Vec<Job>>>),
     Evaluated(oneshot::Sender<Result<BTreeSet<String>>>),
 }
@@ -183,6 +187,53 @@ CREATE TABLE IF NOT EXISTS episodes (
 );
 ";
 
+/// Per (job, scene) sums of the episode rows, kept up to date with every chunk of rows
+/// stored, so that listing jobs reads one row per scene instead of every episode.
+const SUMMARIES: &str = "
+CREATE TABLE scene_summaries (
+    job TEXT NOT NULL,
+    scene TEXT NOT NULL,
+    episodes INTEGER NOT NULL,
+    success REAL NOT NULL,
+    spl REAL NOT NULL,
+    collisions REAL NOT NULL,
+    PRIMARY KEY (job, scene)
+);
+";
+
+/// Recomputes the summary of one (job, scene) from its rows.
+const RESUMMARISE: &str = "INSERT OR REPLACE INTO scene_summaries (job, scene, episodes, success, spl, collisions) SELECT job, scene, COUNT(*), SUM(success), SUM(spl), SUM(collisions) FROM episodes WHERE job = ?1 AND scene = ?2 GROUP BY job, scene";
+
+/// Creates the summaries table of a store that predates it, from the rows it holds.
+fn add_summaries(conn: &Connection) -> rusqlite::Result<()> {
+    let present: i64 = conn.query_row(
+        "SELECT COUNT(*) FROM sqlite_master WHERE type = 'table' AND name = 'scene_summaries'",
+        [],
+        |r| r.get(0),
+    )?;
+    if present == 0 {
+        conn.execute_batch(SUMMARIES)?;
+        let built = conn.execute(
+            "INSERT INTO scene_summaries (job, scene, episodes, success, spl, collisions) SELECT job, scene, COUNT(*), SUM(success), SUM(spl), SUM(collisions) FROM episodes GROUP BY job, scene",
+            [],
+        )?;
+        tracing::debug!(summaries = built, "results store: scene summaries built");
+    }
+    Ok(())
+}
+
+/// The most jobs one page of a listing holds, and how many a page holds when the caller
+/// does not say.
+pub const MAX_PAGE_SIZE: usize = 1000;
+pub const DEFAULT_PAGE_SIZE: usize = 100;
+
+/// One page of jobs, newest first, and where the next page starts (`None` after the last).
+#[derive(Debug, Clone, PartialEq)]
+pub struct JobPage {
+    pub jobs: Vec<JobWithMetrics>,
+    pub next: Option<i64>,
+}
+
 /// Columns added after the first schema (`SCHEMA`), with the definition that gives a store
 /// written before them its old behaviour (0.5 is `DEFAULT_STOP_THRESHOLD`, the only
 /// threshold there was). A new store gets them the same way.
@@ -203,7 +254,7 @@ fn add_missing_columns(conn: &Connection) -> rusqlite::Result<()> {
     Ok(())
 }
 
-const JOB_COLUMNS: &str = "id, checkpoint, split, tasks, seed, greedy, state, step, variant, total, error, created, (SELECT COUNT(*) FROM episodes e WHERE e.job = jobs.id), stop_threshold";
+const JOB_COLUMNS: &str = "id, checkpoint, split, tasks, seed, greedy, state, step, variant, total, error, created, (SELECT COALESCE(SUM(episodes), 0) FROM scene_summaries s WHERE s.job = jobs.id), stop_threshold, seq";
 
 fn job_from_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<Job> {
     Ok(Job {
@@ -290,37 +341,48 @@ impl Store {
         stmt.query_map([], job_from_row)?.collect()
     }
 
-    /// Every job, newest first, with per-scene metrics computed in one grouped query
-    /// instead of reading every episode row of every job.
-    fn jobs_with_metrics(&self) -> rusqlite::Result<Vec<JobWithMetrics>> {
-        let mut per_job: BTreeMap<String, BTreeMap<String, Metrics>> = BTreeMap::new();
-        let mut stmt = self.conn.prepare(
-            "SELECT job, scene, COUNT(*), AVG(success), AVG(spl), AVG(collisions) FROM episodes GROUP BY job, scene",
+    /// One job's per-scene metrics, from its summaries.
+    fn scene_metrics(&self, job: &str) -> rusqlite::Result<BTreeMap<String, Metrics>> {
+        let mut stmt = self.conn.prepare_cached(
+            "SELECT scene, episodes, success, spl, collisions FROM scene_summaries WHERE job = ?1",
         )?;
-        let groups = stmt.query_map([], |r| {
+        stmt.query_map([job], |r| {
+            let episodes = r.get::<_, i64>(1)?.max(0) as usize;
+            let mean = |sum: f64| sum / episodes.max(1) as f64;
             Ok((
                 r.get::<_, String>(0)?,
-                r.get::<_, String>(1)?,
                 Metrics {
-                    episodes: r.get::<_, i64>(2)? as usize,
-                    success: r.get(3)?,
-                    spl: r.get(4)?,
-                    collisions: r.get(5)?,
+                    episodes,
+                    success: mean(r.get(2)?),
+                    spl: mean(r.get(3)?),
+                    collisions: mean(r.get(4)?),
                 },
             ))
-        })?;
-        for group in groups {
-            let (job, scene, metrics) = group?;
-            per_job.entry(job).or_default().insert(scene, metrics);
-        }
-        Ok(self
-            .jobs("")?
+        })?
+        .collect()
+    }
+
+    /// Up to `size` jobs older than `before` (a job's `seq`; `None`: from the newest),
+    /// newest first, with their per-scene metrics.
+    fn page(&self, before: Option<i64>, size: usize) -> rusqlite::Result<JobPage> {
+        let mut stmt = self.conn.prepare_cached(&format!(
+            "SELECT {JOB_COLUMNS} FROM jobs WHERE seq < ?1 ORDER BY seq DESC LIMIT ?2"
+        ))?;
+        let mut rows: Vec<(Job, i64)> = stmt
+            .query_map(params![before.unwrap_or(i64::MAX), size as i64 + 1], |r| {
+                Ok((job_from_row(r)?, r.get::<_, i64>(14)?))
+            })?
+            .collect::<rusqlite::Result<_>>()?;
+        let next = (rows.len() > size).then(|| rows[size - 1].1);
+        rows.truncate(size);
+        let jobs = rows
             .into_iter()
-            .map(|job| {
-                let scenes = per_job.remove(&job.id).unwrap_or_default();
-                (job, scenes)
+            .map(|(job, _)| {
+                let scenes = self.scene_metrics(&job.id)?;
+                Ok((job, scenes))
             })
-            .collect())
+            .collect::<rusqlite::Result<_>>()?;
+        Ok(JobPage { jobs, next })
     }
 
     fn add_rows(&mut self, id: &str, rows: &[Row]) -> rusqlite::Result<()> {
@@ -340,6 +402,12 @@ impl Store {
                     r.actions,
                     r.shortest
                 ])?;
+            }
+            // A resumed job may store a chunk again; recomputing keeps the sums exact.
+            let scenes: BTreeSet<&str> = rows.iter().map(|r| r.scene.as_str()).collect();
+            let mut resummarise = tx.prepare(RESUMMARISE)?;
+            for scene in scenes {
+                resummarise.execute(params![id, scene])?;
             }
         }
         tx.commit()
@@ -389,8 +457,12 @@ impl Store {
             Command::List(reply) => {
                 let _ = reply.send(self.jobs("").map_err(err));
             }
-            Command::ListWithMetrics(reply) => {
-                let _ = reply.send(self.jobs_with_metrics().map_err(err));
+            Command::Page {
+                before,
+                size,
+                reply,
+            } => {
+                let _ = reply.send(self.page(before, size).map_err(err));
             }
             Command::Unfinished(reply) => {
                 let _ = reply.send(
@@ -432,6 +504,7 @@ impl StoreHandle {
             .map_err(db_err(path))?;
         conn.execute_batch(SCHEMA).map_err(db_err(path))?;
         add_missing_columns(&conn).map_err(db_err(path))?;
+        add_summaries(&conn).map_err(db_err(path))?;
         let mut store = Store {
             conn,
             path: path.to_path_buf(),
@@ -512,9 +585,17 @@ impl StoreHandle {
     pub async fn list(&self) -> Result<Vec<Job>> {
         self.ask(Command::List).await
     }
-    /// Every job, newest first, with its per-scene metrics (no episode rows).
-    pub async fn list_with_metrics(&self) -> Result<Vec<JobWithMetrics>> {
-        self.ask(Command::ListWithMetrics).await
+    /// Up to `size` jobs (at most [`MAX_PAGE_SIZE`]) older than the job with sequence
+    /// number `before` (`None`: from the newest), newest first, each with its per-scene
+    /// metrics from the stored summaries (no episode rows are read).
+    pub async fn page(&self, before: Option<i64>, size: usize) -> Result<JobPage> {
+        let size = size.clamp(1, MAX_PAGE_SIZE);
+        self.ask(|reply| Command::Page {
+            before,
+            size,
+            reply,
+        })
+        .await
     }
     /// Queued and running jobs, oldest first.
     pub async fn unfinished(&self) -> Result<Vec<Job>> {

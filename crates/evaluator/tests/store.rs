@@ -1,5 +1,6 @@
-//! The results store's listing aggregates episodes in the database; its figures must be the
-//! ones computed from the rows themselves.
+//! The results store's listing reads per-scene summaries kept beside the episode rows; its
+//! figures must be the ones computed from the rows themselves, page after page, whatever
+//! order the rows came in and however often a chunk was stored again.
 
 use neonav_env::metrics::{Metrics, Summary};
 use neonav_evaluator::store::{JobSpec, Row, StoreHandle};
@@ -53,7 +54,18 @@ async fn listed_metrics_equal_those_of_the_stored_rows() {
             .unwrap();
     }
 
-    let listed = store.list_with_metrics().await.unwrap();
+    // A resumed job stores a chunk again: the summaries must not count it twice.
+    let (again, id) = (store.clone(), first.id.clone());
+    tokio::task::spawn_blocking(move || {
+        again.add_rows_blocking(&id, vec![row("test_000", 1, false, 0.0, 3)])
+    })
+    .await
+    .unwrap()
+    .unwrap();
+
+    let page = store.page(None, 100).await.unwrap();
+    assert_eq!(page.next, None);
+    let listed = page.jobs;
     let ids: Vec<&str> = listed.iter().map(|(job, _)| job.id.as_str()).collect();
     assert_eq!(ids, [&empty.id, &second.id, &first.id], "newest first");
     for (job, per_scene) in &listed {
@@ -135,4 +147,66 @@ async fn a_store_written_before_the_stop_threshold_reads_its_jobs_at_the_default
     // Opening again finds the column and leaves the rows as they are.
     let store = StoreHandle::open(&path).unwrap();
     assert_eq!(store.job(&new.id).await.unwrap().unwrap().spec, asked);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn jobs_list_a_page_at_a_time_newest_first() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = StoreHandle::open(&dir.path().join("results.sqlite")).unwrap();
+    let mut ids = Vec::new();
+    for i in 0..5 {
+        ids.push(
+            store
+                .create(spec(&format!("step-{i:010}")))
+                .await
+                .unwrap()
+                .id,
+        );
+    }
+    ids.reverse();
+    let mut seen = Vec::new();
+    let mut before = None;
+    let mut pages = 0;
+    loop {
+        let page = store.page(before, 2).await.unwrap();
+        assert!(page.jobs.len() <= 2);
+        seen.extend(page.jobs.into_iter().map(|(job, _)| job.id));
+        pages += 1;
+        match page.next {
+            Some(next) => before = Some(next),
+            None => break,
+        }
+    }
+    assert_eq!((seen, pages), (ids, 3));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_store_written_before_the_summaries_gets_them_from_its_rows() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("results.sqlite");
+    {
+        let store = StoreHandle::open(&path).unwrap();
+        let job = store.create(spec("step-0000000100")).await.unwrap();
+        let rows = vec![
+            row("test_000", 0, true, 0.5, 2),
+            row("test_000", 1, false, 0.0, 4),
+        ];
+        tokio::task::spawn_blocking(move || store.add_rows_blocking(&job.id, rows))
+            .await
+            .unwrap()
+            .unwrap();
+    }
+    rusqlite::Connection::open(&path)
+        .unwrap()
+        .execute_batch("DROP TABLE scene_summaries")
+        .unwrap();
+    let store = StoreHandle::open(&path).unwrap();
+    let listed = store.page(None, 10).await.unwrap().jobs;
+    let (job, per_scene) = &listed[0];
+    assert_eq!(job.episodes_done, 2);
+    let m = per_scene["test_000"];
+    assert_eq!(
+        (m.episodes, m.success, m.spl, m.collisions),
+        (2, 0.5, 0.25, 3.0)
+    );
 }

@@ -294,12 +294,24 @@ pub fn run_remote(cmd: RemoteEval) -> Result<()> {
                 auth,
             } => {
                 let mut client = evaluator_client(&evaluator, &auth).await?;
-                let list = client
-                    .list_evaluations(ListEvaluationsRequest {})
-                    .await
-                    .map_err(status_error)?
-                    .into_inner();
-                for e in list.evaluations {
+                let mut evaluations = Vec::new();
+                let mut page_token = String::new();
+                loop {
+                    let page = client
+                        .list_evaluations(ListEvaluationsRequest {
+                            page_size: 0,
+                            page_token,
+                        })
+                        .await
+                        .map_err(status_error)?
+                        .into_inner();
+                    evaluations.extend(page.evaluations);
+                    if page.next_page_token.is_empty() {
+                        break;
+                    }
+                    page_token = page.next_page_token;
+                }
+                for e in evaluations {
                     if json {
                         println!("{}", evaluation_json(&e, false));
                     } else {
