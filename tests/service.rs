@@ -445,10 +445,8 @@ fn malformed_shards_get_invalid_argument_naming_the_field_and_training_goes_on()
     d.steps[0].panorama = vec![0, 0, 7, 0];
     cases.push(("payload.steps[0].panorama[2]", seal(4, &d)));
     let mut s = seal(5, &shard_data());
-    let mut sum = s.payload_sha256.to_vec();
-    sum[0] ^= 1;
-    s.payload_sha256 = sum.into();
-    cases.push(("payload_sha256", s));
+    s.payload_crc32c = s.payload_crc32c.map(|c| c ^ 1);
+    cases.push(("payload_crc32c", s));
     let mut d = shard_data();
     d.observations = vec![d.observations[0].clone(); 8];
     d.scene = "x".repeat(17 << 20);

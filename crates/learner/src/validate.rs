@@ -2,6 +2,7 @@
 //! answered with INVALID_ARGUMENT naming the field (`payload.steps[3].label`), counted, and
 //! dropped, and the stream that carried it keeps going.
 
+use bytes::Bytes;
 use neonav_env::scene::{Modality, Resolution, model_input_into};
 use neonav_env::{Action, NUM_ACTIONS};
 use neonav_model::batch::ImageSource;
@@ -45,8 +46,12 @@ impl std::fmt::Display for Rejection {
 /// One observation as the shard carried it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct StoredObservation {
-    pub depth_mm: Vec<u16>,
-    pub rgb: Option<Vec<u8>>,
+    /// Depth in millimetres, u16 little-endian: a slice of the shard's payload as it
+    /// arrived, kept without a copy (the buffer tonic filled is the replay's storage; it
+    /// may hold the start of the next message too, a read chunk that the replay's byte
+    /// count leaves out).
+    pub depth_le: Bytes,
+    pub rgb: Option<Bytes>,
 }
 
 /// A shard that passed validation, ready for the replay. Its steps name observations by
@@ -76,7 +81,7 @@ impl ImageSource for ValidShard {
     fn model_input_into(&self, index: u32, modality: Modality, out: &mut Vec<f32>) -> Option<()> {
         let o = self.observations.get(index as usize)?;
         model_input_into(
-            &o.depth_mm,
+            &depth_from_le_bytes(&o.depth_le),
             o.rgb.as_deref(),
             self.max_depth_m,
             modality,
@@ -103,6 +108,19 @@ pub fn check_envelope(shard: &Shard, limits: &Limits) -> Result<(), Rejection> {
             ),
         ));
     }
+    let corrupted = "does not match the payload (corrupted in transit?)";
+    if let Some(crc) = shard.payload_crc32c {
+        if crc32c::crc32c(&shard.payload) != crc {
+            return Err(Rejection::new("payload_crc32c", corrupted));
+        }
+        return Ok(());
+    }
+    if shard.payload_sha256.is_empty() {
+        return Err(Rejection::new(
+            "payload_crc32c",
+            "is missing, and so is payload_sha256: a shard carries one of them",
+        ));
+    }
     if shard.payload_sha256.len() != 32 {
         return Err(Rejection::new(
             "payload_sha256",
@@ -110,10 +128,7 @@ pub fn check_envelope(shard: &Shard, limits: &Limits) -> Result<(), Rejection> {
         ));
     }
     if Sha256::digest(&shard.payload).as_slice() != &shard.payload_sha256[..] {
-        return Err(Rejection::new(
-            "payload_sha256",
-            "does not match the payload (corrupted in transit?)",
-        ));
+        return Err(Rejection::new("payload_sha256", corrupted));
     }
     Ok(())
 }
@@ -143,6 +158,21 @@ fn index(field: impl FnOnce() -> String, i: u32, len: usize) -> Result<u32, Reje
 }
 
 /// Decodes and checks the payload of a shard whose envelope passed `check_envelope`.
+/// Little-endian u16 pixels from their bytes (an even count): one copy on little-endian
+/// machines, where the wire's order is the memory's. Batches read images this way, a few
+/// kilobytes each; the replay keeps the bytes as they came.
+fn depth_from_le_bytes(bytes: &[u8]) -> Vec<u16> {
+    let mut depth = vec![0u16; bytes.len() / 2];
+    if cfg!(target_endian = "little") {
+        bytemuck::cast_slice_mut::<u16, u8>(&mut depth).copy_from_slice(bytes);
+    } else {
+        for (d, c) in depth.iter_mut().zip(bytes.chunks_exact(2)) {
+            *d = u16::from_le_bytes([c[0], c[1]]);
+        }
+    }
+    depth
+}
+
 pub fn validate(shard: &Shard, limits: &Limits) -> Result<ValidShard, Rejection> {
     check_envelope(shard, limits)?;
     let data = ShardData::decode(shard.payload.clone())
@@ -196,7 +226,7 @@ pub fn validate(shard: &Shard, limits: &Limits) -> Result<ValidShard, Rejection>
                 ));
             }
             0 => None,
-            len if len == 3 * pixels => Some(o.rgb.to_vec()),
+            len if len == 3 * pixels => Some(o.rgb.clone()),
             len => {
                 return Err(Rejection::new(
                     format!("payload.observations[{i}].rgb"),
@@ -204,13 +234,11 @@ pub fn validate(shard: &Shard, limits: &Limits) -> Result<ValidShard, Rejection>
                 ));
             }
         };
-        let depth_mm: Vec<u16> = o
-            .depth_mm
-            .chunks_exact(2)
-            .map(|c| u16::from_le_bytes([c[0], c[1]]))
-            .collect();
-        bytes += depth_mm.len() * 2 + rgb.as_ref().map_or(0, Vec::len);
-        observations.push(StoredObservation { depth_mm, rgb });
+        bytes += o.depth_mm.len() + rgb.as_ref().map_or(0, Bytes::len);
+        observations.push(StoredObservation {
+            depth_le: o.depth_mm.clone(),
+            rgb,
+        });
     }
     if data.steps.is_empty() || data.steps.len() > limits.max_steps {
         return Err(Rejection::new(

@@ -28,6 +28,7 @@ fn sealed(payload: Vec<u8>) -> Shard {
         incarnation: 1,
         sequence: 1,
         payload_sha256: Sha256::digest(&payload).to_vec().into(),
+        payload_crc32c: None,
         payload: payload.into(),
     }
 }
@@ -109,6 +110,7 @@ proptest! {
         sequence in any::<u64>(),
         payload in proptest::collection::vec(any::<u8>(), 0..512),
         sha in proptest::collection::vec(any::<u8>(), 0..40),
+        crc in proptest::option::of(any::<u32>()),
     ) {
         let shard = Shard {
             worker_id,
@@ -116,6 +118,7 @@ proptest! {
             sequence,
             payload: payload.into(),
             payload_sha256: sha.into(),
+            payload_crc32c: crc,
         };
         if let Err(r) = validate(&shard, &limits()) {
             assert_named(&r);
@@ -192,4 +195,22 @@ proptest! {
 fn the_generated_valid_shard_passes() {
     // The mutations above start from a shard that is itself accepted.
     validate(&sealed(valid_data(4).encode_to_vec()), &limits()).unwrap();
+}
+
+#[test]
+fn a_crc32c_checksum_is_checked_before_and_instead_of_sha256() {
+    let payload = valid_data(4).encode_to_vec();
+    let mut shard = sealed(payload.clone());
+    shard.payload_sha256 = Default::default();
+    shard.payload_crc32c = Some(crc32c::crc32c(&payload));
+    assert!(validate(&shard, &limits()).is_ok());
+    shard.payload_crc32c = shard.payload_crc32c.map(|c| c ^ 1);
+    let r = validate(&shard, &limits()).unwrap_err();
+    assert_eq!(r.field, "payload_crc32c");
+    shard.payload_crc32c = None;
+    let r = validate(&shard, &limits()).unwrap_err();
+    assert!(
+        r.field == "payload_crc32c" && r.message.contains("payload_sha256"),
+        "{r:?}"
+    );
 }

@@ -9,7 +9,6 @@ use neonav_env::scene::Scene;
 use neonav_model::data::{Segment, Step};
 use neonav_proto::v1::{Observation, Shard, ShardData, ShardStep};
 use prost::Message;
-use sha2::{Digest, Sha256};
 
 /// Who sends a shard: the worker's name and this process's incarnation.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -46,7 +45,8 @@ pub fn seal(sender: &Sender, sequence: u64, data: &ShardData) -> Shard {
         worker_id: sender.worker_id.clone(),
         incarnation: sender.incarnation,
         sequence,
-        payload_sha256: Sha256::digest(&payload).to_vec().into(),
+        payload_crc32c: Some(crc32c::crc32c(&payload)),
+        payload_sha256: Default::default(),
         payload: payload.into(),
     }
 }
