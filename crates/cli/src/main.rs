@@ -5,6 +5,7 @@ mod commands;
 mod logging;
 mod plot;
 mod progress;
+mod results;
 
 use clap::{Parser, Subcommand};
 

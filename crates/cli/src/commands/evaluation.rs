@@ -6,6 +6,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
+use neonav_env::metrics::Metrics;
 use neonav_evaluator::{EvaluatorConfig, Follow};
 use neonav_proto::auth::Evaluator;
 use neonav_proto::v1::{
@@ -17,6 +18,7 @@ use tokio_stream::StreamExt;
 use crate::commands::device::{DeviceKind, device};
 use crate::commands::service::{Auth, MetricsArgs, ServerTlsArgs, runtime, shutdown_signal};
 use crate::progress;
+use crate::results::{EpisodeRow, metrics_table, write_episodes_csv};
 
 #[derive(Args)]
 pub struct EvaluatorArgs {
@@ -182,6 +184,16 @@ pub fn evaluation_json(e: &Evaluation, with_rows: bool) -> serde_json::Value {
     v
 }
 
+/// The wire's metrics as the environment's.
+fn metrics_of(m: neonav_proto::v1::Metrics) -> Metrics {
+    Metrics {
+        episodes: m.episodes as usize,
+        success: m.success,
+        spl: m.spl,
+        collisions: m.collisions,
+    }
+}
+
 pub fn print_evaluation(e: &Evaluation) {
     let o = e.overall.unwrap_or_default();
     println!(
@@ -199,20 +211,14 @@ pub fn print_evaluation(e: &Evaluation) {
     if !e.error.is_empty() {
         println!("error: {}", e.error);
     }
+    let per_scene: Vec<(&str, Metrics)> = e
+        .scenes
+        .iter()
+        .map(|s| (s.scene.as_str(), metrics_of(s.metrics.unwrap_or_default())))
+        .collect();
     println!(
-        "{:<16} {:>8} {:>8} {:>8} {:>10}",
-        "scene", "episodes", "success", "spl", "collisions"
-    );
-    for s in &e.scenes {
-        let m = s.metrics.unwrap_or_default();
-        println!(
-            "{:<16} {:>8} {:>8.3} {:>8.3} {:>10.2}",
-            s.scene, m.episodes, m.success, m.spl, m.collisions
-        );
-    }
-    println!(
-        "{:<16} {:>8} {:>8.3} {:>8.3} {:>10.2}",
-        "overall", o.episodes, o.success, o.spl, o.collisions
+        "{}",
+        metrics_table(per_scene.iter().map(|(s, m)| (*s, m)), &metrics_of(o))
     );
 }
 
@@ -345,22 +351,18 @@ pub fn run_remote(cmd: RemoteEval) -> Result<()> {
                     .map_err(status_error)?
                     .into_inner();
                 if let Some(path) = csv {
-                    let mut out =
-                        String::from("scene,task,success,spl,collisions,actions,shortest\n");
-                    for r in &e.episodes {
-                        out.push_str(&format!(
-                            "{},{},{},{},{},{},{}\n",
-                            r.scene,
-                            r.task_id,
-                            r.success as u8,
-                            r.spl,
-                            r.collisions,
-                            r.actions,
-                            r.shortest
-                        ));
-                    }
-                    std::fs::write(&path, out)
-                        .with_context(|| format!("cannot write {}", path.display()))?;
+                    write_episodes_csv(
+                        &path,
+                        e.episodes.iter().map(|r| EpisodeRow {
+                            scene: &r.scene,
+                            task: r.task_id,
+                            success: r.success as u8,
+                            spl: r.spl,
+                            collisions: r.collisions,
+                            actions: r.actions,
+                            shortest_actions: r.shortest,
+                        }),
+                    )?;
                 }
                 if json {
                     println!("{}", evaluation_json(&e, true));

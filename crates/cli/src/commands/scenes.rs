@@ -13,6 +13,7 @@ use neonav_env::{Scene, episode, io, picture};
 use serde_json::json;
 
 use crate::progress;
+use crate::results::metrics_table;
 
 #[derive(Subcommand)]
 pub enum ScenesCommand {
@@ -583,20 +584,8 @@ fn baseline(dir: &Path, policy: &str, split: &str, seed: u64, as_json: bool) -> 
         println!("{}", serde_json::to_string(&v)?);
     } else {
         println!("{policy} on {split}: {} episodes", summary.overall.episodes);
-        println!(
-            "{:<14} {:>8} {:>8} {:>8} {:>10}",
-            "scene", "episodes", "success", "spl", "collisions"
-        );
-        for (scene, m) in summary
-            .per_scene
-            .iter()
-            .chain(std::iter::once((&"overall".to_string(), &summary.overall)))
-        {
-            println!(
-                "{:<14} {:>8} {:>8.3} {:>8.3} {:>10.2}",
-                scene, m.episodes, m.success, m.spl, m.collisions
-            );
-        }
+        let per_scene = summary.per_scene.iter().map(|(s, m)| (s.as_str(), m));
+        println!("{}", metrics_table(per_scene, &summary.overall));
     }
     Ok(())
 }

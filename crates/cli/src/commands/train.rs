@@ -16,6 +16,7 @@ use serde_json::json;
 use crate::commands::device::{DeviceKind, device};
 use crate::commands::recipe::RecipeArgs;
 use crate::progress;
+use crate::results::{EpisodeRow, metrics_table, write_episodes_csv};
 
 #[derive(Args)]
 pub struct TrainArgs {
@@ -242,20 +243,18 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
     };
     let summary = Summary::of(&results);
     if let Some(csv) = &args.csv {
-        let mut text = String::from("scene,task,success,spl,collisions,actions,shortest_actions\n");
-        for r in &results {
-            text.push_str(&format!(
-                "{},{},{},{:.6},{},{},{}\n",
-                r.scene,
-                r.task,
-                r.success as u8,
-                r.spl,
-                r.collisions,
-                r.actions,
-                r.shortest_actions
-            ));
-        }
-        std::fs::write(csv, text).with_context(|| format!("writing {}", csv.display()))?;
+        write_episodes_csv(
+            csv,
+            results.iter().map(|r| EpisodeRow {
+                scene: &r.scene,
+                task: r.task,
+                success: r.success as u8,
+                spl: r.spl,
+                collisions: r.collisions,
+                actions: r.actions,
+                shortest_actions: r.shortest_actions,
+            }),
+        )?;
     }
     if args.json {
         let mut v = serde_json::to_value(&summary)?;
@@ -268,21 +267,8 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
             "{label} on {}: {} episodes",
             args.split, summary.overall.episodes
         );
-        println!(
-            "{:<14} {:>8} {:>8} {:>8} {:>10}",
-            "scene", "episodes", "success", "spl", "collisions"
-        );
-        for (scene, m) in summary.per_scene.iter() {
-            println!(
-                "{:<14} {:>8} {:>8.3} {:>8.3} {:>10.2}",
-                scene, m.episodes, m.success, m.spl, m.collisions
-            );
-        }
-        let m = summary.overall;
-        println!(
-            "{:<14} {:>8} {:>8.3} {:>8.3} {:>10.2}",
-            "overall", m.episodes, m.success, m.spl, m.collisions
-        );
+        let per_scene = summary.per_scene.iter().map(|(s, m)| (s.as_str(), m));
+        println!("{}", metrics_table(per_scene, &summary.overall));
     }
     Ok(())
 }

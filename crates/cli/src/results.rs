@@ -1,0 +1,75 @@
+//! How results leave the program, in one place: the metrics table printed for people (a
+//! Markdown table, so that it pastes into a page as it is) and the per-episode CSV, whose
+//! header is the same whichever command writes it (`eval --csv`, `eval show --csv`).
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use comfy_table::{CellAlignment, Table, presets::ASCII_MARKDOWN};
+use neonav_env::metrics::Metrics;
+use serde::Serialize;
+
+/// One episode's row of the CSV, keyed by (scene, task).
+#[derive(Debug, Clone, Serialize)]
+pub struct EpisodeRow<'a> {
+    pub scene: &'a str,
+    pub task: u32,
+    /// 1 for a success, 0 otherwise.
+    pub success: u8,
+    pub spl: f64,
+    pub collisions: u32,
+    /// Actions taken, the final stop included.
+    pub actions: u32,
+    /// Shortest path in actions, the final stop included.
+    pub shortest_actions: u32,
+}
+
+/// Writes episode rows as CSV with a header line.
+pub fn write_episodes_csv<'a>(
+    path: &Path,
+    rows: impl IntoIterator<Item = EpisodeRow<'a>>,
+) -> Result<()> {
+    let write = || -> Result<()> {
+        let mut out = csv::Writer::from_path(path)?;
+        for row in rows {
+            out.serialize(row)?;
+        }
+        out.flush()?;
+        Ok(())
+    };
+    write().with_context(|| format!("writing {}", path.display()))
+}
+
+/// The per-scene metrics and the overall ones, as a table.
+pub fn metrics_table<'a>(
+    per_scene: impl IntoIterator<Item = (&'a str, &'a Metrics)>,
+    overall: &Metrics,
+) -> Table {
+    let mut table = Table::new();
+    table.load_preset(ASCII_MARKDOWN).set_header([
+        "scene",
+        "episodes",
+        "success",
+        "spl",
+        "collisions",
+    ]);
+    let mut row = |label: &str, m: &Metrics| {
+        table.add_row([
+            label.to_string(),
+            m.episodes.to_string(),
+            format!("{:.3}", m.success),
+            format!("{:.3}", m.spl),
+            format!("{:.2}", m.collisions),
+        ]);
+    };
+    for (scene, m) in per_scene {
+        row(scene, m);
+    }
+    row("overall", overall);
+    for column in 1..5 {
+        if let Some(c) = table.column_mut(column) {
+            c.set_cell_alignment(CellAlignment::Right);
+        }
+    }
+    table
+}
