@@ -428,6 +428,38 @@ fn recipe_prints_what_a_file_and_flags_resolve_to_and_check_args_parses_without_
 }
 
 #[test]
+fn a_service_that_never_answers_is_an_error_within_the_deadline_not_a_hang() {
+    // Accepts connections and reads, but never says a word: a frozen host.
+    let silent = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let url = format!("http://{}", silent.local_addr().unwrap());
+    std::thread::spawn(move || {
+        let mut held = Vec::new();
+        for stream in silent.incoming().flatten() {
+            let mut reader = stream.try_clone().unwrap();
+            std::thread::spawn(move || {
+                let mut sink = [0u8; 4096];
+                while std::io::Read::read(&mut reader, &mut sink).unwrap_or(0) > 0 {}
+            });
+            held.push(stream);
+        }
+    });
+    for args in [
+        vec!["status", "--learner", url.as_str()],
+        vec!["checkpoint", "list", "--learner", url.as_str()],
+        vec!["eval", "list", "--evaluator", url.as_str()],
+    ] {
+        let started = std::time::Instant::now();
+        let err = fails(&args);
+        let took = started.elapsed();
+        assert!(err.contains("no answer within"), "{args:?}: {err}");
+        assert!(
+            took < std::time::Duration::from_secs(30),
+            "{args:?} took {took:?}"
+        );
+    }
+}
+
+#[test]
 fn bench_render_prints_its_figures_as_json() {
     let out = ok(&[
         "bench",

@@ -402,17 +402,20 @@ fn two_live_workers_under_one_id_lose_nothing_and_are_reported() {
                 &url,
                 &data,
                 "twin",
-                &["--max-shards", "60", "--window", "4"],
+                // Enough shards that the twins' streams surely overlap: a conflict shows
+                // only when the older process sends after the newer one began, and a
+                // shard is acked within a millisecond here.
+                &["--max-shards", "300", "--window", "4"],
             )
         })
         .collect();
     let counters: Vec<serde_json::Value> = twins.into_iter().map(worker_counters).collect();
     for c in &counters {
-        assert_eq!(c["accepted"], 60, "{c}");
+        assert_eq!(c["accepted"], 300, "{c}");
         assert_eq!(c["duplicate"], 0, "{c}");
     }
     let s = status(&url);
-    assert_eq!(s.shards_accepted, 120, "both processes' shards were kept");
+    assert_eq!(s.shards_accepted, 600, "both processes' shards were kept");
     assert_eq!(s.shards_duplicate, 0);
     assert!(
         s.worker_id_conflicts > 0,

@@ -29,12 +29,13 @@ impl State {
             State::Failed => 4,
         }
     }
-    fn from_code(c: i64) -> State {
+    fn from_code(c: i64) -> Option<State> {
         match c {
-            1 => State::Queued,
-            2 => State::Running,
-            3 => State::Done,
-            _ => State::Failed,
+            1 => Some(State::Queued),
+            2 => Some(State::Running),
+            3 => Some(State::Done),
+            4 => Some(State::Failed),
+            _ => None,
         }
     }
     pub fn finished(self) -> bool {
@@ -267,7 +268,18 @@ fn job_from_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<Job> {
             greedy: r.get::<_, i64>(5)? != 0,
             stop_threshold: r.get::<_, f64>(13)? as f32,
         },
-        state: State::from_code(r.get(6)?),
+        state: {
+            let code: i64 = r.get(6)?;
+            // A code this build does not know (a store written by another version, or
+            // edited by hand) is an error naming it, never a job silently read as failed.
+            State::from_code(code).ok_or_else(|| {
+                rusqlite::Error::FromSqlConversionFailure(
+                    6,
+                    rusqlite::types::Type::Integer,
+                    format!("jobs.state: unknown state code {code}").into(),
+                )
+            })?
+        },
         step: r.get::<_, i64>(7)? as u64,
         variant: r.get(8)?,
         episodes_total: r.get(9)?,

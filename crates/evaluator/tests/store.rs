@@ -210,3 +210,20 @@ async fn a_store_written_before_the_summaries_gets_them_from_its_rows() {
         (2, 0.5, 0.25, 3.0)
     );
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_unknown_state_code_is_an_error_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("results.sqlite");
+    let job = {
+        let store = StoreHandle::open(&path).unwrap();
+        store.create(spec("step-0000000100")).await.unwrap()
+    };
+    rusqlite::Connection::open(&path)
+        .unwrap()
+        .execute("UPDATE jobs SET state = 9 WHERE id = ?1", [&job.id])
+        .unwrap();
+    let store = StoreHandle::open(&path).unwrap();
+    let err = store.job(&job.id).await.unwrap_err().to_string();
+    assert!(err.contains("unknown state code 9"), "{err}");
+}

@@ -15,7 +15,7 @@ use neonav_proto::v1::{GetStatusRequest, RequestEvaluationRequest};
 
 use crate::commands::evaluation::{evaluator_client, print_evaluation, wait_for};
 use crate::commands::recipe::{RecipeArgs, WorkerRecipeArgs};
-use crate::commands::service::{Auth, runtime};
+use crate::commands::service::{Auth, answered, runtime};
 use crate::progress;
 
 #[derive(Subcommand)]
@@ -234,10 +234,11 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
         let bar = progress::bar(args.steps, "train");
         let final_id = neonav_model::checkpoint::dir_name(args.steps);
         loop {
-            let st = learner_client
-                .get_status(GetStatusRequest {})
-                .await?
-                .into_inner();
+            let st = answered(
+                "the learner's status",
+                learner_client.get_status(GetStatusRequest {}),
+            )
+            .await?;
             bar.set_position(st.step.min(args.steps));
             bar.set_message(format!(
                 "loss {:.3}, {:.0} samples/s, {} shards",
@@ -257,10 +258,11 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
             tokio::time::sleep(Duration::from_millis(500)).await;
         }
         bar.finish_and_clear();
-        let st = learner_client
-            .get_status(GetStatusRequest {})
-            .await?
-            .into_inner();
+        let st = answered(
+            "the learner's status",
+            learner_client.get_status(GetStatusRequest {}),
+        )
+        .await?;
         println!(
             "trained {} updates: {} shards from {} workers, {:.0} samples/s, starved {:.1}%",
             st.step,
@@ -270,18 +272,18 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
             100.0 * st.starved_fraction
         );
         let mut client = evaluator_client(&evaluator_url, &args.auth).await?;
-        let job = client
-            .request_evaluation(RequestEvaluationRequest {
+        let job = answered(
+            "requesting the final evaluation",
+            client.request_evaluation(RequestEvaluationRequest {
                 checkpoint: "latest".into(),
                 split: "test".into(),
                 tasks: args.eval_tasks,
                 seed: 0,
                 greedy: false,
                 stop_threshold: None,
-            })
-            .await
-            .map_err(|s| anyhow::anyhow!("{}: {}", s.code(), s.message()))?
-            .into_inner();
+            }),
+        )
+        .await?;
         let e = wait_for(&mut client, &job.job_id).await?;
         print_evaluation(&e);
         anyhow::Ok(())

@@ -16,7 +16,9 @@ use neonav_proto::v1::{
 use tokio_stream::StreamExt;
 
 use crate::commands::device::{DeviceKind, device};
-use crate::commands::service::{Auth, MetricsArgs, ServerTlsArgs, runtime, shutdown_signal};
+use crate::commands::service::{
+    Auth, MetricsArgs, ServerTlsArgs, answered, runtime, shutdown_signal,
+};
 use crate::progress;
 use crate::results::{EpisodeRow, metrics_table, write_episodes_csv};
 
@@ -224,11 +226,11 @@ pub fn print_evaluation(e: &Evaluation) {
 
 /// Follows a job with a progress bar until it ends; returns its results.
 pub async fn wait_for(client: &mut Evaluator, job: &str) -> Result<Evaluation> {
-    let mut stream = client
-        .watch_evaluation(WatchEvaluationRequest { job_id: job.into() })
-        .await
-        .map_err(status_error)?
-        .into_inner();
+    let mut stream = answered(
+        "watching the job",
+        client.watch_evaluation(WatchEvaluationRequest { job_id: job.into() }),
+    )
+    .await?;
     let bar = progress::bar(0, "evaluate");
     while let Some(p) = stream.next().await {
         let p = p.map_err(status_error)?;
@@ -237,11 +239,11 @@ pub async fn wait_for(client: &mut Evaluator, job: &str) -> Result<Evaluation> {
         bar.set_message(state_name(p.state));
     }
     bar.finish_and_clear();
-    client
-        .get_evaluation(GetEvaluationRequest { job_id: job.into() })
-        .await
-        .map_err(status_error)
-        .map(|r| r.into_inner())
+    answered(
+        "reading the job's results",
+        client.get_evaluation(GetEvaluationRequest { job_id: job.into() }),
+    )
+    .await
 }
 
 pub fn run_remote(cmd: RemoteEval) -> Result<()> {
@@ -260,18 +262,18 @@ pub fn run_remote(cmd: RemoteEval) -> Result<()> {
                 auth,
             } => {
                 let mut client = evaluator_client(&evaluator, &auth).await?;
-                let r = client
-                    .request_evaluation(RequestEvaluationRequest {
+                let r = answered(
+                    "requesting the evaluation",
+                    client.request_evaluation(RequestEvaluationRequest {
                         checkpoint,
                         split,
                         tasks,
                         seed,
                         greedy,
                         stop_threshold,
-                    })
-                    .await
-                    .map_err(status_error)?
-                    .into_inner();
+                    }),
+                )
+                .await?;
                 if !wait {
                     if json {
                         println!(
@@ -303,14 +305,14 @@ pub fn run_remote(cmd: RemoteEval) -> Result<()> {
                 let mut evaluations = Vec::new();
                 let mut page_token = String::new();
                 loop {
-                    let page = client
-                        .list_evaluations(ListEvaluationsRequest {
+                    let page = answered(
+                        "listing evaluations",
+                        client.list_evaluations(ListEvaluationsRequest {
                             page_size: 0,
                             page_token,
-                        })
-                        .await
-                        .map_err(status_error)?
-                        .into_inner();
+                        }),
+                    )
+                    .await?;
                     evaluations.extend(page.evaluations);
                     if page.next_page_token.is_empty() {
                         break;
@@ -345,11 +347,11 @@ pub fn run_remote(cmd: RemoteEval) -> Result<()> {
                 auth,
             } => {
                 let mut client = evaluator_client(&evaluator, &auth).await?;
-                let e = client
-                    .get_evaluation(GetEvaluationRequest { job_id: job })
-                    .await
-                    .map_err(status_error)?
-                    .into_inner();
+                let e = answered(
+                    "reading the job",
+                    client.get_evaluation(GetEvaluationRequest { job_id: job }),
+                )
+                .await?;
                 if let Some(path) = csv {
                     write_episodes_csv(
                         &path,

@@ -15,6 +15,28 @@ use crate::commands::device::{DeviceKind, device};
 use crate::commands::recipe::{RecipeArgs, WorkerRecipeArgs};
 use crate::commands::train::init_checkpoint;
 
+/// How long a command waits for a service's answer. A service's own calls to another
+/// service wait `OPEN_DEADLINE` (the evaluator asking the learner which checkpoint is
+/// `latest`), so a person waits longer than any service does and hears the service's own
+/// reason ("the learner is unreachable") when there is one; and less than the keepalive
+/// takes to drop a silent connection (interval plus timeout), so that the error names the
+/// call rather than reading "http2 error".
+pub const CALL_DEADLINE: Duration = Duration::from_secs(neonav_proto::OPEN_DEADLINE.as_secs() + 3);
+
+/// A call's reply (a unary answer, or the headers that open a stream), given
+/// `CALL_DEADLINE`: a peer that does not answer (a dead link, a frozen host) is an error
+/// naming the call instead of a hang.
+pub async fn answered<T>(
+    what: &str,
+    call: impl std::future::Future<Output = Result<tonic::Response<T>, tonic::Status>>,
+) -> Result<T> {
+    match tokio::time::timeout(CALL_DEADLINE, call).await {
+        Ok(Ok(reply)) => Ok(reply.into_inner()),
+        Ok(Err(s)) => bail!("{what}: {}: {}", s.code(), s.message()),
+        Err(_) => bail!("{what}: {}", neonav_proto::NoAnswer(CALL_DEADLINE)),
+    }
+}
+
 pub fn runtime() -> Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_multi_thread()
         .enable_all()
@@ -282,7 +304,11 @@ pub struct StatusArgs {
 pub fn run_status(args: StatusArgs) -> Result<()> {
     runtime()?.block_on(async move {
         let mut client = args.auth.remote(&args.learner)?.learner().await?;
-        let s = client.get_status(GetStatusRequest {}).await?.into_inner();
+        let s = answered(
+            "the learner's status",
+            client.get_status(GetStatusRequest {}),
+        )
+        .await?;
         if args.json {
             let loss: serde_json::Map<String, serde_json::Value> = s
                 .loss
@@ -399,10 +425,11 @@ pub fn run_checkpoint(cmd: CheckpointCommand) -> Result<()> {
                 auth,
             } => {
                 let mut client = auth.remote(&learner)?.learner().await?;
-                let list = client
-                    .list_checkpoints(ListCheckpointsRequest {})
-                    .await?
-                    .into_inner();
+                let list = answered(
+                    "listing checkpoints",
+                    client.list_checkpoints(ListCheckpointsRequest {}),
+                )
+                .await?;
                 for c in list.checkpoints {
                     let bytes: u64 = c.files.iter().map(|f| f.bytes).sum();
                     if json {
