@@ -847,6 +847,15 @@ fn the_recipe_trains_exports_and_fine_tunes_through_the_learner_and_workers() {
     args.extend(TINY_RECIPE);
     let out = ok(&args);
     assert!(out.contains("overall"), "{out}");
+    // Without --recipe, cluster local starts from the shipped model's recipe, the flags on
+    // top, and hands every process that one file.
+    let handed: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("cluster/recipe.json")).unwrap())
+            .unwrap();
+    assert_eq!(handed["stop_weight"], 2.0, "{handed}");
+    assert_eq!(handed["optim"]["learning_rate"], 1e-3, "{handed}");
+    assert_eq!(handed["rollout"]["segments"], 8, "{handed}");
+    assert_eq!(handed["preset"], "tiny-pooled", "{handed}");
     let checkpoints = dir.path().join("cluster/learner/checkpoints");
     let newest = std::fs::read_dir(&checkpoints)
         .unwrap()

@@ -96,6 +96,18 @@ struct Start {
     checkpoint: Option<String>,
 }
 
+/// The replay's settings with the batch the recipe describes: `segments` segments of
+/// `segment_len` steps, what `neonav train` makes of the same recipe, drawn only once the
+/// replay holds that many shards.
+fn batch_shape(replay: ReplayConfig, recipe: &Recipe) -> ReplayConfig {
+    ReplayConfig {
+        segments_per_batch: recipe.rollout.segments,
+        steps_per_segment: recipe.rollout.segment_len,
+        min_shards: replay.min_shards.max(recipe.rollout.segments),
+        ..replay
+    }
+}
+
 /// The trainer for `config`'s run: resumed from the newest valid checkpoint when there is
 /// one, new otherwise; with the de-duplication table that checkpoint kept.
 fn open_trainer(config: &LearnerConfig, network: &NetworkConfig, device: &Device) -> Result<Start> {
@@ -159,7 +171,11 @@ pub async fn serve(
         dedup,
         checkpoint,
     } = open_trainer(&config, &network, &device)?;
-    let replay = ReplayHandle::spawn(config.replay, dedup, config.seed ^ trainer.step);
+    let replay = ReplayHandle::spawn(
+        batch_shape(config.replay, recipe),
+        dedup,
+        config.seed ^ trainer.step,
+    );
     let (policy_tx, policy_rx) = watch::channel(Arc::new(PolicySnapshot::of(&trainer)?));
     let (status_tx, status_rx) = watch::channel(TrainerStatus::default());
     let stop = Arc::new(AtomicBool::new(false));

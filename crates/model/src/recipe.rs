@@ -17,6 +17,9 @@ use crate::data::RolloutConfig;
 use crate::error::{ModelError, Result};
 use crate::train::OptimConfig;
 
+/// `recipes/transfer.json`, the recipe of the shipped model.
+const TRANSFER_RECIPE: &str = include_str!("../../../recipes/transfer.json");
+
 /// The network's size.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -229,15 +232,24 @@ impl Recipe {
     /// does not know are refused by name.
     pub fn load(path: &Path) -> Result<Recipe> {
         let text = std::fs::read_to_string(path).map_err(|e| ModelError::io(path, e))?;
-        let recipe: Recipe = serde_json::from_str(&text)
-            .map_err(|e| ModelError::Config(format!("{}: not a recipe: {e}", path.display())))?;
+        Self::parse(&text, &path.display().to_string())
+    }
+
+    /// A recipe from its JSON text; `origin` names it in errors.
+    pub fn parse(text: &str, origin: &str) -> Result<Recipe> {
+        let recipe: Recipe = serde_json::from_str(text)
+            .map_err(|e| ModelError::Config(format!("{origin}: not a recipe: {e}")))?;
         recipe.check().map_err(|e| match e {
-            ModelError::Config(reason) => {
-                ModelError::Config(format!("{}: {reason}", path.display()))
-            }
+            ModelError::Config(reason) => ModelError::Config(format!("{origin}: {reason}")),
             other => other,
         })?;
         Ok(recipe)
+    }
+
+    /// The shipped model's recipe (`recipes/transfer.json`), built into the binary: what
+    /// `cluster local` trains unless told otherwise.
+    pub fn transfer() -> Result<Recipe> {
+        Self::parse(TRANSFER_RECIPE, "recipes/transfer.json")
     }
 
     /// Writes the recipe as JSON (what `load` reads).

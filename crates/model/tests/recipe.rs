@@ -395,6 +395,17 @@ fn a_recipe_file_names_only_what_it_changes_and_unknown_fields_are_refused() {
 fn the_shipped_model_was_trained_with_the_shipped_recipe() {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let recipe = Recipe::load(&root.join("recipes/transfer.json")).unwrap();
+    assert_eq!(
+        Recipe::transfer().unwrap(),
+        recipe,
+        "the binary holds the file"
+    );
+    let paper = Recipe::load(&root.join("recipes/paper.json")).unwrap();
+    assert_eq!(
+        paper,
+        Recipe::default(),
+        "recipes/paper.json is the paper-faithful default"
+    );
     let meta: checkpoint::CheckpointMeta = serde_json::from_slice(
         &std::fs::read(root.join("models/navigator").join(checkpoint::META)).unwrap(),
     )

@@ -147,7 +147,11 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
     std::fs::create_dir_all(&logs).with_context(|| format!("cannot create {}", logs.display()))?;
     // One recipe file for every process, so that the learner and the workers cannot
     // disagree on what is being trained.
-    let recipe = args.recipe.resolve()?;
+    // The shipped model's recipe unless told otherwise: a newcomer's first run should show
+    // what neonav learns (`--recipe recipes/paper.json` gives the paper-faithful model).
+    let recipe = args
+        .recipe
+        .resolve_over(neonav_model::Recipe::transfer()?)?;
     let recipe_file = args.run.join("recipe.json");
     recipe.save(&recipe_file)?;
     let data = s(args.data.display());

@@ -125,9 +125,17 @@ pub struct RecipeArgs {
 }
 
 impl RecipeArgs {
-    /// The recipe: the file's (or the defaults), then every flag given.
+    /// The recipe: the file's (or the paper-faithful defaults), then every flag given.
     pub fn resolve(&self) -> Result<Recipe> {
-        let mut recipe = base(self.recipe.as_deref())?;
+        self.resolve_over(Recipe::default())
+    }
+
+    /// As `resolve`, with `default` where no file is given.
+    pub fn resolve_over(&self, default: Recipe) -> Result<Recipe> {
+        let mut recipe = match &self.recipe {
+            Some(path) => base(Some(path))?,
+            None => default,
+        };
         if let Some(v) = self.preset {
             recipe.preset = v;
         }
