@@ -40,36 +40,43 @@ pub fn write_episodes_csv<'a>(
     write().with_context(|| format!("writing {}", path.display()))
 }
 
-/// The per-scene metrics and the overall ones, as a table.
-pub fn metrics_table<'a>(
-    per_scene: impl IntoIterator<Item = (&'a str, &'a Metrics)>,
-    overall: &Metrics,
+/// A Markdown table of `rows` under `header`: the first column (a name) left-aligned, the
+/// others (figures) right-aligned.
+pub fn table<const N: usize>(
+    header: [&str; N],
+    rows: impl IntoIterator<Item = [String; N]>,
 ) -> Table {
     let mut table = Table::new();
-    table.load_preset(ASCII_MARKDOWN).set_header([
-        "scene",
-        "episodes",
-        "success",
-        "spl",
-        "collisions",
-    ]);
-    let mut row = |label: &str, m: &Metrics| {
-        table.add_row([
-            label.to_string(),
-            m.episodes.to_string(),
-            format!("{:.3}", m.success),
-            format!("{:.3}", m.spl),
-            format!("{:.2}", m.collisions),
-        ]);
-    };
-    for (scene, m) in per_scene {
-        row(scene, m);
+    table.load_preset(ASCII_MARKDOWN).set_header(header);
+    for row in rows {
+        table.add_row(row);
     }
-    row("overall", overall);
-    for column in 1..5 {
+    for column in 1..N {
         if let Some(c) = table.column_mut(column) {
             c.set_cell_alignment(CellAlignment::Right);
         }
     }
     table
+}
+
+/// The per-scene metrics and the overall ones, as a table.
+pub fn metrics_table<'a>(
+    per_scene: impl IntoIterator<Item = (&'a str, &'a Metrics)>,
+    overall: &Metrics,
+) -> Table {
+    let row = |label: &str, m: &Metrics| {
+        [
+            label.to_string(),
+            m.episodes.to_string(),
+            format!("{:.3}", m.success),
+            format!("{:.3}", m.spl),
+            format!("{:.2}", m.collisions),
+        ]
+    };
+    let rows: Vec<[String; 5]> = per_scene
+        .into_iter()
+        .map(|(scene, m)| row(scene, m))
+        .chain(std::iter::once(row("overall", overall)))
+        .collect();
+    table(["scene", "episodes", "success", "spl", "collisions"], rows)
 }

@@ -23,6 +23,7 @@ pub mod picture;
 pub mod render;
 pub mod rng;
 pub mod scene;
+pub mod stats;
 pub mod task_list;
 pub mod tasks;
 pub mod testing;

@@ -335,100 +335,62 @@ fn load_named(dir: &Path, name: &str) -> Result<Scene> {
     }
 }
 
-fn scene_summary(meta: &neonav_env::SceneMeta) -> serde_json::Value {
-    let positions: std::collections::HashSet<_> = meta
-        .views
-        .iter()
-        .map(|v| (v.position[0].to_bits(), v.position[1].to_bits()))
-        .collect();
-    let blocked = meta
-        .views
-        .iter()
-        .flat_map(|v| v.transitions.to_array())
-        .filter(|t| t.is_none())
-        .count();
-    let furniture = meta.objects.iter().filter(|o| o.class != "wall").count();
-    json!({
-        "name": meta.name,
-        "source": meta.source,
-        "views": meta.views.len(),
-        "positions": positions.len(),
-        "rooms": meta.rooms.len(),
-        "furniture": furniture,
-        "targets": meta.targets.len(),
-        "blocked_move_share": blocked as f64 / (6 * meta.views.len()).max(1) as f64,
-        "resolution": [meta.resolution.width, meta.resolution.height],
-    })
-}
-
 fn info(dir: &Path, as_json: bool) -> Result<()> {
-    let (summary, scenes) = match open(dir)? {
+    use neonav_env::stats::{DatasetStats, SceneStats};
+    let (scenes, splits) = match open(dir)? {
         Source::Scene(path) => {
-            let meta = io::load_scene_meta(&path)?;
-            (
-                json!({ "scene": scene_summary(&meta) }),
-                vec![scene_summary(&meta)],
-            )
+            let stats = SceneStats::of(&io::load_scene_meta(&path)?);
+            if as_json {
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&json!({ "scene": stats }))?
+                );
+                return Ok(());
+            }
+            (vec![stats], Default::default())
         }
         Source::Dataset(ds) => {
-            let mut scenes = Vec::new();
-            let mut splits = serde_json::Map::new();
-            for (split, names) in &ds.meta.splits {
-                for name in names {
-                    let meta = io::load_scene_meta(&ds.scene_dir(name))?;
-                    let mut s = scene_summary(&meta);
-                    s["split"] = json!(split);
-                    scenes.push(s);
-                }
-                let tasks = ds.meta.task_files.get(split).map(|rel| ds.root.join(rel));
-                let task_info = match tasks {
-                    Some(path) => {
-                        let file: neonav_env::tasks::TaskFile = io::read_json(&path)?;
-                        json!({"tasks": file.tasks.len(), "difficulty_p": file.difficulty_p, "mean_shortest_moves": file.mean_shortest_moves})
-                    }
-                    None => json!(null),
-                };
-                splits.insert(
-                    split.clone(),
-                    json!({"scenes": names.len(), "task_file": task_info}),
-                );
+            let stats = DatasetStats::of(&ds)?;
+            if as_json {
+                println!("{}", serde_json::to_string_pretty(&stats)?);
+                return Ok(());
             }
-            (
-                json!({ "source": ds.meta.source, "seed": ds.meta.seed, "splits": splits, "scenes": scenes }),
-                scenes,
-            )
+            (stats.scenes, stats.splits)
         }
     };
-    if as_json {
-        println!("{}", serde_json::to_string_pretty(&summary)?);
-        return Ok(());
-    }
-    if let Some(splits) = summary.get("splits").and_then(|s| s.as_object()) {
-        for (split, s) in splits {
-            let tf = &s["task_file"];
-            println!(
+    for (split, s) in &splits {
+        match &s.task_file {
+            Some(t) => println!(
                 "split {split}: {} scenes, {} tasks, P = {}, mean shortest moves {}",
-                s["scenes"], tf["tasks"], tf["difficulty_p"], tf["mean_shortest_moves"]
-            );
+                s.scenes, t.tasks, t.difficulty_p, t.mean_shortest_moves
+            ),
+            None => println!("split {split}: {} scenes, no task file", s.scenes),
         }
+    }
+    if !splits.is_empty() {
         println!();
     }
-    println!(
-        "{:<14} {:>6} {:>9} {:>6} {:>9} {:>7} {:>8}",
-        "scene", "views", "positions", "rooms", "furniture", "targets", "blocked"
-    );
-    for s in scenes {
-        println!(
-            "{:<14} {:>6} {:>9} {:>6} {:>9} {:>7} {:>7.1}%",
-            s["name"].as_str().unwrap_or("?"),
-            s["views"].as_u64().unwrap_or(0),
-            s["positions"].as_u64().unwrap_or(0),
-            s["rooms"].as_u64().unwrap_or(0),
-            s["furniture"].as_u64().unwrap_or(0),
-            s["targets"].as_u64().unwrap_or(0),
-            s["blocked_move_share"].as_f64().unwrap_or(0.0) * 100.0
-        );
-    }
+    let rows = scenes.iter().map(|s| {
+        [
+            s.name.clone(),
+            s.views.to_string(),
+            s.positions.to_string(),
+            s.rooms.to_string(),
+            s.furniture.to_string(),
+            s.targets.to_string(),
+            format!("{:.1}%", s.blocked_move_share * 100.0),
+        ]
+    });
+    let header = [
+        "scene",
+        "views",
+        "positions",
+        "rooms",
+        "furniture",
+        "targets",
+        "blocked",
+    ];
+    println!("{}", crate::results::table(header, rows));
     Ok(())
 }
 
@@ -543,22 +505,27 @@ fn assemble(args: AssembleArgs) -> Result<()> {
     .with_context(|| format!("assembling a dataset into {}", args.out.display()))?;
     spinner.finish_and_clear();
     println!("wrote {} with rule {}", args.out.display(), args.rule);
-    println!(
-        "{:<10} {:>6} {:>6} {:>8} {:>7} {:>11} {:>13}",
-        "split", "scenes", "tasks", "from", "P", "mean moves", "goals added"
-    );
-    for r in reports {
-        println!(
-            "{:<10} {:>6} {:>6} {:>8} {:>7.3} {:>11.2} {:>13}",
-            r.split,
-            r.scenes,
-            r.tasks,
-            if r.listed { "lists" } else { "sampled" },
-            r.difficulty_p,
-            r.mean_shortest_moves,
-            r.goals_registered
-        );
-    }
+    let rows = reports.iter().map(|r| {
+        [
+            r.split.clone(),
+            r.scenes.to_string(),
+            r.tasks.to_string(),
+            if r.listed { "lists" } else { "sampled" }.to_string(),
+            format!("{:.3}", r.difficulty_p),
+            format!("{:.2}", r.mean_shortest_moves),
+            r.goals_registered.to_string(),
+        ]
+    });
+    let header = [
+        "split",
+        "scenes",
+        "tasks",
+        "from",
+        "P",
+        "mean moves",
+        "goals added",
+    ];
+    println!("{}", crate::results::table(header, rows));
     Ok(())
 }
 
