@@ -58,13 +58,14 @@ fn config(reason: impl Into<String>) -> EnvError {
     EnvError::config("dataset assembly", reason)
 }
 
-/// A scene's views by image stem.
-fn views_by_image(scene: &Scene) -> HashMap<&str, u32> {
+/// A scene's views by image stem (registering targets leaves views as they are, so one
+/// index serves every list).
+fn views_by_image(scene: &Scene) -> HashMap<String, u32> {
     scene
         .meta
         .views
         .iter()
-        .filter_map(|v| Some((image_stem(v.image.as_deref()?), v.id)))
+        .filter_map(|v| Some((image_stem(v.image.as_deref()?).to_string(), v.id)))
         .collect()
 }
 
@@ -98,6 +99,7 @@ fn resolve_list(
     path: &Path,
     listed: &[ListedTask],
     scenes: &mut [Scene],
+    by_image: &[HashMap<String, u32>],
     members: &[usize],
     registered: &mut usize,
 ) -> Result<Vec<Resolved>> {
@@ -110,9 +112,8 @@ fn resolve_list(
                 format!("scene {:?} is not in this split", task.scene),
             ));
         };
-        let by_image = views_by_image(&scenes[s]);
         let view_of = |image: &str, role: &str| {
-            by_image.get(image).copied().ok_or_else(|| {
+            by_image[s].get(image).copied().ok_or_else(|| {
                 EnvError::invalid(
                     path,
                     format!("task {i}"),
@@ -210,6 +211,10 @@ pub fn assemble(
     // Listed tasks first: registering their goals changes the scenes' targets.
     let mut resolved: BTreeMap<&str, Vec<Resolved>> = BTreeMap::new();
     let mut registered: BTreeMap<&str, usize> = BTreeMap::new();
+    let by_image: Vec<HashMap<String, u32>> = match options.task_lists.is_empty() {
+        true => Vec::new(),
+        false => scenes.iter().map(views_by_image).collect(),
+    };
     for (split, lists) in &options.task_lists {
         let mut tasks = Vec::new();
         let count = registered.entry(split).or_default();
@@ -222,6 +227,7 @@ pub fn assemble(
                 path,
                 &listed,
                 &mut scenes,
+                &by_image,
                 &members[split.as_str()],
                 count,
             )?);

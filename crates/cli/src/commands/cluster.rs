@@ -14,7 +14,7 @@ use clap::{Args, Subcommand};
 use neonav_proto::v1::{GetStatusRequest, RequestEvaluationRequest};
 
 use crate::commands::evaluation::{evaluator_client, print_evaluation, wait_for};
-use crate::commands::recipe::{RecipeArgs, WorkerRecipeArgs};
+use crate::commands::recipe::{RecipeArgs, recipe_file_args};
 use crate::commands::service::{Auth, answered, runtime};
 use crate::progress;
 
@@ -168,7 +168,7 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
         s("--checkpoint-every"),
         s((args.steps / 4).max(1)),
     ];
-    learner_args.extend(WorkerRecipeArgs::for_file(&recipe_file));
+    learner_args.extend(recipe_file_args(&recipe_file));
     if let Some(dir) = &args.init_from {
         learner_args.extend([s("--init-from"), s(dir.display())]);
     }
@@ -220,7 +220,7 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
             s("--seed"),
             s(i),
         ];
-        worker_args.extend(WorkerRecipeArgs::for_file(&recipe_file));
+        worker_args.extend(recipe_file_args(&recipe_file));
         let (w, _) = start(
             "worker",
             &worker_args,

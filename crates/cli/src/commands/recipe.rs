@@ -133,7 +133,7 @@ impl RecipeArgs {
     /// As `resolve`, with `default` where no file is given.
     pub fn resolve_over(&self, default: Recipe) -> Result<Recipe> {
         let mut recipe = match &self.recipe {
-            Some(path) => base(Some(path))?,
+            Some(path) => load(path)?,
             None => default,
         };
         if let Some(v) = self.preset {
@@ -184,23 +184,23 @@ pub struct WorkerRecipeArgs {
 
 impl WorkerRecipeArgs {
     pub fn resolve(&self) -> Result<Recipe> {
-        let mut recipe = base(self.recipe.as_deref())?;
+        let mut recipe = match &self.recipe {
+            Some(path) => load(path)?,
+            None => Recipe::default(),
+        };
         self.rollout.apply(&mut recipe);
         recipe.check().context("the recipe")?;
         Ok(recipe)
     }
-
-    /// The arguments that hand a worker `recipe` through a file.
-    pub fn for_file(recipe: &Path) -> Vec<String> {
-        vec!["--recipe".into(), recipe.display().to_string()]
-    }
 }
 
-fn base(file: Option<&Path>) -> Result<Recipe> {
-    match file {
-        Some(path) => Recipe::load(path).with_context(|| format!("reading {}", path.display())),
-        None => Ok(Recipe::default()),
-    }
+/// The arguments that hand a child process (learner or worker) a recipe file.
+pub fn recipe_file_args(recipe: &Path) -> Vec<String> {
+    vec!["--recipe".into(), recipe.display().to_string()]
+}
+
+fn load(path: &Path) -> Result<Recipe> {
+    Recipe::load(path).with_context(|| format!("reading {}", path.display()))
 }
 
 /// `neonav recipe`: the resolved recipe as JSON.
