@@ -1,14 +1,18 @@
 //! A fault-injecting TCP proxy for the service tests, in the manner of Toxiproxy: it
-//! forwards every connection it accepts to one upstream address, and on command cuts the
-//! link silently. A silent cut keeps every socket open and swallows what arrives in either
-//! direction, as a dead route or a frozen host does: no reset, no FIN, so only timeouts can
-//! tell. Connections open at the cut stay swallowed for good (their bytes are lost, as
-//! across a real partition); connections made after `heal` are forwarded again.
+//! forwards every connection it accepts to one upstream address and can, on command, add a
+//! one-way delay, cap the bandwidth, or cut the link silently.
+//!
+//! A silent cut keeps every socket open and swallows what arrives in either direction, as
+//! a dead route or a frozen host does: no reset, no FIN, so only timeouts can tell.
+//! Connections open at the cut stay swallowed for good (their bytes are lost, as across a
+//! real partition); connections made after `heal` are forwarded again. Delay and cap apply
+//! to every connection, old and new, each direction on its own, as a slow link does.
 //! Everything listens on 127.0.0.1 and ends with the proxy.
 
 use std::net::SocketAddr;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
 
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpListener, TcpStream};
@@ -19,6 +23,13 @@ struct Faults {
     cut: AtomicBool,
     /// Bumped at each cut: a connection made before the newest cut is swallowed.
     cuts: AtomicU64,
+    /// Added to every chunk on its way through, in microseconds.
+    delay_us: AtomicU64,
+    /// Bytes a second that each direction of each connection carries; 0 is no cap.
+    bytes_per_sec: AtomicU64,
+    /// Bytes delivered to the upstream, and back to the clients.
+    to_upstream: AtomicU64,
+    to_clients: AtomicU64,
 }
 
 pub struct FaultProxy {
@@ -72,6 +83,28 @@ impl FaultProxy {
     pub fn heal(&self) {
         self.faults.cut.store(false, Ordering::SeqCst);
     }
+
+    /// Every byte arrives `delay` after it left, in each direction.
+    pub fn delay(&self, delay: Duration) {
+        self.faults
+            .delay_us
+            .store(delay.as_micros() as u64, Ordering::SeqCst);
+    }
+
+    /// Each direction of each connection carries at most `bytes_per_sec`; 0 lifts the cap.
+    pub fn cap(&self, bytes_per_sec: u64) {
+        self.faults
+            .bytes_per_sec
+            .store(bytes_per_sec, Ordering::SeqCst);
+    }
+
+    /// Bytes delivered so far: (to the upstream, back to the clients).
+    pub fn bytes(&self) -> (u64, u64) {
+        (
+            self.faults.to_upstream.load(Ordering::SeqCst),
+            self.faults.to_clients.load(Ordering::SeqCst),
+        )
+    }
 }
 
 impl Drop for FaultProxy {
@@ -98,42 +131,82 @@ async fn accept_loop(listener: TcpListener, upstream: SocketAddr, faults: Arc<Fa
             let Ok(server) = TcpStream::connect(upstream).await else {
                 return;
             };
+            client.set_nodelay(true).ok();
+            server.set_nodelay(true).ok();
             let (client_read, client_write) = client.into_split();
             let (server_read, server_write) = server.into_split();
-            let alive = {
-                let faults = faults.clone();
-                move || faults.cuts.load(Ordering::SeqCst) == born
-            };
             tokio::join!(
-                pipe(client_read, server_write, alive.clone()),
-                pipe(server_read, client_write, alive),
+                pipe(
+                    client_read,
+                    server_write,
+                    &faults,
+                    born,
+                    &faults.to_upstream
+                ),
+                pipe(server_read, client_write, &faults, born, &faults.to_clients),
             );
         });
     }
 }
 
-/// Copies `from` to `to` while `alive()`; after that reads and drops everything.
+/// Carries `from` to `to` through the link's faults while the connection lives (no cut
+/// since it was made at cut count `born`); after a cut reads and drops everything. The
+/// reader hands chunks stamped with their arrival to the writer through a short queue, so
+/// a delay holds bytes in flight without stopping the reading, while a cap slows the
+/// writer and, through the full queue, the sender.
 async fn pipe(
     mut from: tokio::net::tcp::OwnedReadHalf,
     mut to: tokio::net::tcp::OwnedWriteHalf,
-    alive: impl Fn() -> bool,
+    faults: &Faults,
+    born: u64,
+    delivered: &AtomicU64,
 ) {
-    let mut buf = vec![0u8; 64 * 1024];
-    loop {
-        let n = match from.read(&mut buf).await {
-            Ok(0) | Err(_) => break,
-            Ok(n) => n,
-        };
-        if alive() && to.write_all(&buf[..n]).await.is_err() {
-            break;
+    let alive = || faults.cuts.load(Ordering::SeqCst) == born;
+    let (chunks, mut arriving) = tokio::sync::mpsc::channel::<(Instant, Vec<u8>)>(16);
+    let read = async move {
+        let mut buf = vec![0u8; 16 * 1024];
+        loop {
+            match from.read(&mut buf).await {
+                Ok(0) | Err(_) => break,
+                Ok(n) => {
+                    if chunks
+                        .send((Instant::now(), buf[..n].to_vec()))
+                        .await
+                        .is_err()
+                    {
+                        break;
+                    }
+                }
+            }
         }
-    }
-    // The peer closed its side: pass that on only while the link lives.
-    if alive() {
-        to.shutdown().await.ok();
-    } else {
-        std::future::pending::<()>().await;
-    }
+    };
+    let write = async move {
+        let mut link_free_at = Instant::now();
+        while let Some((arrived, chunk)) = arriving.recv().await {
+            let delay = Duration::from_micros(faults.delay_us.load(Ordering::SeqCst));
+            tokio::time::sleep_until((arrived + delay).into()).await;
+            if !alive() {
+                continue;
+            }
+            if to.write_all(&chunk).await.is_err() {
+                break;
+            }
+            delivered.fetch_add(chunk.len() as u64, Ordering::SeqCst);
+            let rate = faults.bytes_per_sec.load(Ordering::SeqCst);
+            if rate > 0 {
+                let busy = Duration::from_secs_f64(chunk.len() as f64 / rate as f64);
+                link_free_at = link_free_at.max(Instant::now()) + busy;
+                tokio::time::sleep_until(link_free_at.into()).await;
+            }
+        }
+        // The peer closed its side: pass that on only while the link lives.
+        if alive() {
+            to.shutdown().await.ok();
+        } else {
+            std::future::pending::<()>().await;
+        }
+    };
+    tokio::join!(read, write);
 }
 
 async fn swallow(mut socket: TcpStream) {
