@@ -10,6 +10,7 @@
 pub mod action;
 pub mod assemble;
 pub mod avd;
+pub mod bench;
 pub mod dataset;
 pub mod episode;
 pub mod error;

@@ -21,6 +21,7 @@ pub use error::{ModelError, Result};
 pub use network::NeoNav;
 pub use recipe::{LossWeights, Preset, Recipe};
 pub mod batch;
+pub mod bench;
 pub mod checkpoint;
 pub mod data;
 pub mod decision;

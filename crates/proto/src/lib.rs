@@ -62,6 +62,50 @@ pub const OPEN_DEADLINE: std::time::Duration = std::time::Duration::from_secs(5)
 #[error("no answer within {} s", .0.as_secs())]
 pub struct NoAnswer(pub std::time::Duration);
 
+/// How long a person's command waits for a service's answer. A service's own calls to
+/// another service wait `OPEN_DEADLINE` (the evaluator asking the learner which checkpoint
+/// is `latest`), so a person waits longer than any service does and hears the service's own
+/// reason ("the learner is unreachable") when there is one; and less than the keepalive
+/// takes to drop a silent connection (interval plus timeout), so that the error names the
+/// call rather than reading "http2 error".
+pub const CALL_DEADLINE: std::time::Duration =
+    std::time::Duration::from_secs(OPEN_DEADLINE.as_secs() + 3);
+
+/// A call of a command-line client or a supervisor that did not give an answer, naming the
+/// call (`what`: "the learner's status").
+#[derive(Debug, thiserror::Error)]
+pub enum CallError {
+    #[error("{what}: {code}: {message}")]
+    Refused {
+        what: String,
+        code: tonic::Code,
+        message: String,
+    },
+    #[error("{what}: {no_answer}")]
+    NoAnswer { what: String, no_answer: NoAnswer },
+}
+
+/// A call's reply (a unary answer, or the headers that open a stream), given
+/// `CALL_DEADLINE`: a peer that does not answer (a dead link, a frozen host) is an error
+/// naming the call instead of a hang.
+pub async fn answered<T>(
+    what: &str,
+    call: impl std::future::Future<Output = Result<tonic::Response<T>, tonic::Status>>,
+) -> Result<T, CallError> {
+    match tokio::time::timeout(CALL_DEADLINE, call).await {
+        Ok(Ok(reply)) => Ok(reply.into_inner()),
+        Ok(Err(s)) => Err(CallError::Refused {
+            what: what.into(),
+            code: s.code(),
+            message: s.message().into(),
+        }),
+        Err(_) => Err(CallError::NoAnswer {
+            what: what.into(),
+            no_answer: NoAnswer(CALL_DEADLINE),
+        }),
+    }
+}
+
 /// `call` (a unary reply, or the headers that open a stream), given `OPEN_DEADLINE`.
 pub async fn opened<F: std::future::Future>(call: F) -> Result<F::Output, NoAnswer> {
     tokio::time::timeout(OPEN_DEADLINE, call)

@@ -239,11 +239,11 @@ pub async fn wait_for(client: &mut Evaluator, job: &str) -> Result<Evaluation> {
         bar.set_message(state_name(p.state));
     }
     bar.finish_and_clear();
-    answered(
+    Ok(answered(
         "reading the job's results",
         client.get_evaluation(GetEvaluationRequest { job_id: job.into() }),
     )
-    .await
+    .await?)
 }
 
 pub fn run_remote(cmd: RemoteEval) -> Result<()> {

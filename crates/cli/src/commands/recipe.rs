@@ -194,11 +194,6 @@ impl WorkerRecipeArgs {
     }
 }
 
-/// The arguments that hand a child process (learner or worker) a recipe file.
-pub fn recipe_file_args(recipe: &Path) -> Vec<String> {
-    vec!["--recipe".into(), recipe.display().to_string()]
-}
-
 fn load(path: &Path) -> Result<Recipe> {
     Recipe::load(path).with_context(|| format!("reading {}", path.display()))
 }

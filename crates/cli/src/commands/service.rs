@@ -15,27 +15,7 @@ use crate::commands::device::{DeviceKind, device};
 use crate::commands::recipe::{RecipeArgs, WorkerRecipeArgs};
 use crate::commands::train::init_checkpoint;
 
-/// How long a command waits for a service's answer. A service's own calls to another
-/// service wait `OPEN_DEADLINE` (the evaluator asking the learner which checkpoint is
-/// `latest`), so a person waits longer than any service does and hears the service's own
-/// reason ("the learner is unreachable") when there is one; and less than the keepalive
-/// takes to drop a silent connection (interval plus timeout), so that the error names the
-/// call rather than reading "http2 error".
-pub const CALL_DEADLINE: Duration = Duration::from_secs(neonav_proto::OPEN_DEADLINE.as_secs() + 3);
-
-/// A call's reply (a unary answer, or the headers that open a stream), given
-/// `CALL_DEADLINE`: a peer that does not answer (a dead link, a frozen host) is an error
-/// naming the call instead of a hang.
-pub async fn answered<T>(
-    what: &str,
-    call: impl std::future::Future<Output = Result<tonic::Response<T>, tonic::Status>>,
-) -> Result<T> {
-    match tokio::time::timeout(CALL_DEADLINE, call).await {
-        Ok(Ok(reply)) => Ok(reply.into_inner()),
-        Ok(Err(s)) => bail!("{what}: {}: {}", s.code(), s.message()),
-        Err(_) => bail!("{what}: {}", neonav_proto::NoAnswer(CALL_DEADLINE)),
-    }
-}
+pub use neonav_proto::answered;
 
 pub fn runtime() -> Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_multi_thread()

@@ -1,0 +1,177 @@
+//! `neonav cluster local`: a learner, N workers and an evaluator as separate processes on
+//! loopback, started from one recipe file so that the learner and the workers cannot
+//! disagree on what is trained, and watched until the learner has written its final
+//! checkpoint. Dropping the cluster stops workers first, then the evaluator, then the
+//! learner (which checkpoints on SIGTERM).
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use neonav_model::Recipe;
+use neonav_proto::v1::{GetStatusRequest, LearnerStatus};
+
+use crate::error::{ClusterError, Result};
+use crate::process::{Launcher, Service};
+
+/// What to start.
+#[derive(Debug, Clone)]
+pub struct LocalSpec {
+    /// Dataset directory; the default benchmark is generated there when it is missing.
+    pub data: PathBuf,
+    /// Run directory: `learner/`, `evaluator/`, `logs/` and `recipe.json`.
+    pub run: PathBuf,
+    pub workers: usize,
+    /// Training updates; the learner checkpoints every quarter of them.
+    pub steps: u64,
+    pub recipe: Recipe,
+    /// Start the learner from this checkpoint's weights (fine-tuning).
+    pub init_from: Option<PathBuf>,
+    /// Every process requires (and sends) this token.
+    pub token: Option<String>,
+}
+
+/// The running processes.
+pub struct LocalCluster {
+    // Field order is drop order: workers stop before the services they feed.
+    workers: Vec<Service>,
+    evaluator: Service,
+    learner: Service,
+    pub learner_url: String,
+    pub evaluator_url: String,
+    pub steps: u64,
+    token: Option<String>,
+}
+
+fn s(v: impl ToString) -> String {
+    v.to_string()
+}
+
+/// The arguments that hand a child process its recipe: the one file every process reads.
+pub fn recipe_file_args(file: &Path) -> [String; 2] {
+    [s("--recipe"), s(file.display())]
+}
+
+impl LocalCluster {
+    /// Generates the benchmark if `spec.data` has none, writes the recipe file, and starts
+    /// the learner, the evaluator and the workers, in that order.
+    pub fn start(spec: &LocalSpec) -> Result<LocalCluster> {
+        if spec.workers == 0 {
+            return Err(ClusterError::Invalid("--workers must be at least 1".into()));
+        }
+        let launcher = Launcher::current(&spec.run.join("logs"), spec.token.clone())?;
+        if !spec.data.join("dataset.json").is_file() {
+            tracing::info!(data = %spec.data.display(), "generating the default benchmark");
+            launcher.run_to_end(
+                "generating the benchmark",
+                &[
+                    s("scenes"),
+                    s("generate"),
+                    s("--out"),
+                    s(spec.data.display()),
+                ],
+            )?;
+        }
+        let recipe_file = spec.run.join("recipe.json");
+        spec.recipe.save(&recipe_file)?;
+        let data = s(spec.data.display());
+        let mut learner_args = vec![
+            s("learner"),
+            s("--listen"),
+            s("127.0.0.1:0"),
+            s("--data"),
+            data.clone(),
+            s("--run"),
+            s(spec.run.join("learner").display()),
+            s("--steps"),
+            s(spec.steps),
+            s("--checkpoint-every"),
+            s((spec.steps / 4).max(1)),
+        ];
+        learner_args.extend(recipe_file_args(&recipe_file));
+        if let Some(dir) = &spec.init_from {
+            learner_args.extend([s("--init-from"), s(dir.display())]);
+        }
+        let learner = launcher.start("learner", &learner_args, true)?;
+        let learner_url = learner.url().unwrap_or_default();
+        let evaluator = launcher.start(
+            "evaluator",
+            &[
+                s("evaluator"),
+                s("--listen"),
+                s("127.0.0.1:0"),
+                s("--learner"),
+                learner_url.clone(),
+                s("--data"),
+                data.clone(),
+                s("--store"),
+                s(spec.run.join("evaluator").display()),
+            ],
+            true,
+        )?;
+        let evaluator_url = evaluator.url().unwrap_or_default();
+        let mut workers = Vec::with_capacity(spec.workers);
+        for i in 1..=spec.workers {
+            let mut args = vec![
+                s("worker"),
+                s("--learner"),
+                learner_url.clone(),
+                s("--data"),
+                data.clone(),
+                s("--id"),
+                format!("local-{i}"),
+                s("--seed"),
+                s(i),
+            ];
+            args.extend(recipe_file_args(&recipe_file));
+            workers.push(launcher.start(&format!("worker-{i}"), &args, false)?);
+        }
+        Ok(LocalCluster {
+            workers,
+            evaluator,
+            learner,
+            learner_url,
+            evaluator_url,
+            steps: spec.steps,
+            token: spec.token.clone(),
+        })
+    }
+
+    /// Every process with its log, learner first.
+    pub fn services(&self) -> impl Iterator<Item = &Service> {
+        [&self.learner, &self.evaluator]
+            .into_iter()
+            .chain(self.workers.iter())
+    }
+
+    pub fn learner_remote(&self) -> neonav_proto::Remote {
+        neonav_proto::Remote::new(&self.learner_url, self.token.clone())
+    }
+
+    pub fn evaluator_remote(&self) -> neonav_proto::Remote {
+        neonav_proto::Remote::new(&self.evaluator_url, self.token.clone())
+    }
+
+    /// Polls the learner's status every half second, handing each to `progress`, until
+    /// the learner has written the checkpoint of the last update; returns the final status.
+    /// A learner that exits first is an error naming its log.
+    pub async fn train(
+        &mut self,
+        mut progress: impl FnMut(&LearnerStatus),
+    ) -> Result<LearnerStatus> {
+        let mut client = self.learner_remote().learner().await?;
+        let final_id = neonav_model::checkpoint::dir_name(self.steps);
+        loop {
+            let status = neonav_proto::answered(
+                "the learner's status",
+                client.get_status(GetStatusRequest {}),
+            )
+            .await?;
+            progress(&status);
+            if status.latest_checkpoint >= final_id {
+                return Ok(status);
+            }
+            self.learner.check_running()?;
+            tokio::time::sleep(Duration::from_millis(500)).await;
+        }
+    }
+}
