@@ -2,6 +2,14 @@
 //! replay, acked), against the same shards through a bare tonic stream (`sink::Sink`) and
 //! the same bytes through bare loopback TCP, all in one run. The learner does not train
 //! (`max_steps = 0`), so the figure is the intake path alone.
+//!
+//! Each of the three takes two passes of the shards. The first fills a learner's empty
+//! replay, which holds exactly one pass: every byte it keeps is memory the process has
+//! never used, faulted in and zeroed by the kernel. The second pass is a learner at work,
+//! its replay full, each new shard evicting the oldest and reusing its memory. The second
+//! passes are compared (`ratio_to_bare_tonic`); the first pass of the learner is reported
+//! beside them (`cold_*`). The second pass comes from other senders, so that none of it
+//! is a resend the learner could skip.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -42,6 +50,9 @@ pub struct IntakeReport {
     pub bytes: usize,
     pub ingest_shards_per_s: f64,
     pub ingest_mb_per_s: f64,
+    /// The learner's first pass, into an empty replay.
+    pub cold_ingest_mb_per_s: f64,
+    pub cold_ratio_to_bare_tonic: f64,
     pub bare_tonic_mb_per_s: f64,
     pub raw_tcp_mb_per_s: f64,
     /// Learner intake over raw TCP.
@@ -103,22 +114,25 @@ pub async fn measure_intake(spec: &IntakeSpec) -> Result<IntakeReport> {
         ));
     }
     let payloads = make_shards(&spec.data, spec.shards_per_stream)?;
-    let streams: Vec<Vec<Shard>> = (0..spec.streams)
-        .map(|w| {
-            let sender = Sender::new(&format!("bench-{w}"));
-            payloads
-                .iter()
-                .enumerate()
-                .map(|(i, d)| seal(&sender, i as u64 + 1, d))
-                .collect()
-        })
-        .collect();
-    let bytes: usize = streams.iter().flatten().map(|s| s.encoded_len()).sum();
+    let sealed = |pass: &str| -> Vec<Vec<Shard>> {
+        (0..spec.streams)
+            .map(|w| {
+                let sender = Sender::new(&format!("bench-{pass}-{w}"));
+                payloads
+                    .iter()
+                    .enumerate()
+                    .map(|(i, d)| seal(&sender, i as u64 + 1, d))
+                    .collect()
+            })
+            .collect()
+    };
+    let passes = [sealed("fill"), sealed("steady")];
+    let bytes: usize = passes[1].iter().flatten().map(|s| s.encoded_len()).sum();
     let shards = spec.streams * spec.shards_per_stream;
 
-    let ingest_s = through_learner(spec, &streams).await?;
-    let tonic_s = through_sink(&streams).await?;
-    let raw_s = through_raw_tcp(&streams, bytes).await?;
+    let [cold_s, ingest_s] = through_learner(spec, &passes, bytes).await?;
+    let [_, tonic_s] = through_sink(&passes).await?;
+    let [_, raw_s] = through_raw_tcp(&passes, bytes).await?;
 
     let mb = bytes as f64 / 1e6;
     let (ingest, bare_tonic, raw) = (mb / ingest_s, mb / tonic_s, mb / raw_s);
@@ -128,6 +142,8 @@ pub async fn measure_intake(spec: &IntakeSpec) -> Result<IntakeReport> {
         bytes,
         ingest_shards_per_s: shards as f64 / ingest_s,
         ingest_mb_per_s: ingest,
+        cold_ingest_mb_per_s: mb / cold_s,
+        cold_ratio_to_bare_tonic: mb / cold_s / bare_tonic,
         bare_tonic_mb_per_s: bare_tonic,
         raw_tcp_mb_per_s: raw,
         ratio: ingest / raw,
@@ -135,13 +151,18 @@ pub async fn measure_intake(spec: &IntakeSpec) -> Result<IntakeReport> {
     })
 }
 
-/// Seconds for a learner (serving from a temporary run directory) to ack every shard.
-async fn through_learner(spec: &IntakeSpec, streams: &[Vec<Shard>]) -> Result<f64> {
+/// Seconds for a learner (serving from a temporary run directory, its replay holding
+/// `replay_bytes`) to ack every shard of each pass.
+async fn through_learner(
+    spec: &IntakeSpec,
+    passes: &[Vec<Vec<Shard>>; 2],
+    replay_bytes: usize,
+) -> Result<[f64; 2]> {
     let run = tempfile::tempdir().map_err(io("a temporary run directory"))?;
     let mut config = LearnerConfig::new(spec.data.clone(), run.path().to_path_buf());
     config.recipe.preset = spec.preset;
     config.trainer.max_steps = Some(0);
-    config.replay.capacity_bytes = 1 << 30;
+    config.replay.capacity_bytes = replay_bytes;
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
         .await
         .map_err(io("a loopback port"))?;
@@ -159,9 +180,13 @@ async fn through_learner(spec: &IntakeSpec, streams: &[Vec<Shard>]) -> Result<f6
         },
     ));
     let remote = neonav_proto::Remote::new(&url, None);
+    // Timing starts once the learner is at rest: serving, and done with the checkpoint its
+    // trainer writes when it has nothing to train, which would otherwise share the CPU
+    // with the first shards and count as intake.
     let mut client = loop {
         if let Ok(mut c) = remote.learner().await
-            && c.get_status(GetStatusRequest {}).await.is_ok()
+            && let Ok(status) = c.get_status(GetStatusRequest {}).await
+            && !status.into_inner().latest_checkpoint.is_empty()
         {
             break c;
         }
@@ -173,7 +198,10 @@ async fn through_learner(spec: &IntakeSpec, streams: &[Vec<Shard>]) -> Result<f6
         }
         tokio::time::sleep(Duration::from_millis(50)).await;
     };
-    let seconds = push_all(&remote, streams).await?;
+    let mut seconds = [0.0; 2];
+    for (pass, streams) in passes.iter().enumerate() {
+        seconds[pass] = push_all(&remote, streams).await?;
+    }
     let status = client
         .get_status(GetStatusRequest {})
         .await
@@ -182,7 +210,7 @@ async fn through_learner(spec: &IntakeSpec, streams: &[Vec<Shard>]) -> Result<f6
             status,
         })?
         .into_inner();
-    let total: usize = streams.iter().map(Vec::len).sum();
+    let total: usize = passes.iter().flatten().map(Vec::len).sum();
     if status.shards_accepted as usize != total {
         return Err(measure(format!(
             "the learner counted {} accepted shards of {total}",
@@ -197,8 +225,8 @@ async fn through_learner(spec: &IntakeSpec, streams: &[Vec<Shard>]) -> Result<f6
     Ok(seconds)
 }
 
-/// Seconds for the bare tonic sink to ack every shard.
-async fn through_sink(streams: &[Vec<Shard>]) -> Result<f64> {
+/// Seconds for the bare tonic sink to ack every shard of each pass.
+async fn through_sink(passes: &[Vec<Vec<Shard>>; 2]) -> Result<[f64; 2]> {
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
         .await
         .map_err(io("a loopback port"))?;
@@ -221,7 +249,10 @@ async fn through_sink(streams: &[Vec<Shard>]) -> Result<f64> {
             let _ = stopped.await;
         },
     ));
-    let seconds = push_all(&remote, streams).await?;
+    let mut seconds = [0.0; 2];
+    for (pass, streams) in passes.iter().enumerate() {
+        seconds[pass] = push_all(&remote, streams).await?;
+    }
     let _ = stop.send(());
     sink.await
         .map_err(|e| measure(format!("the sink's task: {e}")))?
@@ -230,8 +261,15 @@ async fn through_sink(streams: &[Vec<Shard>]) -> Result<f64> {
 }
 
 /// Seconds to move the same bytes over bare loopback TCP, length-prefixed, read and
-/// discarded.
-async fn through_raw_tcp(streams: &[Vec<Shard>], bytes: usize) -> Result<f64> {
+/// discarded, for each pass.
+async fn through_raw_tcp(passes: &[Vec<Vec<Shard>>; 2], bytes: usize) -> Result<[f64; 2]> {
+    Ok([
+        raw_pass(&passes[0], bytes).await?,
+        raw_pass(&passes[1], bytes).await?,
+    ])
+}
+
+async fn raw_pass(streams: &[Vec<Shard>], bytes: usize) -> Result<f64> {
     let raw = tokio::net::TcpListener::bind("127.0.0.1:0")
         .await
         .map_err(io("a loopback port"))?;

@@ -1,5 +1,5 @@
-//! The intake benchmark on a tiny dataset: every shard reaches the learner and the sink,
-//! and the report's figures are consistent with each other.
+//! The intake benchmark on a tiny dataset: both passes of every shard reach the learner
+//! (it checks its own count) and the sink, and the report's figures are consistent.
 
 use neonav_cluster::intake::{IntakeSpec, make_shards, measure_intake};
 
@@ -33,7 +33,12 @@ fn the_intake_benchmark_moves_every_shard_three_ways_and_reports_consistent_rati
         "the sealed shards carry their payloads and envelopes: {} bytes",
         r.bytes
     );
-    for figure in [r.ingest_mb_per_s, r.bare_tonic_mb_per_s, r.raw_tcp_mb_per_s] {
+    for figure in [
+        r.ingest_mb_per_s,
+        r.cold_ingest_mb_per_s,
+        r.bare_tonic_mb_per_s,
+        r.raw_tcp_mb_per_s,
+    ] {
         assert!(figure.is_finite() && figure > 0.0, "{r:?}");
     }
     let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs().max(1.0);
@@ -45,6 +50,13 @@ fn the_intake_benchmark_moves_every_shard_three_ways_and_reports_consistent_rati
         close(
             r.ratio_to_bare_tonic,
             r.ingest_mb_per_s / r.bare_tonic_mb_per_s
+        ),
+        "{r:?}"
+    );
+    assert!(
+        close(
+            r.cold_ratio_to_bare_tonic,
+            r.cold_ingest_mb_per_s / r.bare_tonic_mb_per_s
         ),
         "{r:?}"
     );

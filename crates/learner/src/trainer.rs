@@ -145,6 +145,8 @@ impl TrainerThread {
         let (mut updates, mut starved) = (0u64, 0u64);
         let mut window = (Instant::now(), 0usize);
         let done = |t: &Trainer| self.settings.max_steps.is_some_and(|m| t.step >= m);
+        // The step whose weights workers have: `serve` published the starting ones.
+        let mut published = self.trainer.step;
         while !self.stop.load(Ordering::Relaxed) && !done(&self.trainer) {
             let mut waited = false;
             let draw = loop {
@@ -203,6 +205,7 @@ impl TrainerThread {
             {
                 self.policy
                     .send_replace(Arc::new(PolicySnapshot::of(&self.trainer)?));
+                published = self.trainer.step;
             }
             let every = self.settings.checkpoint_every;
             if (every > 0 && self.trainer.step.is_multiple_of(every))
@@ -215,8 +218,12 @@ impl TrainerThread {
         if status.latest_checkpoint.as_deref() != Some(&checkpoint::dir_name(self.trainer.step)) {
             self.checkpoint(&mut status)?;
         }
-        self.policy
-            .send_replace(Arc::new(PolicySnapshot::of(&self.trainer)?));
+        // The last weights, unless workers have them already (a snapshot copies every
+        // weight, work for nothing when no update came since).
+        if self.trainer.step != published {
+            self.policy
+                .send_replace(Arc::new(PolicySnapshot::of(&self.trainer)?));
+        }
         status.finished = true;
         self.status.send_replace(status);
         Ok(())

@@ -47,8 +47,8 @@ pub fn bench_ingest(args: IngestArgs) -> Result<()> {
             r.ingest_shards_per_s, r.ingest_mb_per_s, r.bare_tonic_mb_per_s, r.raw_tcp_mb_per_s
         );
         println!(
-            "ingest / raw TCP {:.2}, ingest / bare tonic {:.2}",
-            r.ratio, r.ratio_to_bare_tonic
+            "ingest / raw TCP {:.2}, ingest / bare tonic {:.2}; into an empty replay {:.0} MB/s, {:.2} of bare tonic",
+            r.ratio, r.ratio_to_bare_tonic, r.cold_ingest_mb_per_s, r.cold_ratio_to_bare_tonic
         );
     }
     println!("{}", serde_json::to_string(&r)?);
