@@ -1,0 +1,370 @@
+//! A learner trained by workers: checkpoints downloaded verified or refused when damaged,
+//! the network and optimiser it was started with, restarts of learner and workers, and
+//! two live workers under one id.
+
+use super::*;
+
+#[test]
+fn two_workers_train_a_learner_and_a_checkpoint_downloads_verified() {
+    let (tmp, data, run) = fixture();
+    let (_learner, url) = learner(&data, &run, &["--checkpoint-every", "5", "--steps", "15"]);
+    let w1 = worker(&url, &data, "w1", &["--max-shards", "80"]);
+    let w2 = worker(&url, &data, "w2", &["--max-shards", "80", "--seed", "1"]);
+    let (c1, c2) = (worker_counters(w1), worker_counters(w2));
+    for c in [&c1, &c2] {
+        assert_eq!(c["queued"], 80, "{c}");
+        assert_eq!(c["accepted"], 80, "every shard acked as new: {c}");
+        assert_eq!(c["pending"], 0);
+    }
+    wait_for("15 updates", Duration::from_secs(120), || {
+        status(&url).step >= 15
+    });
+    let s = status(&url);
+    assert_eq!(s.shards_accepted, 160);
+    assert_eq!(s.shards_duplicate, 0);
+    assert_eq!(s.shards_rejected, 0);
+    assert!(s.loss["total"].is_finite() && s.loss["total"] > 0.0);
+    assert!(s.policy_version > 1, "policies were published: {s:?}");
+    wait_for("the final checkpoint", Duration::from_secs(30), || {
+        checkpoint_ids(&run).last().map(String::as_str) == Some("step-0000000015")
+    });
+
+    let list = Command::new(BIN)
+        .args(["checkpoint", "list", "--json", "--learner", &url])
+        .output()
+        .unwrap();
+    assert!(list.status.success());
+    let listed = String::from_utf8_lossy(&list.stdout);
+    assert!(listed.contains("\"step-0000000015\""), "{listed}");
+
+    let out = tmp.path().join("downloaded");
+    succeeds(
+        Command::new(BIN)
+            .args(["checkpoint", "download", "--learner", &url, "--out"])
+            .arg(&out),
+    );
+    let copy = out.join("step-0000000015");
+    for f in ["meta.json", "weights.safetensors", "optimizer.bpk"] {
+        assert_eq!(
+            std::fs::read(copy.join(f)).unwrap(),
+            std::fs::read(run.join("checkpoints/step-0000000015").join(f)).unwrap(),
+            "{f} differs"
+        );
+    }
+    // The copy is a checkpoint `neonav eval` takes.
+    succeeds(
+        Command::new(BIN)
+            .args(["eval", "--json", "--tasks", "5", "--checkpoint"])
+            .arg(&copy)
+            .arg("--data")
+            .arg(&data),
+    );
+
+    // The evaluator service evaluates the newest checkpoint on every test scene.
+    let (_evaluator, eval_url) = evaluator(&url, &data, &tmp.path().join("store"));
+    let req = succeeds(Command::new(BIN).args([
+        "eval",
+        "request",
+        "--wait",
+        "--json",
+        "--tasks",
+        "12",
+        "--evaluator",
+        &eval_url,
+    ]));
+    let e: serde_json::Value = serde_json::from_slice(&req.stdout).unwrap();
+    assert_eq!(e["state"], "done", "{e}");
+    assert_eq!(e["checkpoint"], "step-0000000015");
+    assert_eq!(e["overall"]["episodes"], 12);
+    let scenes = e["scenes"].as_object().unwrap();
+    assert!(scenes.contains_key("test_000"), "{e}");
+    for (name, m) in scenes {
+        for key in ["success", "spl"] {
+            let v = m[key].as_f64().unwrap();
+            assert!((0.0..=1.0).contains(&v), "{name} {key} {v}");
+        }
+    }
+    let list = Command::new(BIN)
+        .args(["eval", "list", "--json", "--evaluator", &eval_url])
+        .output()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&list.stdout).contains(e["job_id"].as_str().unwrap()));
+    let csv = tmp.path().join("episodes.csv");
+    let show = Command::new(BIN)
+        .args([
+            "eval",
+            "show",
+            "--evaluator",
+            &eval_url,
+            e["job_id"].as_str().unwrap(),
+            "--csv",
+        ])
+        .arg(&csv)
+        .output()
+        .unwrap();
+    assert!(show.status.success());
+    assert_eq!(std::fs::read_to_string(&csv).unwrap().lines().count(), 13);
+    assert_eq!(e["stop_threshold"], 0.5, "the default threshold: {e}");
+    // At threshold 0 the target checker always says stop: every episode is one action.
+    let at_zero = succeeds(Command::new(BIN).args([
+        "eval",
+        "request",
+        "--wait",
+        "--json",
+        "--tasks",
+        "12",
+        "--stop-threshold",
+        "0",
+        "--evaluator",
+        &eval_url,
+    ]));
+    let z: serde_json::Value = serde_json::from_slice(&at_zero.stdout).unwrap();
+    assert_eq!(z["state"], "done", "{z}");
+    assert_eq!(z["stop_threshold"], 0.0, "{z}");
+    assert_every_episode_stopped_at_once(
+        &eval_url,
+        z["job_id"].as_str().unwrap(),
+        &tmp.path().join("at_zero.csv"),
+        12,
+    );
+    // A bad request names its field.
+    let bad_threshold = Command::new(BIN)
+        .args([
+            "eval",
+            "request",
+            "--tasks",
+            "12",
+            "--stop-threshold",
+            "1.5",
+            "--evaluator",
+            &eval_url,
+        ])
+        .output()
+        .unwrap();
+    assert!(!bad_threshold.status.success());
+    let err = String::from_utf8_lossy(&bad_threshold.stderr);
+    assert!(err.contains("stop_threshold"), "{err}");
+    let bad = Command::new(BIN)
+        .args([
+            "eval",
+            "request",
+            "--split",
+            "nope",
+            "--evaluator",
+            &eval_url,
+        ])
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("split"));
+
+    // Ids from clients never name paths.
+    for bad in ["../run", "step-12", "/etc/passwd"] {
+        let r = Command::new(BIN)
+            .args([
+                "checkpoint",
+                "download",
+                "--learner",
+                &url,
+                "--id",
+                bad,
+                "--out",
+            ])
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(!r.status.success());
+        let err = String::from_utf8_lossy(&r.stderr);
+        // tonic prints INVALID_ARGUMENT as "Client specified an invalid argument".
+        assert!(
+            err.contains("invalid argument") && err.contains("id:"),
+            "{bad}: {err}"
+        );
+    }
+}
+
+#[test]
+fn a_damaged_checkpoint_is_refused_on_download() {
+    let (tmp, data, run) = fixture();
+    let (_learner, url) = learner(&data, &run, &["--checkpoint-every", "3", "--steps", "3"]);
+    feed_until_checkpoint(&url, &data, &run, "40", "step-0000000003");
+    let weights = run.join("checkpoints/step-0000000003/weights.safetensors");
+    let mut bytes = std::fs::read(&weights).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0xff;
+    std::fs::write(&weights, &bytes).unwrap();
+    let out = tmp.path().join("dl");
+    let r = Command::new(BIN)
+        .args([
+            "checkpoint",
+            "download",
+            "--learner",
+            &url,
+            "--id",
+            "step-0000000003",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(!r.status.success());
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(
+        err.contains("weights.safetensors") && err.contains("sha256"),
+        "{err}"
+    );
+    assert!(
+        !out.join("step-0000000003").exists(),
+        "nothing half-written is left"
+    );
+}
+
+#[test]
+fn a_learner_keeps_the_network_and_optimiser_it_was_started_with() {
+    let (_tmp, data, run) = fixture();
+    {
+        let (_learner, url) = learner(
+            &data,
+            &run,
+            &[
+                "--latent-std",
+                "softplus",
+                "--center-input",
+                "--lr",
+                "0.0003",
+                "--max-grad-norm",
+                "none",
+                "--checkpoint-every",
+                "2",
+                "--steps",
+                "2",
+            ],
+        );
+        // Workers act with the policy snapshots of that network.
+        feed_until_checkpoint(&url, &data, &run, "30", "step-0000000002");
+    }
+    let meta: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(run.join("checkpoints/step-0000000002/meta.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(meta["network"]["latent_std"], "softplus", "{meta}");
+    assert_eq!(meta["network"]["center_input"], true, "{meta}");
+    assert_eq!(meta["optim"]["learning_rate"], 0.0003, "{meta}");
+    assert!(meta["optim"]["max_grad_norm"].is_null(), "{meta}");
+    // Restarted with the reference sampling, it refuses the run instead of mixing the two.
+    let restarted = Command::new(BIN)
+        .args([
+            "learner",
+            "--listen",
+            "127.0.0.1:0",
+            "--preset",
+            "tiny",
+            "--data",
+        ])
+        .arg(&data)
+        .arg("--run")
+        .arg(&run)
+        .output()
+        .unwrap();
+    assert!(!restarted.status.success());
+    let err = String::from_utf8_lossy(&restarted.stderr);
+    assert!(err.contains("--latent-std"), "{err}");
+}
+
+#[test]
+fn a_learner_killed_and_restarted_resumes_and_workers_reconnect() {
+    let (_tmp, data, run) = fixture();
+    let (mut first, url) = learner(&data, &run, &["--checkpoint-every", "4"]);
+    let port = url.rsplit(':').next().unwrap().to_string();
+    let w = worker(&url, &data, "w", &["--window", "8"]);
+    wait_for("a checkpoint", Duration::from_secs(60), || {
+        !checkpoint_ids(&run).is_empty()
+    });
+    // SIGKILL: no chance to write anything more.
+    first.0.kill().unwrap();
+    first.0.wait().unwrap();
+    let before = checkpoint_ids(&run);
+    let newest: u64 = before.last().unwrap()["step-".len()..].parse().unwrap();
+    // Same run, same port: the worker finds it again by itself.
+    let (_second, url2) = learner_on(
+        &format!("127.0.0.1:{port}"),
+        &data,
+        &run,
+        &["--checkpoint-every", "4"],
+    );
+    assert_eq!(url, url2);
+    wait_for("training to continue", Duration::from_secs(60), || {
+        status(&url).step > newest
+    });
+    // A gracefully stopped worker delivers what it holds before it exits.
+    stop_reconnected_worker_with_every_shard_acked(w);
+    let s = status(&url);
+    assert!(
+        s.step > newest,
+        "the step counter continued from {newest}: {}",
+        s.step
+    );
+    assert_eq!(s.shards_rejected, 0);
+}
+
+#[test]
+fn a_worker_killed_mid_stream_and_restarted_loses_nothing_acked_and_trains_nothing_twice() {
+    let (_tmp, data, run) = fixture();
+    let (_learner, url) = learner(&data, &run, &[]);
+    let mut w = worker(&url, &data, "w", &["--window", "4"]);
+    wait_for("shards to flow", Duration::from_secs(60), || {
+        status(&url).shards_accepted >= 20
+    });
+    w.0.kill().unwrap();
+    w.0.wait().unwrap();
+    // Whatever the killed worker had in flight is settled once the connection is gone.
+    std::thread::sleep(Duration::from_millis(500));
+    let before = status(&url);
+    std::thread::sleep(Duration::from_millis(500));
+    assert_eq!(
+        status(&url).shards_accepted,
+        before.shards_accepted,
+        "nothing arrives from a dead worker"
+    );
+    // The same worker id again: another incarnation, numbering from 1 like the first, and
+    // none of it taken for resends (whatever the clock says: numbering never reads it).
+    let again = worker(&url, &data, "w", &["--max-shards", "30"]);
+    let c = worker_counters(again);
+    assert_eq!(c["accepted"], 30, "{c}");
+    assert_eq!(c["duplicate"], 0, "{c}");
+    let after = status(&url);
+    assert_eq!(after.shards_accepted, before.shards_accepted + 30);
+    assert_eq!(after.shards_duplicate, 0);
+    assert_eq!(after.shards_rejected, 0);
+}
+
+#[test]
+fn two_live_workers_under_one_id_lose_nothing_and_are_reported() {
+    let (_tmp, data, run) = fixture();
+    let (_learner, url) = learner(&data, &run, &[]);
+    let twins: Vec<Proc> = (0..2)
+        .map(|_| {
+            worker(
+                &url,
+                &data,
+                "twin",
+                // Enough shards that the twins' streams surely overlap: a conflict shows
+                // only when the older process sends after the newer one began, and a
+                // shard is acked within a millisecond here.
+                &["--max-shards", "300", "--window", "4"],
+            )
+        })
+        .collect();
+    let counters: Vec<serde_json::Value> = twins.into_iter().map(worker_counters).collect();
+    for c in &counters {
+        assert_eq!(c["accepted"], 300, "{c}");
+        assert_eq!(c["duplicate"], 0, "{c}");
+    }
+    let s = status(&url);
+    assert_eq!(s.shards_accepted, 600, "both processes' shards were kept");
+    assert_eq!(s.shards_duplicate, 0);
+    assert!(
+        s.worker_id_conflicts > 0,
+        "two processes sending under one id are reported"
+    );
+}
