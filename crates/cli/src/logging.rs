@@ -1,4 +1,5 @@
-//! Log set-up: human-readable text by default, JSON lines for log collectors.
+//! Log set-up: human-readable text by default, JSON lines for log collectors, written
+//! above any progress bar on the terminal.
 
 use std::io::IsTerminal;
 
@@ -15,7 +16,7 @@ pub fn init(format: LogFormat) {
     let builder = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_ansi(std::io::stderr().is_terminal())
-        .with_writer(std::io::stderr);
+        .with_writer(|| crate::progress::AboveBars);
     match format {
         LogFormat::Text => builder.with_target(false).init(),
         LogFormat::Json => builder.json().init(),

@@ -12,6 +12,8 @@ static FONT: Once = Once::new();
 
 /// A curve: its legend, how to read it from a metrics line, its colour.
 type Curve = (&'static str, fn(&MetricsLine) -> f64, RGBColor);
+/// A curve's name, its points and its colour, as drawn.
+type Series = (&'static str, Vec<(f64, f64)>, RGBColor);
 
 fn register_font() {
     FONT.call_once(|| {
@@ -74,7 +76,32 @@ pub fn plot_curves(metrics: &[MetricsLine], out: &Path) -> Result<()> {
         ("reconstruction", |m| m.loss.reconstruction, MAGENTA),
         ("KL", |m| m.loss.kl, RGBColor(200, 140, 0)),
     ];
-    let max_loss = metrics.iter().map(|m| m.loss.total).fold(0.1, f64::max) * 1.05;
+    // A running mean over 10 updates keeps the noise of 60-step batches readable.
+    let series: Vec<Series> = terms
+        .into_iter()
+        .map(|(name, get, color)| {
+            let values = metrics
+                .iter()
+                .enumerate()
+                .map(|(i, m)| {
+                    let window = &metrics[i.saturating_sub(9)..=i];
+                    (
+                        m.step as f64,
+                        window.iter().map(get).sum::<f64>() / window.len() as f64,
+                    )
+                })
+                .collect();
+            (name, values, color)
+        })
+        .collect();
+    // The axis fits every plotted line: the KL term alone can exceed the total, which
+    // weighs it down.
+    let max_loss = series
+        .iter()
+        .flat_map(|(_, values, _)| values.iter().map(|&(_, y)| y))
+        .filter(|y| y.is_finite())
+        .fold(0.1, f64::max)
+        * 1.05;
     let mut chart = ChartBuilder::on(&top)
         .caption("training loss", ("sans-serif", 22))
         .margin(12)
@@ -86,20 +113,7 @@ pub fn plot_curves(metrics: &[MetricsLine], out: &Path) -> Result<()> {
         .x_desc("update")
         .y_desc("loss")
         .draw()?;
-    // A running mean over 10 updates keeps the noise of 60-step batches readable.
-    for (name, get, color) in terms {
-        let values: Vec<(f64, f64)> = metrics
-            .iter()
-            .enumerate()
-            .map(|(i, m)| {
-                let lo = i.saturating_sub(9);
-                let window = &metrics[lo..=i];
-                (
-                    m.step as f64,
-                    window.iter().map(get).sum::<f64>() / window.len() as f64,
-                )
-            })
-            .collect();
+    for (name, values, color) in series {
         chart
             .draw_series(LineSeries::new(values, color.stroke_width(2)))?
             .label(name)

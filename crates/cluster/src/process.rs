@@ -186,7 +186,8 @@ mod tests {
         let mut service = shell(dir.path())
             .start(
                 "learner",
-                &args("echo \"learner listening on 127.0.0.1:7\"; echo \"token $NEONAV_TOKEN\" >&2; exec sleep 60"),
+                // The log line comes first: the service is stopped as soon as it announced itself.
+                &args("echo \"token $NEONAV_TOKEN\" >&2; echo \"learner listening on 127.0.0.1:7\"; exec sleep 60"),
                 true,
             )
             .unwrap();

@@ -6,7 +6,7 @@
 
 use std::fs;
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use safetensors::{Dtype, SafeTensors, tensor::TensorView};
 
@@ -313,17 +313,4 @@ pub fn validate_meta(path: &Path, meta: &SceneMeta) -> Result<()> {
         }
     }
     Ok(())
-}
-
-/// Lists scene directories (those holding a `scene.json`) under `root`, sorted.
-pub fn scene_dirs(root: &Path) -> Result<Vec<PathBuf>> {
-    let mut out = Vec::new();
-    for entry in fs::read_dir(root).map_err(|e| EnvError::io(root, e))? {
-        let entry = entry.map_err(|e| EnvError::io(root, e))?;
-        if entry.path().join(SCENE_JSON).is_file() {
-            out.push(entry.path());
-        }
-    }
-    out.sort();
-    Ok(out)
 }

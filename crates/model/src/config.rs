@@ -83,11 +83,6 @@ impl Variant {
             Variant::Ours | Variant::NoVg | Variant::NoCp | Variant::TdA3cIl
         )
     }
-
-    /// Without a target checker, stop is chosen by the policy itself.
-    pub fn policy_stops(self) -> bool {
-        !self.target_checker()
-    }
 }
 
 impl std::fmt::Display for Variant {

@@ -124,11 +124,6 @@ impl<'m> Agent<'m> {
         self.rng = Rng::new(seed);
     }
 
-    /// Drops cached features (after the weights changed).
-    pub fn clear_cache(&mut self) {
-        self.cache.clear();
-    }
-
     /// Computes φ for the given views of a scene that are not cached yet.
     pub fn cache_views(&mut self, scene: &Scene, views: &[u32]) -> Result<()> {
         let entry = self.cache.entry(scene.name().to_string()).or_default();
@@ -204,12 +199,6 @@ impl<'m> Agent<'m> {
             }
         }
         Ok(())
-    }
-
-    /// Caches every view of a scene (what an evaluator does once per checkpoint).
-    pub fn cache_scene(&mut self, scene: &Scene) -> Result<()> {
-        let all: Vec<u32> = (0..scene.num_views() as u32).collect();
-        self.cache_views(scene, &all)
     }
 
     /// Cached features of views (which must have been cached), one row per view.
