@@ -121,30 +121,11 @@ fn a_cut_while_the_evaluator_copies_a_checkpoint_is_waited_out_and_the_copy_made
     link.cap((size / 6).max(1024));
     let store = tmp.path().join("store");
     let (_evaluator, eval_url) = evaluator(&link.url(), &data, &store);
-    let req = succeeds(Command::new(BIN).args([
-        "eval",
-        "request",
-        "--json",
-        "--checkpoint",
-        "step-0000000002",
-        "--tasks",
-        "10",
-        "--evaluator",
+    let job = eval_request(
         &eval_url,
-    ]));
-    let job: serde_json::Value = serde_json::from_slice(&req.stdout).unwrap();
-    let job = job["job_id"].as_str().unwrap().to_string();
-    let show = || -> serde_json::Value {
-        let out = succeeds(Command::new(BIN).args([
-            "eval",
-            "show",
-            "--json",
-            "--evaluator",
-            &eval_url,
-            &job,
-        ]));
-        serde_json::from_slice(&out.stdout).unwrap()
-    };
+        &["--checkpoint", "step-0000000002", "--tasks", "10"],
+    );
+    let show = || eval_show(&eval_url, &job);
     // Cut once a fifth of the checkpoint has come through.
     let base = link.bytes().1;
     wait_for("the copy to be under way", Duration::from_secs(60), || {
@@ -243,17 +224,7 @@ fn loopback_down_for_15_s_in_a_private_namespace_and_delivery_resumes_within_10_
     };
     let (_tmp, data, run) = fixture();
     let mut cmd = ns.neonav();
-    cmd.args([
-        "learner",
-        "--listen",
-        "127.0.0.1:0",
-        "--preset",
-        "tiny",
-        "--data",
-    ])
-    .arg(&data)
-    .arg("--run")
-    .arg(&run);
+    learner_args(&mut cmd, "127.0.0.1:0", &data, &run);
     // `ip netns exec` execs neonav, so the process is the learner itself.
     let (_learner, url) = announced(cmd, "learner");
     let mut cmd = ns.neonav();
@@ -447,32 +418,10 @@ fn an_evaluation_waits_out_a_cut_link_to_the_learner_and_then_finishes() {
     feed_until_checkpoint(&url, &data, &run, "60", "step-0000000004");
     let link = proxy::FaultProxy::start(url.trim_start_matches("http://"));
     let (_evaluator, eval_url) = evaluator(&link.url(), &data, &tmp.path().join("store"));
-    let request = |checkpoint: &str, tasks: &str| -> String {
-        let req = succeeds(Command::new(BIN).args([
-            "eval",
-            "request",
-            "--json",
-            "--checkpoint",
-            checkpoint,
-            "--tasks",
-            tasks,
-            "--evaluator",
-            &eval_url,
-        ]));
-        let job: serde_json::Value = serde_json::from_slice(&req.stdout).unwrap();
-        job["job_id"].as_str().unwrap().to_string()
+    let request = |checkpoint: &str, tasks: &str| {
+        eval_request(&eval_url, &["--checkpoint", checkpoint, "--tasks", tasks])
     };
-    let show = |job: &str| -> serde_json::Value {
-        let out = succeeds(Command::new(BIN).args([
-            "eval",
-            "show",
-            "--json",
-            "--evaluator",
-            &eval_url,
-            job,
-        ]));
-        serde_json::from_slice(&out.stdout).unwrap()
-    };
+    let show = |job: &str| eval_show(&eval_url, job);
     let long = request("step-0000000002", "3000");
     wait_for("the first job to run", Duration::from_secs(60), || {
         show(&long)["state"] == "running"

@@ -48,12 +48,22 @@ pub fn learner(data: &Path, run: &Path, extra: &[&str]) -> (Proc, String) {
 
 pub fn learner_on(listen: &str, data: &Path, run: &Path, extra: &[&str]) -> (Proc, String) {
     let mut cmd = Command::new(BIN);
+    learner_args(&mut cmd, listen, data, run).args(extra);
+    announced(cmd, "learner")
+}
+
+/// The arguments of a tiny-preset learner on `listen`, added to `cmd` (which may run the
+/// binary some other way, inside a network namespace).
+pub fn learner_args<'a>(
+    cmd: &'a mut Command,
+    listen: &str,
+    data: &Path,
+    run: &Path,
+) -> &'a mut Command {
     cmd.args(["learner", "--listen", listen, "--preset", "tiny", "--data"])
         .arg(data)
         .arg("--run")
         .arg(run)
-        .args(extra);
-    announced(cmd, "learner")
 }
 
 /// Starts a service and waits for its "NAME listening on ADDR" line.
@@ -124,6 +134,25 @@ pub fn assert_every_episode_stopped_at_once(
     for line in rows.lines().skip(1) {
         assert_eq!(line.split(',').nth(5), Some("1"), "{line}");
     }
+}
+
+/// Asks the evaluator at `eval_url` for an evaluation (`neonav eval request --json ARGS`)
+/// and returns the job's id.
+pub fn eval_request(eval_url: &str, args: &[&str]) -> String {
+    let out = succeeds(
+        Command::new(BIN)
+            .args(["eval", "request", "--json", "--evaluator", eval_url])
+            .args(args),
+    );
+    let job: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    job["job_id"].as_str().unwrap().to_string()
+}
+
+/// The job `job` as the evaluator at `eval_url` shows it (`neonav eval show --json`).
+pub fn eval_show(eval_url: &str, job: &str) -> serde_json::Value {
+    let out =
+        succeeds(Command::new(BIN).args(["eval", "show", "--json", "--evaluator", eval_url, job]));
+    serde_json::from_slice(&out.stdout).unwrap()
 }
 
 /// Runs a finished command line and checks that it succeeded.

@@ -80,22 +80,8 @@ fn an_evaluator_killed_mid_job_resumes_it_after_a_restart() {
     );
     feed_until_checkpoint(&url, &data, &run, "30", "step-0000000002");
     let (mut first, eval_url) = evaluator(&url, &data, &store);
-    let req = succeeds(Command::new(BIN).args([
-        "eval",
-        "request",
-        "--json",
-        "--tasks",
-        "5000",
-        "--evaluator",
-        &eval_url,
-    ]));
-    let job: serde_json::Value = serde_json::from_slice(&req.stdout).unwrap();
-    let job = job["job_id"].as_str().unwrap().to_string();
-    let show = |url: &str| -> serde_json::Value {
-        let out =
-            succeeds(Command::new(BIN).args(["eval", "show", "--json", "--evaluator", url, &job]));
-        serde_json::from_slice(&out.stdout).unwrap()
-    };
+    let job = eval_request(&eval_url, &["--tasks", "5000"]);
+    let show = |url: &str| eval_show(url, &job);
     wait_for("episodes to be stored", Duration::from_secs(60), || {
         show(&eval_url)["episodes_done"].as_u64().unwrap() > 0
     });
