@@ -14,15 +14,6 @@ mod proxy;
 
 use harness::*;
 
-/// SIGTERM to a process of the test's own.
-fn term(pid: u32) {
-    let sent = Command::new("kill")
-        .args(["-TERM", &pid.to_string()])
-        .status()
-        .unwrap();
-    assert!(sent.success());
-}
-
 #[test]
 fn a_slow_link_for_a_whole_run_delivers_every_shard_within_its_cap() {
     let (_tmp, data, run) = fixture();

@@ -213,14 +213,19 @@ pub fn feed_until_checkpoint(url: &str, data: &Path, run: &Path, max_shards: &st
     });
 }
 
+/// SIGTERM to a process of the test's own.
+pub fn term(pid: u32) {
+    let sent = Command::new("kill")
+        .args(["-TERM", &pid.to_string()])
+        .status()
+        .unwrap();
+    assert!(sent.success());
+}
+
 /// SIGTERMs a worker that has reconnected at least once and checks, from the counters it
 /// prints, that it left nothing pending and every shard it queued was acked.
 pub fn stop_reconnected_worker_with_every_shard_acked(w: Proc) {
-    let term = Command::new("kill")
-        .args(["-TERM", &w.0.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(term.success());
+    term(w.0.id());
     let c = worker_counters(w);
     assert_eq!(c["pending"], 0, "{c}");
     assert!(

@@ -47,7 +47,7 @@ fn s(v: impl ToString) -> String {
 }
 
 /// The arguments that hand a child process its recipe: the one file every process reads.
-pub fn recipe_file_args(file: &Path) -> [String; 2] {
+fn recipe_file_args(file: &Path) -> [String; 2] {
     [s("--recipe"), s(file.display())]
 }
 
@@ -145,10 +145,6 @@ impl LocalCluster {
 
     pub fn learner_remote(&self) -> neonav_proto::Remote {
         neonav_proto::Remote::new(&self.learner_url, self.token.clone())
-    }
-
-    pub fn evaluator_remote(&self) -> neonav_proto::Remote {
-        neonav_proto::Remote::new(&self.evaluator_url, self.token.clone())
     }
 
     /// Polls the learner's status every half second, handing each to `progress`, until
