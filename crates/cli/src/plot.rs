@@ -5,7 +5,7 @@ use std::path::Path;
 use std::sync::Once;
 
 use anyhow::{Context, Result};
-use neonav_model::run::MetricsLine;
+use neonav_model::training::run::MetricsLine;
 use plotters::prelude::*;
 
 static FONT: Once = Once::new();

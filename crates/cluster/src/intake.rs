@@ -16,10 +16,11 @@ use std::time::{Duration, Instant};
 
 use burn::tensor::Device;
 use neonav_env::dataset::Dataset;
+use neonav_env::episode::{Policy, StepInput};
 use neonav_env::expert::SceneExperts;
 use neonav_env::scene::Scene;
 use neonav_learner::LearnerConfig;
-use neonav_model::data::{Actor, Collector, RolloutConfig};
+use neonav_model::training::rollouts::{Collector, RolloutConfig};
 use neonav_proto::v1::learner_server::LearnerServer;
 use neonav_proto::v1::{AckStatus, GetStatusRequest, Shard, ShardData};
 use neonav_worker::shard::{Sender, seal, shard_data, split_by_scene};
@@ -70,15 +71,8 @@ fn io(what: &str) -> impl Fn(std::io::Error) -> ClusterError + '_ {
 
 /// Expert rollouts: realistic shards without a policy.
 struct NoPolicy;
-impl Actor for NoPolicy {
-    fn act(
-        &mut self,
-        _: &Scene,
-        _: usize,
-        _: [u32; 4],
-        _: u32,
-        _: Option<neonav_env::Action>,
-    ) -> neonav_env::Action {
+impl Policy for NoPolicy {
+    fn act(&mut self, _: &StepInput<'_>) -> neonav_env::Action {
         neonav_env::Action::Stop
     }
 }

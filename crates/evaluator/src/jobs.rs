@@ -13,8 +13,8 @@ use burn::tensor::Device;
 use neonav_env::dataset::Dataset;
 use neonav_env::expert::SceneExperts;
 use neonav_env::scene::Scene;
+use neonav_model::acting::evaluate::{Acting, evaluate_model_parallel};
 use neonav_model::checkpoint;
-use neonav_model::evaluate::{Acting, evaluate_model_parallel};
 use tokio::sync::mpsc;
 
 use crate::error::{EvaluatorError, Result};

@@ -21,7 +21,7 @@ use std::time::Duration;
 
 use burn::tensor::Device;
 use neonav_env::dataset::Dataset;
-use neonav_model::policy::{DEFAULT_STOP_THRESHOLD, check_stop_threshold};
+use neonav_model::acting::agent::{DEFAULT_STOP_THRESHOLD, check_stop_threshold};
 use neonav_proto::MAX_MESSAGE_BYTES;
 use neonav_proto::v1::ListCheckpointsRequest;
 use neonav_proto::v1::evaluator_server::EvaluatorServer;

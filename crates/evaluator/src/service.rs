@@ -6,8 +6,8 @@ use std::collections::BTreeMap;
 use std::time::Duration;
 
 use neonav_env::metrics::{Metrics as EpisodeMetrics, Summary};
+use neonav_model::acting::agent::{DEFAULT_STOP_THRESHOLD, check_stop_threshold};
 use neonav_model::checkpoint;
-use neonav_model::policy::{DEFAULT_STOP_THRESHOLD, check_stop_threshold};
 use neonav_proto::v1::evaluator_server::Evaluator;
 use neonav_proto::v1::{
     EpisodeRow, Evaluation, EvaluationProgress, GetEvaluationRequest, JobState,

@@ -8,7 +8,7 @@ use neonav_evaluator::store::{JobSpec, Row, State, StoreHandle};
 use neonav_evaluator::{EvaluatorConfig, serve};
 use neonav_model::checkpoint;
 use neonav_model::config::{LossConfig, NetworkConfig};
-use neonav_model::train::{OptimConfig, Trainer};
+use neonav_model::training::trainer::{OptimConfig, Trainer};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_interrupted_job_resumes_with_its_stored_episodes() {
@@ -48,7 +48,7 @@ async fn an_interrupted_job_resumes_with_its_stored_episodes() {
                 tasks: 20,
                 seed: 3,
                 greedy: false,
-                stop_threshold: neonav_model::policy::DEFAULT_STOP_THRESHOLD,
+                stop_threshold: neonav_model::acting::agent::DEFAULT_STOP_THRESHOLD,
             })
             .await
             .unwrap();

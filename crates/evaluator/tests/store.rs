@@ -12,7 +12,7 @@ fn spec(checkpoint: &str) -> JobSpec {
         tasks: 10,
         seed: 0,
         greedy: false,
-        stop_threshold: neonav_model::policy::DEFAULT_STOP_THRESHOLD,
+        stop_threshold: neonav_model::acting::agent::DEFAULT_STOP_THRESHOLD,
     }
 }
 
@@ -136,7 +136,7 @@ async fn a_store_written_before_the_stop_threshold_reads_its_jobs_at_the_default
     let old = store.job("eval-000001").await.unwrap().unwrap();
     assert_eq!(
         old.spec.stop_threshold,
-        neonav_model::policy::DEFAULT_STOP_THRESHOLD
+        neonav_model::acting::agent::DEFAULT_STOP_THRESHOLD
     );
     let mut asked = spec("step-0000000200");
     asked.stop_threshold = 0.3;

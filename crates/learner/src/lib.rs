@@ -25,8 +25,8 @@ use neonav_env::dataset::Dataset;
 use neonav_model::Recipe;
 use neonav_model::checkpoint;
 use neonav_model::config::{NetworkConfig, Variant};
-use neonav_model::run::{check_dataset_fits, checkpoints_dir};
-use neonav_model::train::Trainer;
+use neonav_model::training::run::{check_dataset_fits, checkpoints_dir};
+use neonav_model::training::trainer::Trainer;
 use neonav_proto::MAX_MESSAGE_BYTES;
 use neonav_proto::v1::learner_server::LearnerServer;
 use serde::{Deserialize, Serialize};
@@ -117,7 +117,7 @@ fn open_trainer(config: &LearnerConfig, network: &NetworkConfig, device: &Device
     match checkpoint::latest_valid(&root)? {
         Some((dir, meta)) => {
             let trainer = checkpoint::resume_matching(&dir, &meta, network, device)?;
-            neonav_model::train::warn_unless_kept(&trainer.optim_config, &optim);
+            neonav_model::training::trainer::warn_unless_kept(&trainer.optim_config, &optim);
             let dedup = match meta.extra.get(DEDUP_KEY) {
                 Some(v) => serde_json::from_value(v.clone()).map_err(|e| {
                     LearnerError::Config(format!("{}: unreadable {DEDUP_KEY}: {e}", dir.display()))

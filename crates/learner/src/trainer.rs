@@ -3,18 +3,18 @@
 //! for the workers and writes checkpoints on a timer, every K updates and when it stops.
 
 use neonav_model::Recipe;
-use neonav_model::run::RECIPE_KEY;
+use neonav_model::training::run::RECIPE_KEY;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use bytes::Bytes;
-use neonav_model::batch::make_batch;
 use neonav_model::checkpoint;
-use neonav_model::data::Step;
-use neonav_model::loss::LossTerms;
-use neonav_model::train::Trainer;
+use neonav_model::training::batch::make_batch;
+use neonav_model::training::loss::LossTerms;
+use neonav_model::training::rollouts::Step;
+use neonav_model::training::trainer::Trainer;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use tokio::sync::watch;

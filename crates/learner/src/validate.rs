@@ -5,8 +5,8 @@
 use bytes::Bytes;
 use neonav_env::scene::{Modality, Resolution, model_input_into};
 use neonav_env::{Action, NUM_ACTIONS};
-use neonav_model::batch::ImageSource;
-use neonav_model::data::Step;
+use neonav_model::training::batch::ImageSource;
+use neonav_model::training::rollouts::Step;
 use neonav_proto::v1::{Shard, ShardData};
 use prost::Message;
 use sha2::{Digest, Sha256};

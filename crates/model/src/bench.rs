@@ -7,11 +7,11 @@ use std::time::Instant;
 use burn::tensor::{Device, Distribution, Tensor};
 use serde::Serialize;
 
-use crate::batch::random_batch;
-use crate::decision::FeatureHeads;
+use crate::acting::agent::Agent;
+use crate::acting::decision::FeatureHeads;
 use crate::error::{ModelError, Result};
-use crate::policy::Agent;
-use crate::train::{OptimConfig, Trainer};
+use crate::training::batch::random_batch;
+use crate::training::trainer::{OptimConfig, Trainer};
 use crate::{LossConfig, NetworkConfig};
 
 /// Decisions timed from cached features.

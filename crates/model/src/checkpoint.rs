@@ -21,7 +21,7 @@ use sha2::{Digest, Sha256};
 use crate::config::{LossConfig, NetworkConfig};
 use crate::error::{ModelError, Result};
 use crate::network::NeoNav;
-use crate::train::{OptimConfig, Trainer, rmsprop};
+use crate::training::trainer::{OptimConfig, Trainer, rmsprop};
 
 pub const META: &str = "meta.json";
 pub const WEIGHTS: &str = "weights.safetensors";

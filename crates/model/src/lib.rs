@@ -4,31 +4,29 @@
 //!
 //! The backend is chosen at run time through burn's `Device` (flex on the CPU by default,
 //! wgpu with the `wgpu` feature). Nothing here knows of gRPC or async runtimes.
+//!
+//! The modules by role:
+//! - [`layers`]: the building blocks and their CPU kernels (convolutions, linear layers,
+//!   spectral normalisation, the CNN encoder, initial weights);
+//! - [`network`] and [`config`]: the network built from them and its shape;
+//! - [`training`]: rollouts and their labels, batches, the loss, the optimiser step and the
+//!   whole training run;
+//! - [`acting`]: the trained network as a policy, its CPU decision path, evaluation and
+//!   diagnostic probes;
+//! - [`recipe`] and [`checkpoint`]: what a run is asked for and what it leaves behind;
+//! - [`bench`]: the speed figures.
 
+pub mod acting;
+pub mod bench;
+pub mod checkpoint;
 pub mod config;
-pub mod conv;
-pub mod encoder;
 pub mod error;
-pub mod im2col;
-pub mod init;
-pub mod linear;
-pub mod loss;
+pub mod layers;
 pub mod network;
-pub mod spectral_norm;
+pub mod recipe;
+pub mod training;
 
 pub use config::{Fusion, LatentStd, LossConfig, NetworkConfig, Variant};
 pub use error::{ModelError, Result};
 pub use network::NeoNav;
 pub use recipe::{LossWeights, Preset, Recipe};
-pub mod batch;
-pub mod bench;
-pub mod checkpoint;
-pub mod data;
-pub mod decision;
-pub mod diagnose;
-pub mod evaluate;
-pub mod policy;
-pub mod pooled;
-pub mod recipe;
-pub mod run;
-pub mod train;

@@ -11,8 +11,8 @@ use burn::tensor::{Device, Tensor};
 use neonav_env::NUM_ACTIONS;
 
 use crate::config::{Fusion, LatentStd, NetworkConfig, Variant};
-use crate::encoder::{Encoder, EncoderConfig};
 use crate::error::Result;
+use crate::layers::encoder::{Encoder, EncoderConfig};
 
 /// Linear layers with ReLU between them (and after the last one when `relu_last`).
 #[derive(Config, Debug)]
@@ -34,7 +34,7 @@ impl MlpConfig {
         let layers = self
             .dims
             .windows(2)
-            .map(|w| crate::init::linear(w[0], w[1], device))
+            .map(|w| crate::layers::init::linear(w[0], w[1], device))
             .collect();
         Mlp {
             layers,
@@ -70,8 +70,8 @@ impl GaussianHead {
         let f = *dims.last().expect("dims");
         GaussianHead {
             body: MlpConfig::new(dims).with_relu_last(true).init(device),
-            mu: crate::init::linear(f, f, device),
-            s: crate::init::linear(f, f, device),
+            mu: crate::layers::init::linear(f, f, device),
+            s: crate::layers::init::linear(f, f, device),
         }
     }
 
@@ -150,19 +150,21 @@ impl NetworkConfig {
                 .with_center_input(self.centers_input())
                 .with_pooled_grid(self.pooled())
                 .init(device),
-            fuse1: crate::init::linear(self.fusion().width() * f, f, device),
-            fuse2: crate::init::linear(f, f, device),
+            fuse1: crate::layers::init::linear(self.fusion().width() * f, f, device),
+            fuse2: crate::layers::init::linear(f, f, device),
             posterior: generative.then(|| GaussianHead::new(vec![4 * f, 2 * f, f], device)),
             prior: generative.then(|| GaussianHead::new(vec![2 * f, f, f], device)),
-            action_embedding: generative.then(|| crate::init::linear(NUM_ACTIONS, f, device)),
+            action_embedding: generative
+                .then(|| crate::layers::init::linear(NUM_ACTIONS, f, device)),
             decoder: generative.then(|| {
                 MlpConfig::new(vec![f, f, f])
                     .with_relu_last(true)
                     .init(device)
             }),
-            fused_projection: (v == Variant::NoVg).then(|| crate::init::linear(4 * f, f, device)),
+            fused_projection: (v == Variant::NoVg)
+                .then(|| crate::layers::init::linear(4 * f, f, device)),
             previous_embedding: (v != Variant::TdA3cIl)
-                .then(|| crate::init::linear(NUM_ACTIONS, f, device)),
+                .then(|| crate::layers::init::linear(NUM_ACTIONS, f, device)),
             controller: MlpConfig::new(vec![controller_in, 2 * f, f, (f / 2).max(1), NUM_ACTIONS])
                 .init(device),
             collision: v

@@ -13,9 +13,9 @@ use neonav_env::Modality;
 use serde::{Deserialize, Serialize};
 
 use crate::config::{Fusion, LatentStd, LossConfig, NetworkConfig, POOLED_GRID, Variant};
-use crate::data::RolloutConfig;
 use crate::error::{ModelError, Result};
-use crate::train::OptimConfig;
+use crate::training::rollouts::RolloutConfig;
+use crate::training::trainer::OptimConfig;
 
 /// `recipes/transfer.json`, the recipe of the shipped model.
 const TRANSFER_RECIPE: &str = include_str!("../../../recipes/transfer.json");

@@ -6,8 +6,8 @@ use burn::tensor::activation::leaky_relu;
 use burn::tensor::module::conv2d;
 use burn::tensor::ops::ConvOptions;
 use burn::tensor::{Device, Distribution, Tensor, TensorData};
-use neonav_model::conv::{Activation, conv2d_square};
-use neonav_model::im2col::{self, ConvShape, Epilogue};
+use neonav_model::layers::conv::{Activation, conv2d_square};
+use neonav_model::layers::im2col::{self, ConvShape, Epilogue};
 
 /// Shapes the encoder uses (stride 2, padding 1, 4×4) and others that exercise the edges:
 /// odd sizes, no padding, stride 1 and 3, a batch spread over several chunks, one image.

@@ -7,11 +7,11 @@ mod common;
 
 use burn::module::Module;
 use burn::tensor::{Device, Distribution, Tensor};
-use neonav_model::batch::one_hot;
+use neonav_model::acting::agent::Agent;
+use neonav_model::acting::decision::{DecisionPlan, FeatureHeads};
 use neonav_model::config::{LatentStd, NetworkConfig, Variant};
-use neonav_model::decision::{DecisionPlan, FeatureHeads};
 use neonav_model::network::NeoNav;
-use neonav_model::policy::Agent;
+use neonav_model::training::batch::one_hot;
 
 use common::{Perturb, assert_close, values};
 

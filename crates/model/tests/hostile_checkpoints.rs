@@ -8,7 +8,7 @@ use std::sync::OnceLock;
 use burn::tensor::Device;
 use neonav_model::checkpoint::{self, META, WEIGHTS};
 use neonav_model::config::{LossConfig, NetworkConfig};
-use neonav_model::train::{OptimConfig, Trainer};
+use neonav_model::training::trainer::{OptimConfig, Trainer};
 use proptest::prelude::*;
 
 /// A valid tiny checkpoint, written once: (its directory's guard, its directory).

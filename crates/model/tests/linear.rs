@@ -2,7 +2,7 @@
 //! convolution), against burn's matmul.
 
 use burn::tensor::{Bool, Device, Distribution, Tensor, TensorData};
-use neonav_model::linear;
+use neonav_model::layers::linear;
 
 fn as_vec(t: Tensor<2>) -> Vec<f32> {
     t.into_data()

@@ -3,8 +3,8 @@
 
 use burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
 use neonav_model::config::{LatentStd, NetworkConfig, Variant};
-use neonav_model::loss::{bce_with_logits, cross_entropy, kl_prior_posterior, mse};
-use neonav_model::spectral_norm::SnConv2dConfig;
+use neonav_model::layers::spectral_norm::SnConv2dConfig;
+use neonav_model::training::loss::{bce_with_logits, cross_entropy, kl_prior_posterior, mse};
 
 fn device() -> Device {
     Device::flex().autodiff()
@@ -254,7 +254,10 @@ fn the_encoder_shortcuts_give_the_plain_convolutions_results() {
                 ConvOptions::new([2, 2], [1, 1], [1, 1], 1),
             );
             let activated = leaky_relu(plain, 0.1);
-            let ours = conv.forward(x.clone(), neonav_model::conv::Activation::LeakyRelu(0.1));
+            let ours = conv.forward(
+                x.clone(),
+                neonav_model::layers::conv::Activation::LeakyRelu(0.1),
+            );
             for (a, b) in values(ours).iter().zip(values(activated.clone())) {
                 assert!(
                     (a - b).abs() <= 1e-5 * (1.0 + b.abs()),
@@ -313,15 +316,15 @@ fn spectral_norm_matches_a_float64_power_iteration() {
     );
     // The normalised kernel has spectral norm 1: its output scales accordingly.
     let x = Tensor::<4>::random([1, 3, 8, 8], Distribution::Default, &dev);
-    let y = conv.forward(x, neonav_model::conv::Activation::Identity);
+    let y = conv.forward(x, neonav_model::layers::conv::Activation::Identity);
     assert_eq!(y.dims(), [1, 5, 6, 6]);
 }
 
 #[test]
 fn a_gradient_step_lowers_the_loss_on_a_fixed_batch() {
-    use neonav_model::batch::random_batch;
     use neonav_model::config::LossConfig;
-    use neonav_model::train::{OptimConfig, Trainer};
+    use neonav_model::training::batch::random_batch;
+    use neonav_model::training::trainer::{OptimConfig, Trainer};
     let dev = device();
     // A fixed seed makes the initial weights and the batch the same in every run.
     dev.seed(7);
@@ -362,9 +365,9 @@ fn flat_weights(model: &neonav_model::NeoNav) -> Vec<f32> {
 
 #[test]
 fn a_tight_gradient_clip_shrinks_an_update_and_no_clip_leaves_it_whole() {
-    use neonav_model::batch::random_batch;
     use neonav_model::config::LossConfig;
-    use neonav_model::train::{OptimConfig, Trainer};
+    use neonav_model::training::batch::random_batch;
+    use neonav_model::training::trainer::{OptimConfig, Trainer};
     let dev = device();
     let cfg = NetworkConfig::preset("tiny").unwrap();
     let fresh = |max_grad_norm| {
@@ -489,9 +492,9 @@ fn a_centring_encoder_subtracts_the_mean_image_it_was_given() {
 
 #[test]
 fn a_fresh_trainer_takes_its_mean_image_from_the_first_batch_and_never_trains_it() {
-    use neonav_model::batch::random_batch;
     use neonav_model::config::LossConfig;
-    use neonav_model::train::{OptimConfig, Trainer};
+    use neonav_model::training::batch::random_batch;
+    use neonav_model::training::trainer::{OptimConfig, Trainer};
     let dev = device();
     let cfg = NetworkConfig::preset("tiny")
         .unwrap()

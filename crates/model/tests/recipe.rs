@@ -11,14 +11,16 @@ use neonav_env::expert::{SceneExperts, SuccessCriterion};
 use neonav_env::scene::Modality;
 use neonav_env::tasks::SamplerConfig;
 use neonav_env::testing::corridor_with_images;
+use neonav_model::acting::agent::Agent;
+use neonav_model::acting::decision::fusion_input;
 use neonav_model::checkpoint::{self, OPTIMIZER, WEIGHTS};
 use neonav_model::config::{Fusion, NetworkConfig, Variant};
-use neonav_model::data::{Collector, MAX_STATE_ACTIONS, NEAR_STATE_ACTIONS, RolloutConfig};
-use neonav_model::decision::fusion_input;
-use neonav_model::policy::Agent;
-use neonav_model::pooled::{PooledImages, pool_into};
 use neonav_model::recipe::{Preset, Recipe};
-use neonav_model::run::{RECIPE_KEY, TrainOptions, checkpoints_dir, train};
+use neonav_model::training::pooled::{PooledImages, pool_into};
+use neonav_model::training::rollouts::{
+    Collector, MAX_STATE_ACTIONS, NEAR_STATE_ACTIONS, RolloutConfig,
+};
+use neonav_model::training::run::{RECIPE_KEY, TrainOptions, checkpoints_dir, train};
 
 use common::{Perturb, assert_close, values};
 
@@ -140,7 +142,7 @@ fn an_agent_with_comparison_fusion_decides_as_the_heads_do() {
         let f = model.feature;
         let views = feats.clone().narrow(0, 0, 4).reshape([1, 4, f]);
         let target = feats.narrow(0, 4, 1);
-        let previous = neonav_model::batch::one_hot(std::iter::once(Some(2)), &dev);
+        let previous = neonav_model::training::batch::one_hot(std::iter::once(Some(2)), &dev);
         let eps = Tensor::<2>::zeros([1, f], &dev);
         let out = model.heads(views, target, previous, eps, None);
         // Greedy acting uses ε = 0, as above; on flex through the plan.
@@ -332,8 +334,8 @@ fn the_shipped_model_loads_verifies_and_finds_goals_in_the_test_homes() {
     let dev = Device::flex();
     let (model, meta) = checkpoint::load_model(&dir, &dev).unwrap();
     let tasks = &tasks[..100];
-    let acting = neonav_model::evaluate::Acting::default();
-    let results = neonav_model::evaluate::evaluate_model_parallel(
+    let acting = neonav_model::acting::evaluate::Acting::default();
+    let results = neonav_model::acting::evaluate::evaluate_model_parallel(
         &model,
         &dev,
         meta.network.modality,
@@ -343,7 +345,7 @@ fn the_shipped_model_loads_verifies_and_finds_goals_in_the_test_homes() {
         |_| Ok(()),
     )
     .unwrap();
-    let random = neonav_model::evaluate::evaluate_random(&pairs, tasks, 0).unwrap();
+    let random = neonav_model::acting::evaluate::evaluate_random(&pairs, tasks, 0).unwrap();
     let success = |r: &[neonav_env::episode::EpisodeResult]| r.iter().filter(|e| e.success).count();
     // Random succeeds in about 2 of 100; the shipped model in about a third.
     assert!(

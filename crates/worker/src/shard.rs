@@ -6,7 +6,7 @@
 use std::collections::HashMap;
 
 use neonav_env::scene::Scene;
-use neonav_model::data::{Segment, Step};
+use neonav_model::training::rollouts::{Segment, Step};
 use neonav_proto::v1::{Observation, Shard, ShardData, ShardStep};
 use prost::Message;
 

@@ -5,8 +5,8 @@ use neonav_env::expert::{SceneExperts, SuccessCriterion};
 use neonav_env::tasks::SamplerConfig;
 use neonav_env::testing::corridor_with_images;
 use neonav_learner::validate::{Limits, validate};
-use neonav_model::batch::ImageSource;
-use neonav_model::data::{Collector, RolloutConfig};
+use neonav_model::training::batch::ImageSource;
+use neonav_model::training::rollouts::{Collector, RolloutConfig};
 use neonav_worker::shard::{Sender, seal, shard_data, split_by_scene};
 
 #[test]
@@ -27,15 +27,8 @@ fn a_segment_survives_the_wire() {
     )
     .unwrap();
     struct Never;
-    impl neonav_model::data::Actor for Never {
-        fn act(
-            &mut self,
-            _: &neonav_env::Scene,
-            _: usize,
-            _: [u32; 4],
-            _: u32,
-            _: Option<neonav_env::Action>,
-        ) -> neonav_env::Action {
+    impl neonav_env::episode::Policy for Never {
+        fn act(&mut self, _: &neonav_env::episode::StepInput<'_>) -> neonav_env::Action {
             unreachable!("expert rollouts never ask the policy")
         }
     }

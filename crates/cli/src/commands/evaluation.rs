@@ -46,7 +46,7 @@ pub struct EvaluatorArgs {
     #[arg(long, default_value_t = 10)]
     follow_every: u64,
     /// The stop threshold of follow mode's evaluations, in [0, 1).
-    #[arg(long, default_value_t = neonav_model::policy::DEFAULT_STOP_THRESHOLD)]
+    #[arg(long, default_value_t = neonav_model::acting::agent::DEFAULT_STOP_THRESHOLD)]
     follow_stop_threshold: f32,
     #[command(flatten)]
     auth: Auth,

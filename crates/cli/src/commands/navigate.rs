@@ -10,8 +10,8 @@ use neonav_env::episode::{MAX_ACTIONS, run_episode};
 use neonav_env::expert::SceneExperts;
 use neonav_env::picture::{PathOverlay, map_image, side_by_side, stacked, view_image};
 use neonav_env::rng::mix_seed;
+use neonav_model::acting::agent::Agent;
 use neonav_model::checkpoint;
-use neonav_model::policy::Agent;
 
 use crate::commands::device::{DeviceKind, device};
 use crate::commands::train::resolve_checkpoint;
@@ -36,7 +36,7 @@ pub struct NavigateArgs {
     #[arg(long)]
     greedy: bool,
     /// Stop when the target checker's probability of the goal being reached exceeds this.
-    #[arg(long, default_value_t = neonav_model::policy::DEFAULT_STOP_THRESHOLD)]
+    #[arg(long, default_value_t = neonav_model::acting::agent::DEFAULT_STOP_THRESHOLD)]
     stop_threshold: f32,
     #[arg(long, value_enum, default_value_t = DeviceKind::Cpu)]
     device: DeviceKind,

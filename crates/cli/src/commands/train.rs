@@ -8,9 +8,9 @@ use neonav_env::dataset::Dataset;
 use neonav_env::expert::SceneExperts;
 use neonav_env::metrics::Summary;
 use neonav_env::scene::Scene;
+use neonav_model::acting::evaluate::{Acting, evaluate_model_parallel, evaluate_random};
 use neonav_model::checkpoint;
-use neonav_model::evaluate::{Acting, evaluate_model_parallel, evaluate_random};
-use neonav_model::run::{TrainOptions, checkpoints_dir, train};
+use neonav_model::training::run::{TrainOptions, checkpoints_dir, train};
 use serde_json::json;
 
 use crate::commands::device::{DeviceKind, device};
@@ -148,7 +148,7 @@ pub struct EvalArgs {
     #[arg(long)]
     greedy: bool,
     /// Stop when the target checker's probability of the goal being reached exceeds this.
-    #[arg(long, default_value_t = neonav_model::policy::DEFAULT_STOP_THRESHOLD)]
+    #[arg(long, default_value_t = neonav_model::acting::agent::DEFAULT_STOP_THRESHOLD)]
     stop_threshold: f32,
     #[arg(long)]
     json: bool,
@@ -307,14 +307,15 @@ pub fn run_diagnose(args: DiagnoseArgs) -> Result<()> {
     let dev = device(args.device)?;
     let (model, meta) =
         checkpoint::load_model(&dir, &dev).with_context(|| format!("loading {}", dir.display()))?;
-    let mut agent = neonav_model::policy::Agent::new(&model, &dev, meta.network.modality, 0, true)?;
-    let d = neonav_model::diagnose::diagnose(&mut agent, &pairs, args.stride)?;
+    let mut agent =
+        neonav_model::acting::agent::Agent::new(&model, &dev, meta.network.modality, 0, true)?;
+    let d = neonav_model::acting::diagnose::diagnose(&mut agent, &pairs, args.stride)?;
     let rollouts = if args.tasks > 0 {
         let file = dataset.load_tasks(&args.split, &scenes)?;
         let tasks = &file.tasks[..args.tasks.min(file.tasks.len())];
         // The walks act as evaluation does: sampling from the controller's softmax.
         agent.greedy = false;
-        Some(neonav_model::diagnose::probe_rollouts(
+        Some(neonav_model::acting::diagnose::probe_rollouts(
             &mut agent, &pairs, tasks, args.seed,
         )?)
     } else {

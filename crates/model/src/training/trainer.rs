@@ -7,11 +7,11 @@ use burn::optim::{GradientsParams, ModuleOptimizer, RmsPropConfig};
 use burn::tensor::{Device, Distribution, Tensor};
 use serde::{Deserialize, Serialize};
 
-use crate::batch::Batch;
 use crate::config::{LossConfig, NetworkConfig};
 use crate::error::{ModelError, Result};
-use crate::loss::{LossTerms, loss};
 use crate::network::{NeoNav, Outputs};
+use crate::training::batch::Batch;
+use crate::training::loss::{LossTerms, loss};
 
 /// Optimiser settings (the paper's by default).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

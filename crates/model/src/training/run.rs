@@ -16,17 +16,17 @@ use neonav_env::scene::Scene;
 use neonav_env::tasks::Task;
 use serde::{Deserialize, Serialize};
 
-use crate::batch::make_batch;
+use crate::acting::agent::Agent;
+use crate::acting::evaluate::{Acting, evaluate_model_parallel};
 use crate::checkpoint;
 use crate::config::{NetworkConfig, Variant};
-use crate::data::{Collector, Step};
 use crate::error::{ModelError, Result};
-use crate::evaluate::{Acting, evaluate_model_parallel};
-use crate::loss::LossTerms;
-use crate::policy::Agent;
-use crate::pooled::PooledImages;
 use crate::recipe::Recipe;
-use crate::train::Trainer;
+use crate::training::batch::make_batch;
+use crate::training::loss::LossTerms;
+use crate::training::pooled::PooledImages;
+use crate::training::rollouts::{Collector, Step};
+use crate::training::trainer::Trainer;
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct TrainOptions {
@@ -214,7 +214,7 @@ pub fn train(
             None => Trainer::seeded(network.clone(), weights, recipe.optim, device, opts.seed)?,
         },
     };
-    crate::train::warn_unless_kept(&trainer.optim_config, &recipe.optim);
+    crate::training::trainer::warn_unless_kept(&trainer.optim_config, &recipe.optim);
     device.seed(mix_seed(&[opts.seed, trainer.step]));
     // Rollout streams are seeded by the step, so a resumed run draws fresh tasks.
     let mut collector = Collector::new(

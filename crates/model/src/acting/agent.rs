@@ -19,12 +19,11 @@ use neonav_env::rng::Rng;
 use neonav_env::scene::{Modality, Scene};
 use neonav_env::{Action, NUM_ACTIONS, NUM_MOVES};
 
-use crate::batch::one_hot;
+use crate::acting::decision::DecisionPlan;
 use crate::config::Fusion;
-use crate::data::Actor;
-use crate::decision::DecisionPlan;
 use crate::error::{ModelError, Result};
 use crate::network::NeoNav;
+use crate::training::batch::one_hot;
 
 /// The target checker's probability above which an agent stops, unless set otherwise.
 pub const DEFAULT_STOP_THRESHOLD: f32 = 0.5;
@@ -354,19 +353,5 @@ impl Policy for Agent<'_> {
             input.previous,
         )
         .unwrap_or(Action::Stop)
-    }
-}
-
-impl Actor for Agent<'_> {
-    fn act(
-        &mut self,
-        scene: &Scene,
-        _scene_index: usize,
-        panorama: [u32; 4],
-        target_view: u32,
-        previous: Option<Action>,
-    ) -> Action {
-        self.decide(scene, panorama, target_view, previous)
-            .unwrap_or(Action::Stop)
     }
 }

@@ -8,7 +8,7 @@
 //! skips the rows of w whose input is zero in every row of x. Smaller matrices, and training,
 //! go through burn's own operations: waking the thread pool for each product costs more
 //! than it saves there. A decision from cached features uses the same one-row products
-//! through `crate::decision`, which hands the whole decision to the pool at once.
+//! through `crate::acting::decision`, which hands the whole decision to the pool at once.
 
 use burn::backend::Flex;
 use burn::backend::flex::FlexTensor;

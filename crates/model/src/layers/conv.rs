@@ -1,6 +1,6 @@
 //! The encoder's square-kernel convolution, with its bias and activation, as one
 //! differentiable operation: on the flex backend (plain, or under autodiff) it runs the im2col
-//! kernels of [`crate::im2col`] with a handwritten backward pass; on any other backend, or for
+//! kernels of [`crate::layers::im2col`] with a handwritten backward pass; on any other backend, or for
 //! a dtype other than f32, burn's `conv2d` and activation. Both compute the same numbers
 //! (`tests/conv.rs` holds them to each other).
 //!
@@ -21,7 +21,7 @@ use burn::tensor::module::conv2d;
 use burn::tensor::ops::ConvOptions;
 use burn::tensor::{DType, Tensor, TensorData};
 
-use crate::im2col::{self, ConvShape, Epilogue};
+use crate::layers::im2col::{self, ConvShape, Epilogue};
 
 type Differentiable = Autodiff<Flex, NoCheckpointing>;
 

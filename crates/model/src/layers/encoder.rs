@@ -23,8 +23,8 @@ use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
-use crate::conv::Activation;
-use crate::spectral_norm::{SnConv2d, SnConv2dConfig};
+use crate::layers::conv::Activation;
+use crate::layers::spectral_norm::{SnConv2d, SnConv2dConfig};
 
 /// LeakyReLU's slope after each stride-2 convolution (the reference's 0.1).
 const NEGATIVE_SLOPE: f32 = 0.1;
@@ -69,12 +69,12 @@ impl EncoderConfig {
             return Encoder {
                 convs: Vec::new(),
                 last: None,
-                stem: Some(crate::init::linear(
+                stem: Some(crate::layers::init::linear(
                     self.in_channels * grid * grid,
                     self.feature,
                     device,
                 )),
-                fc: crate::init::linear(self.feature, self.feature, device),
+                fc: crate::layers::init::linear(self.feature, self.feature, device),
                 pooled_grid: grid,
                 input_mean: None,
             };
@@ -93,12 +93,12 @@ impl EncoderConfig {
         }
         Encoder {
             convs,
-            last: Some(crate::init::conv2d(
+            last: Some(crate::layers::init::conv2d(
                 Conv2dConfig::new([channels, self.feature], [4, 4]),
                 device,
             )),
             stem: None,
-            fc: crate::init::linear(self.feature, self.feature, device),
+            fc: crate::layers::init::linear(self.feature, self.feature, device),
             pooled_grid: 0,
             input_mean: self.center_input.then(|| {
                 frozen(Tensor::zeros(
@@ -148,7 +148,7 @@ impl Encoder {
             let [n, f, _, _] = y.dims();
             return y.reshape([n, f]);
         }
-        let y = crate::linear::matmul_transposed(
+        let y = crate::layers::linear::matmul_transposed(
             x.reshape([n, c * h * w]),
             kernel.reshape([f, c * h * w]),
         );

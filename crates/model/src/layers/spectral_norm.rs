@@ -12,7 +12,7 @@ use burn::config::Config;
 use burn::module::{Module, Param};
 use burn::tensor::{Device, Distribution, Tensor};
 
-use crate::conv::{Activation, conv2d_square};
+use crate::layers::conv::{Activation, conv2d_square};
 
 /// Power iterations run once at initialisation.
 pub const INIT_POWER_ITERATIONS: usize = 15;
@@ -122,7 +122,7 @@ impl SnConv2d {
         let u = self.u.val().detach().reshape([1, o]);
         let v = self.v.val().detach().reshape([1, n]);
         // uᵀW is one row times the kernel: the few-row product when acting.
-        (crate::linear::matmul(u, w) * v).sum()
+        (crate::layers::linear::matmul(u, w) * v).sum()
     }
 
     /// activation(conv(x, W / σ) + b). Convolution is linear in W, so this equals

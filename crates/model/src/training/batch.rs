@@ -8,9 +8,9 @@ use neonav_env::NUM_ACTIONS;
 use neonav_env::scene::{Modality, Resolution, Scene};
 
 use crate::config::NetworkConfig;
-use crate::data::Step;
 use crate::error::{ModelError, Result};
-use crate::loss::Labels;
+use crate::training::loss::Labels;
+use crate::training::rollouts::Step;
 
 /// A batch ready for the network.
 #[derive(Debug, Clone)]

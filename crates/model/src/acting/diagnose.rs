@@ -12,9 +12,9 @@ use neonav_env::tasks::Task;
 use neonav_env::{Action, NUM_MOVES};
 use serde::{Deserialize, Serialize};
 
+use crate::acting::agent::{Agent, sample_softmax};
+use crate::acting::evaluate::find;
 use crate::error::{ModelError, Result};
-use crate::evaluate::find;
-use crate::policy::{Agent, sample_softmax};
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct Diagnosis {

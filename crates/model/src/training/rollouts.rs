@@ -13,6 +13,7 @@
 //! region the label is stop. The NEO target is the front view the label action reaches
 //! (the current view for stop). Collision labels are 1 for every blocked move.
 
+use neonav_env::episode::{Policy, StepInput};
 use neonav_env::expert::SceneExperts;
 use neonav_env::rng::Rng;
 use neonav_env::scene::Scene;
@@ -89,18 +90,6 @@ impl Default for RolloutConfig {
             expert_states: false,
         }
     }
-}
-
-/// Picks an action from what the agent sees; the trained policy or anything else.
-pub trait Actor {
-    fn act(
-        &mut self,
-        scene: &Scene,
-        scene_index: usize,
-        panorama: [u32; 4],
-        target_view: u32,
-        previous: Option<Action>,
-    ) -> Action;
 }
 
 #[derive(Debug, Clone)]
@@ -219,7 +208,7 @@ impl<'a> Collector<'a> {
     }
 
     /// `segments` segments of `segment_len` independent expert-labelled states: what
-    /// `collect` gives with `expert_states`, without an actor.
+    /// `collect` gives with `expert_states`, without a policy.
     pub fn collect_states(&mut self) -> Result<Vec<Segment>> {
         (0..self.config.segments)
             .map(|_| {
@@ -292,7 +281,7 @@ impl<'a> Collector<'a> {
     /// One segment per stream, `segment_len` steps each. Every segment starts a freshly
     /// sampled task, as the reference trains on short trajectories from new starts: so the
     /// sampler's share of near-goal starts (and with it of stop labels) reaches the batches.
-    pub fn collect(&mut self, actor: &mut dyn Actor) -> Result<Vec<Segment>> {
+    pub fn collect(&mut self, policy: &mut dyn Policy) -> Result<Vec<Segment>> {
         if self.config.expert_states {
             return self.collect_states();
         }
@@ -315,7 +304,13 @@ impl<'a> Collector<'a> {
                         .nth(self.rng.below(set.len().max(1)))
                         .unwrap_or(Action::Stop)
                 } else {
-                    actor.act(scene, st.scene, panorama, target_view, st.previous)
+                    policy.act(&StepInput {
+                        scene,
+                        panorama,
+                        target_view,
+                        previous: st.previous,
+                        step: st.actions,
+                    })
                 };
                 let step = relabel(
                     scene,

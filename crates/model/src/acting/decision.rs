@@ -19,7 +19,7 @@ use neonav_env::NUM_ACTIONS;
 
 use crate::config::{Fusion, LatentStd, Variant};
 use crate::error::{ModelError, Result};
-use crate::linear::transposed_product;
+use crate::layers::linear::transposed_product;
 use crate::network::{Mlp, NeoNav};
 
 /// Layers with at least this many weights split their outputs over the threads; below it

@@ -10,8 +10,8 @@
 
 use neonav_env::scene::{Modality, Resolution, Scene};
 
-use crate::batch::ImageSource;
 use crate::error::{ModelError, Result};
+use crate::training::batch::ImageSource;
 
 /// One scene's views, pooled: [views, channels, grid, grid] flattened.
 #[derive(Debug, Clone, PartialEq)]

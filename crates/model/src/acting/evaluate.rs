@@ -9,9 +9,9 @@ use neonav_env::rng::mix_seed;
 use neonav_env::scene::Scene;
 use neonav_env::tasks::Task;
 
+use crate::acting::agent::{Agent, DEFAULT_STOP_THRESHOLD};
 use crate::error::{ModelError, Result};
 use crate::network::NeoNav;
-use crate::policy::{Agent, DEFAULT_STOP_THRESHOLD};
 
 /// How episodes pick actions: the sampling seed, argmax instead of sampling, and the
 /// target checker's probability above which the agent stops.
