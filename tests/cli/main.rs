@@ -56,6 +56,7 @@ fn png_size(path: &Path) -> (u32, u32) {
 }
 
 mod benches_and_calls;
+mod experiments;
 mod recipes;
 mod scenes;
 mod training;

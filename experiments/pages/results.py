@@ -1,15 +1,14 @@
-"""docs/results.md from the runs scripts/results.sh leaves in OUT: for each run NAME,
+"""docs/results.md from the runs experiments/results.sh leaves in OUT: for each run NAME,
 NAME.json (`neonav eval --json`), NAME.csv (its episodes), NAME.seconds (training time)
 and NAME.args (its `neonav train` arguments); OUT/collisions.md is the table
-`neonav collision-curves` printed.
-
-usage: results_table.py OUT STEPS TASKS COMMIT CORES PLOT"""
+`neonav collision-curves` printed."""
 
 import csv
 import json
 import os
 import statistics
-import sys
+
+from .files import load_json, read_text, read_text_if_present
 
 VARIANTS = ["ours", "no-vg", "no-cp", "no-tc", "neonav", "td-a3c-il"]
 WINNER = "no-vg"
@@ -24,13 +23,19 @@ def load(out, name):
     path = os.path.join(out, name + ".json")
     if not os.path.exists(path):
         return None
-    run = {"name": name, "summary": json.load(open(path))}
-    episodes = os.path.join(out, name + ".csv")
-    run["episodes"] = list(csv.DictReader(open(episodes))) if os.path.exists(episodes) else []
+    run = {"name": name, "summary": load_json(path)}
+    run["episodes"] = read_episodes(os.path.join(out, name + ".csv"))
     for key in ("seconds", "args"):
-        file = os.path.join(out, f"{name}.{key}")
-        run[key] = open(file).read().strip() if os.path.exists(file) else None
+        run[key] = read_text_if_present(os.path.join(out, f"{name}.{key}"))
     return run
+
+
+def read_episodes(path):
+    """The rows of an episode CSV (`neonav eval --csv`), or none where there is no such file."""
+    if not os.path.exists(path):
+        return []
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
 
 
 def mean_cell(runs, key, digits):
@@ -61,8 +66,23 @@ def by_distance(run):
     return cells, wrong / max(len(episodes), 1)
 
 
-def main():
-    out, steps, tasks, commit, cores, plot = sys.argv[1:]
+def collision_curve(summary_path, episodes_path, out_path):
+    """The summary at `summary_path` with `running_per_step` (how many episodes were still
+    running at each step), written to `out_path` for `neonav collision-curves`. Summaries from
+    before that field get it from their episodes (an episode runs at step t when it took more
+    than t actions), so that thin late steps are left out of the curve."""
+    s = load_json(summary_path)
+    if "running_per_step" not in s:
+        if not os.path.exists(episodes_path):
+            raise SystemExit(f"{summary_path} has no running_per_step and {episodes_path} is missing")
+        actions = [int(e["actions"]) for e in read_episodes(episodes_path)]
+        s["running_per_step"] = [sum(a > t for a in actions) for t in range(len(s["collision_rate_per_step"]))]
+    with open(out_path, "w") as f:
+        json.dump(s, f)
+
+
+def page(out, steps, tasks, commit, cores, plot):
+    """Prints docs/results.md: `steps` updates per run, `tasks` test tasks, the plot's path."""
     runs = {}
     for name in (
         [f"paper-s{s}" for s in SEEDS]
@@ -89,7 +109,7 @@ def main():
     rows.append(("`random`", group(["random"])))
 
     print("# The paper's comparison under one budget\n")
-    print(f"Written by `scripts/results.sh` at commit `{commit}` on a {cores}-core machine (CPU, flex")
+    print(f"Written by `experiments/results.sh` at commit `{commit}` on a {cores}-core machine (CPU, flex")
     print(f"backend). Every model trained {steps} updates from scratch; its last checkpoint was")
     print(f"evaluated once on the first {tasks} tasks of the default benchmark's test split (3 homes that")
     print("no run trained or selected on), acting as `neonav eval` does: actions sampled, the same")
@@ -97,7 +117,7 @@ def main():
     print("- **Paper-faithful**: docs/design.md's model (`ours`, `small` preset, the CNN) and training: the")
     print("  default benchmark's 8 training homes, on-policy rollouts relabelled by the expert, 60")
     print("  steps from 6 trajectories an update, RMSprop with the paper's settings.")
-    print("- **Transfer recipe** (docs/learning.md, `scripts/transfer.sh`): the pooled encoder, the")
+    print("- **Transfer recipe** (docs/learning.md, `experiments/transfer.sh`): the pooled encoder, the")
     print("  comparison fusion, RGB-D, 256 expert-labelled states an update sampled around the goals")
     print(f"  of 200 procedural training homes, RMSprop at lr 1e-3 without a clip. `{WINNER}` is the")
     print("  recipe's own variant; every variant of the paper is trained with it.\n")
@@ -152,7 +172,7 @@ def main():
         print(f"curve), seed 0 of each model: `{plot}`, drawn by `neonav collision-curves`. Its")
         print("averages over three spans of steps:\n")
         print(f"![collision curves]({os.path.relpath(plot, 'docs') if plot.startswith('docs/') else plot})\n")
-        print(open(collisions).read().strip() + "\n")
+        print(read_text(collisions) + "\n")
 
     print("## Every run\n")
     print("| run | `neonav train` arguments | SR | SPL | collisions | episodes | training time |")
@@ -166,7 +186,3 @@ def main():
     print()
     if missing_note:
         print("Not run yet: " + ", ".join(f"`{n}`" for n in dict.fromkeys(missing_note)) + ".\n")
-
-
-if __name__ == "__main__":
-    main()

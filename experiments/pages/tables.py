@@ -1,21 +1,19 @@
-"""The table of evaluated runs that scripts/results.sh and scripts/one_home.sh both print:
-one row per run, read from the `eval --json` output and training time each run left."""
+"""The tables of evaluated runs and training curves that more than one page prints: one row
+per run, read from the `eval --json` output and training time each run left."""
 
-import json
 import os
+
+from .files import evaluations, load_json_if_present, read_text_if_present
 
 
 def result_row(out, name, label):
     """(label, success, SPL, collisions, episodes, training time) of run `name` in `out`,
     or None where it has not been evaluated yet."""
-    path = f"{out}/{name}.json"
-    if not os.path.exists(path):
+    r = load_json_if_present(f"{out}/{name}.json")
+    if r is None:
         return None
-    r = json.load(open(path))
-    try:
-        secs = open(f"{out}/{name}.seconds").read().strip() + " s"
-    except FileNotFoundError:
-        secs = "–"
+    secs = read_text_if_present(f"{out}/{name}.seconds")
+    secs = secs + " s" if secs is not None else "–"
     return (label, r["success"], r["spl"], r["collisions"], r["episodes"], secs)
 
 
@@ -35,12 +33,7 @@ def training_curves(out, runs):
         metrics = f"{out}/{name}/metrics.jsonl"
         if not os.path.exists(metrics):
             continue
-        points = {}
-        for line in open(metrics):
-            m = json.loads(line)
-            if m.get("eval"):
-                points[m["step"]] = m["eval"]["success"]
-        curves.append((label, points))
+        curves.append((label, {step: e["success"] for step, e in evaluations(metrics)}))
     return curves
 
 

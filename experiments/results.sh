@@ -3,21 +3,21 @@
 #   - the paper-faithful model (`ours`, `small` preset, docs/design.md's training on the default
 #     benchmark's 8 training homes), three seeds;
 #   - every variant under the transfer recipe (pooled encoder, comparison fusion,
-#     expert-labelled states on 200 homes; scripts/transfer.sh), the recipe's own variant
+#     expert-labelled states on 200 homes; experiments/transfer.sh), the recipe's own variant
 #     (`no-vg`) with three seeds and with depth, RGB and RGB-D input;
 #   - the random policy.
 # Every run trains STEPS updates from scratch and its last checkpoint is evaluated once on
 # the first TASKS tasks of the default benchmark's test split, which nothing here selects on.
 # The table gives SR, SPL, collisions and success by shortest path; the collision curves
 # go to docs/results-collisions.png.
-#   scripts/results.sh                              # about 100 minutes on 2 cores
-#   STEPS=100 TASKS=50 OUT=/tmp/r DOC=/tmp/r/results.md PLOT=/tmp/r/c.png scripts/results.sh
+#   experiments/results.sh                              # about 100 minutes on 2 cores
+#   STEPS=100 TASKS=50 OUT=/tmp/r DOC=/tmp/r/results.md PLOT=/tmp/r/c.png experiments/results.sh
 # Two single-threaded instances share a 2-core machine, then one writes the table:
-#   RUNS="paper-s0 paper-s1 paper-s2" STAGES=train RAYON_NUM_THREADS=1 scripts/results.sh &
-#   RUNS="$(scripts/results.sh --list-recipe)" STAGES=train RAYON_NUM_THREADS=1 scripts/results.sh; wait
-#   STAGES=table scripts/results.sh
+#   RUNS="paper-s0 paper-s1 paper-s2" STAGES=train RAYON_NUM_THREADS=1 experiments/results.sh &
+#   RUNS="$(experiments/results.sh --list-recipe)" STAGES=train RAYON_NUM_THREADS=1 experiments/results.sh; wait
+#   STAGES=table experiments/results.sh
 # RUNS picks which runs to (re)make, STAGES what to do (default "train table"); BIN and
-# COMMIT as scripts/common.sh says.
+# COMMIT as experiments/common.sh says.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -36,7 +36,8 @@ if [ "${1:-}" = --list-recipe ]; then
   exit 0
 fi
 RUNS=${RUNS:-$PAPER_RUNS $RECIPE_RUNS random}
-source scripts/common.sh
+source experiments/common.sh
+use_binary
 
 # train_args RUN: the `neonav train` arguments a run's name stands for:
 # paper-sSEED, or recipe-VARIANT[-MODALITY]-sSEED (the recipe's RGB-D when none is named).
@@ -82,26 +83,16 @@ esac
 
 case " $STAGES " in *" table "*)
   # The collision curves of one seed of each model, in one picture.
-  # Summaries from before `running_per_step` get it from their episodes (an episode runs
-  # at step t when it took more than t actions), so that thin late steps are left out.
   curves=()
   for run in paper-s0 $(for v in ours no-vg no-cp no-tc neonav td-a3c-il; do echo "recipe-$v-s0"; done) random; do
     [ -f "$OUT/$run.json" ] || continue
-    python3 - "$OUT/$run.json" "$OUT/$run.csv" "$OUT/$run.curve.json" <<'PY'
-import csv, json, sys
-summary, episodes, out = sys.argv[1:]
-s = json.load(open(summary))
-if "running_per_step" not in s:
-    actions = [int(e["actions"]) for e in csv.DictReader(open(episodes))]
-    s["running_per_step"] = [sum(a > t for a in actions) for t in range(len(s["collision_rate_per_step"]))]
-json.dump(s, open(out, "w"))
-PY
+    pages collision-curve "$OUT/$run.json" "$OUT/$run.csv" "$OUT/$run.curve.json"
     curves+=("$run=$OUT/$run.curve.json")
   done
   if [ ${#curves[@]} -gt 0 ]; then
     "$BIN" collision-curves --out "$PLOT" "${curves[@]}" > "$OUT/collisions.md"
   fi
-  write_through "$DOC" python3 scripts/results_table.py "$OUT" "$STEPS" "$TASKS" \
+  write_through "$DOC" pages results "$OUT" "$STEPS" "$TASKS" \
     "$(cat "$OUT/commit" 2>/dev/null || echo "$COMMIT")" "$(nproc)" "$PLOT"
   echo "wrote $DOC"
 esac

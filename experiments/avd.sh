@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The paper's own benchmark on AVD homes, end to end (docs/avd.md).
 #
-#   scripts/avd_paper.sh AVD_ROOT LISTS [OUT]
+#   experiments/avd.sh AVD_ROOT LISTS [OUT]
 #
 # AVD_ROOT holds the paper's eleven homes, Home_001_1 … Home_016_1, each with AVD's
 # annotations.json and image_structs.mat (the paper's code repository publishes both under
@@ -17,16 +17,17 @@
 # and writes OUT/random.md. When every home has its images, it also evaluates MODEL (the
 # shipped models/navigator) on the paper's test tasks and trains the transfer recipe on the
 # paper's training homes for STEPS updates, evaluating that run the same way.
-# BIN and COMMIT as scripts/common.sh says.
+# BIN and COMMIT as experiments/common.sh says.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-AVD_ROOT=${1:?usage: scripts/avd_paper.sh AVD_ROOT LISTS [OUT]}
-LISTS=${2:?usage: scripts/avd_paper.sh AVD_ROOT LISTS [OUT]}
+AVD_ROOT=${1:?usage: experiments/avd.sh AVD_ROOT LISTS [OUT]}
+LISTS=${2:?usage: experiments/avd.sh AVD_ROOT LISTS [OUT]}
 OUT=${3:-runs/avd}
 MODEL=${MODEL:-models/navigator}
 STEPS=${STEPS:-2000}
-source scripts/common.sh
+source experiments/common.sh
+use_binary
 
 TRAIN_HOMES="001 002 003 004 006 010 014 015"
 TEST_HOMES="011 013 016"
@@ -64,22 +65,7 @@ for rule in paper default; do
       > "$OUT/random-$rule-$seed.json"
   done
 done
-python3 - "$OUT" "$COMMIT" > "$OUT/random.md" <<'PY'
-import json, statistics, sys
-out, commit = sys.argv[1], sys.argv[2]
-print(f"Random baseline on the paper's 2,500 AVD test tasks (commit {commit}, seeds 0, 1, 2).\n")
-print("| success rule | SR | SPL | collisions | per seed SR |")
-print("|---|---|---|---|---|")
-for rule, label in [("paper", "paper (`senv3.py`)"), ("default", "neonav default")]:
-    runs = [json.load(open(f"{out}/random-{rule}-{s}.json")) for s in (0, 1, 2)]
-    sr = [r["success"] for r in runs]
-    spl = [r["spl"] for r in runs]
-    col = [r["collisions"] for r in runs]
-    print(f"| {label} | {statistics.mean(sr):.4f} ± {statistics.stdev(sr):.4f} | "
-          f"{statistics.mean(spl):.4f} | {statistics.mean(col):.2f} | "
-          + ", ".join(f"{x:.4f}" for x in sr) + " |")
-print("| the paper's Table (random) | 0.028 | 0.018 | – | – |")
-PY
+write_through "$OUT/random.md" pages avd-random "$OUT" "$COMMIT"
 cat "$OUT/random.md"
 
 if [ "$all_images" = yes ]; then

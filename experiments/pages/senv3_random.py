@@ -1,4 +1,3 @@
-#!/usr/bin/env python3
 """The random baseline under the paper's own environment code, for comparison with neonav's.
 
 A transcription of what `senv3.py` and `eva_checkpointd1.py` (github: wqynew/Enhanced-NeoNav)
@@ -8,24 +7,25 @@ the camera centres (`world_pos` x and z, `scale` unused) at most 1.0 and a headi
 under 61°, and SPL divides the shortest path (nodes) from the start to where the agent
 stopped by max(steps taken, that path). At most 100 steps.
 
-    python3 scripts/avd_senv3_random.py AVD_ROOT LISTS [SEED]
+    PYTHONPATH=experiments python3 -m pages senv3-random AVD_ROOT LISTS [--seed SEED]
 
-Needs numpy and scipy (to read image_structs.mat).
+Needs scipy (with numpy) to read image_structs.mat; nothing else in `pages` does, so it is
+imported only here.
 """
 import collections
 import json
 import math
 import pickle
 import random
-import sys
-
-import numpy as np
-import scipy.io as sio
 
 ACTIONS = ["right", "rotate_cw", "rotate_ccw", "forward", "left", "backward", "stop"]
 
 
 def load_world(root, world):
+    try:
+        import scipy.io as sio
+    except ImportError:
+        raise SystemExit("senv3-random reads AVD's image_structs.mat with scipy: pip install scipy") from None
     with open(f"{root}/{world}/annotations.json") as f:
         graph = json.loads(f.read().replace(".jpg", ""))
     structs = sio.loadmat(f"{root}/{world}/image_structs.mat")["image_structs"]
@@ -60,9 +60,9 @@ def path_nodes(graph, start, end):
     raise ValueError(f"{end} is unreachable from {start}")
 
 
-def main():
-    root, lists = sys.argv[1], sys.argv[2]
-    rng = random.Random(int(sys.argv[3]) if len(sys.argv) > 3 else 0)
+def run(root, lists, seed):
+    """Prints the random baseline's episodes, success and SPL over the paper's test lists."""
+    rng = random.Random(seed)
     tasks = []
     for name in ["Onediff", "Twodiff", "Threediff", "Fourdiff", "Fivediff"]:
         with open(f"{lists}/{name}", "rb") as f:
@@ -83,7 +83,3 @@ def main():
             here = graph[here][action] or here
     n = len(tasks)
     print(json.dumps({"episodes": n, "success": successes / n, "spl": spl / n}))
-
-
-if __name__ == "__main__":
-    main()

@@ -1,16 +1,29 @@
-# What the result scripts share; each sources it from the repository root.
+# What the experiments share; each sources it from the repository root. Sourcing defines
+# settings and functions only: use_binary builds when the script needs the binary.
 
 # The training flags of the recipe docs/learning.md settles on.
 RECIPE="--loss balanced --near-probability 0.5 --detach-neo-target --segments 20 --segment-len 3 --latent-std softplus"
 
-# BIN names a prebuilt binary (a copy, so that rebuilding the tree during a run cannot
-# change the program half-way) and COMMIT the commit it was built from; without BIN the
-# tree is built and its HEAD named.
-if [ -z "${BIN:-}" ]; then
-  cargo build --release -p neonav-cli
-  BIN=target/release/neonav
-fi
-COMMIT=${COMMIT:-$(git rev-parse --short HEAD)}
+# use_binary: sets BIN and COMMIT. BIN names a prebuilt binary (a copy, so that rebuilding
+# the tree during a run cannot change the program half-way) and COMMIT the commit it was
+# built from; without BIN the tree is built and its HEAD named.
+use_binary() {
+  if [ -z "${BIN:-}" ]; then
+    cargo build --release -p neonav-cli
+    BIN=target/release/neonav
+  fi
+  use_commit
+}
+
+# use_commit: sets COMMIT alone, for a script that only writes its page.
+use_commit() {
+  COMMIT=${COMMIT:-$(git rev-parse --short HEAD)}
+}
+
+# pages SUBCOMMAND ARGS...: the page writers of experiments/pages (python3 -m pages --help).
+pages() {
+  PYTHONPATH=experiments python3 -m pages "$@"
+}
 
 # write_through FILE COMMAND...: COMMAND's output into FILE through a temporary file, so that
 # a second instance rendering its table never reads half of one.
