@@ -147,6 +147,72 @@ pub fn assemble(
     out: &Path,
     mut progress: impl FnMut(&str),
 ) -> Result<(DatasetMeta, Vec<SplitReport>)> {
+    check_options(options)?;
+    check_output_dir(out, options.overwrite)?;
+    let (mut scenes, members) = load_members(options, &mut progress)?;
+    // Listed tasks first: registering their goals changes the scenes' targets.
+    let listed = resolve_task_lists(options, &mut scenes, &members)?;
+    let experts: Vec<SceneExperts> = scenes
+        .iter()
+        .map(|s| SceneExperts::new(s, options.success))
+        .collect();
+    let mut splits = BTreeMap::new();
+    let mut task_files = BTreeMap::new();
+    let mut reports = Vec::new();
+    for (split_id, (split, indices)) in members.iter().enumerate() {
+        let file = match listed.tasks.get(split) {
+            Some(tasks) => listed_task_file(split, tasks, &scenes, &experts, options)?,
+            None => {
+                let pairs = indices.iter().map(|&i| (&scenes[i], &experts[i])).collect();
+                let sampler = TaskSampler::new(pairs, options.sampler)
+                    .map_err(|e| config(format!("split {split}: {e}; give it a task list")))?;
+                let seed = mix_seed(&[options.seed, split_id as u64, 0xa55e]);
+                sampler.task_file(split, options.tasks_per_split, seed)
+            }
+        };
+        let rel = format!("tasks/{split}.json");
+        io::write_json(&out.join(&rel), &file)?;
+        reports.push(SplitReport {
+            split: split.to_string(),
+            scenes: indices.len(),
+            tasks: file.tasks.len(),
+            listed: listed.tasks.contains_key(split),
+            goals_registered: listed.goals_registered.get(split).copied().unwrap_or(0),
+            difficulty_p: file.difficulty_p,
+            mean_shortest_moves: file.mean_shortest_moves,
+        });
+        let names = indices.iter().map(|&i| scenes[i].name().to_string());
+        splits.insert(split.to_string(), names.collect());
+        task_files.insert(split.to_string(), rel);
+    }
+    for scene in &scenes {
+        progress(&format!("writing scene {}", scene.name()));
+        io::save_scene(&out.join("scenes").join(scene.name()), scene)?;
+    }
+    let source = match scenes
+        .iter()
+        .all(|s| s.meta.source == scenes[0].meta.source)
+    {
+        true => scenes[0].meta.source.clone(),
+        false => "mixed".into(),
+    };
+    let meta = DatasetMeta {
+        format: DATASET_FORMAT.into(),
+        version: DATASET_VERSION,
+        source,
+        seed: Some(options.seed),
+        generator: None,
+        success: options.success,
+        sampler: options.sampler,
+        splits,
+        task_files,
+    };
+    io::write_json(&out.join(DATASET_JSON), &meta)?;
+    Ok((meta, reports))
+}
+
+/// Refuses options that cannot make a dataset, before anything is read or written.
+fn check_options(options: &AssembleOptions) -> Result<()> {
     if options.splits.is_empty() {
         return Err(config("name at least one split"));
     }
@@ -171,12 +237,21 @@ pub fn assemble(
     if options.tasks_per_split == 0 {
         return Err(config("a sampled split needs at least one task"));
     }
-    check_output_dir(out, options.overwrite)?;
+    Ok(())
+}
 
-    // Every scene once, however many splits name it.
+/// Each split's scenes, as indices into the scenes loaded.
+type Members<'a> = BTreeMap<&'a str, Vec<usize>>;
+
+/// Every scene the splits name, loaded once however many splits name it, and each split's
+/// scenes as indices into them.
+fn load_members<'a>(
+    options: &'a AssembleOptions,
+    progress: &mut impl FnMut(&str),
+) -> Result<(Vec<Scene>, Members<'a>)> {
     let mut scenes: Vec<Scene> = Vec::new();
     let mut index_of_dir: HashMap<PathBuf, usize> = HashMap::new();
-    let mut members: BTreeMap<&str, Vec<usize>> = BTreeMap::new();
+    let mut members = Members::new();
     for (split, dirs) in &options.splits {
         for dir in dirs {
             let key = dir.canonicalize().map_err(|e| EnvError::io(dir, e))?;
@@ -207,9 +282,25 @@ pub fn assemble(
             }
         }
     }
+    Ok((scenes, members))
+}
 
-    // Listed tasks first: registering their goals changes the scenes' targets.
-    let mut resolved: BTreeMap<&str, Vec<Resolved>> = BTreeMap::new();
+/// The splits whose tasks come from lists.
+struct ListedSplits<'a> {
+    /// Each split's tasks, resolved to views, in the lists' order.
+    tasks: BTreeMap<&'a str, Vec<Resolved>>,
+    /// How many goals of each split were no target yet and became one.
+    goals_registered: BTreeMap<&'a str, usize>,
+}
+
+/// The tasks of every split with task lists, resolved to views; a goal that is no target
+/// yet is registered as one.
+fn resolve_task_lists<'a>(
+    options: &'a AssembleOptions,
+    scenes: &mut [Scene],
+    members: &Members,
+) -> Result<ListedSplits<'a>> {
+    let mut resolved = BTreeMap::new();
     let mut registered: BTreeMap<&str, usize> = BTreeMap::new();
     let by_image: Vec<HashMap<String, u32>> = match options.task_lists.is_empty() {
         true => Vec::new(),
@@ -226,77 +317,18 @@ pub fn assemble(
             tasks.extend(resolve_list(
                 path,
                 &listed,
-                &mut scenes,
+                scenes,
                 &by_image,
                 &members[split.as_str()],
                 count,
             )?);
         }
-        resolved.insert(split, tasks);
+        resolved.insert(split.as_str(), tasks);
     }
-
-    let experts: Vec<SceneExperts> = scenes
-        .iter()
-        .map(|s| SceneExperts::new(s, options.success))
-        .collect();
-    let mut splits = BTreeMap::new();
-    let mut task_files = BTreeMap::new();
-    let mut reports = Vec::new();
-    for (split_id, (split, indices)) in members.iter().enumerate() {
-        let file = match resolved.get(split) {
-            Some(listed) => listed_task_file(split, listed, &scenes, &experts, options)?,
-            None => {
-                let pairs = indices.iter().map(|&i| (&scenes[i], &experts[i])).collect();
-                let sampler = TaskSampler::new(pairs, options.sampler)
-                    .map_err(|e| config(format!("split {split}: {e}; give it a task list")))?;
-                let seed = mix_seed(&[options.seed, split_id as u64, 0xa55e]);
-                sampler.task_file(split, options.tasks_per_split, seed)
-            }
-        };
-        let rel = format!("tasks/{split}.json");
-        io::write_json(&out.join(&rel), &file)?;
-        reports.push(SplitReport {
-            split: split.to_string(),
-            scenes: indices.len(),
-            tasks: file.tasks.len(),
-            listed: resolved.contains_key(split),
-            goals_registered: registered.get(split).copied().unwrap_or(0),
-            difficulty_p: file.difficulty_p,
-            mean_shortest_moves: file.mean_shortest_moves,
-        });
-        splits.insert(
-            split.to_string(),
-            indices
-                .iter()
-                .map(|&i| scenes[i].name().to_string())
-                .collect(),
-        );
-        task_files.insert(split.to_string(), rel);
-    }
-    for scene in &scenes {
-        progress(&format!("writing scene {}", scene.name()));
-        io::save_scene(&out.join("scenes").join(scene.name()), scene)?;
-    }
-    let source = match scenes
-        .iter()
-        .all(|s| s.meta.source == scenes[0].meta.source)
-    {
-        true => scenes[0].meta.source.clone(),
-        false => "mixed".into(),
-    };
-    let meta = DatasetMeta {
-        format: DATASET_FORMAT.into(),
-        version: DATASET_VERSION,
-        source,
-        seed: Some(options.seed),
-        generator: None,
-        success: options.success,
-        sampler: options.sampler,
-        splits,
-        task_files,
-    };
-    io::write_json(&out.join(DATASET_JSON), &meta)?;
-    Ok((meta, reports))
+    Ok(ListedSplits {
+        tasks: resolved,
+        goals_registered: registered,
+    })
 }
 
 /// The task file of a split whose tasks were listed, in the lists' order.

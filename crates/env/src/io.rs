@@ -181,6 +181,14 @@ fn parse_observations(path: &Path, bytes: &[u8], meta: &SceneMeta) -> Result<Obs
 
 /// Checks everything in `scene.json` that the types alone cannot.
 pub fn validate_meta(path: &Path, meta: &SceneMeta) -> Result<()> {
+    validate_header(path, meta)?;
+    validate_views(path, meta)?;
+    validate_rooms_and_objects(path, meta)?;
+    validate_targets(path, meta)
+}
+
+/// The format, version, image size, camera, step and class list.
+fn validate_header(path: &Path, meta: &SceneMeta) -> Result<()> {
     let bad = |field: String, reason: String| Err(EnvError::invalid(path, field, reason));
     if meta.format != SCENE_FORMAT {
         return bad(
@@ -223,6 +231,12 @@ pub fn validate_meta(path: &Path, meta: &SceneMeta) -> Result<()> {
     if meta.views.is_empty() {
         return bad("views".into(), "the scene has no views".into());
     }
+    Ok(())
+}
+
+/// Each view's id, pose and transitions: ids are indices and every transition a view.
+fn validate_views(path: &Path, meta: &SceneMeta) -> Result<()> {
+    let bad = |field: String, reason: String| Err(EnvError::invalid(path, field, reason));
     let n = meta.views.len();
     for (i, v) in meta.views.iter().enumerate() {
         if v.id as usize != i {
@@ -254,6 +268,12 @@ pub fn validate_meta(path: &Path, meta: &SceneMeta) -> Result<()> {
             );
         }
     }
+    Ok(())
+}
+
+/// Rooms and objects: ids are indices, boxes are not empty, classes and rooms exist.
+fn validate_rooms_and_objects(path: &Path, meta: &SceneMeta) -> Result<()> {
+    let bad = |field: String, reason: String| Err(EnvError::invalid(path, field, reason));
     for (i, r) in meta.rooms.iter().enumerate() {
         if r.id as usize != i || !(r.min[0] < r.max[0] && r.min[1] < r.max[1]) {
             return bad(
@@ -290,6 +310,13 @@ pub fn validate_meta(path: &Path, meta: &SceneMeta) -> Result<()> {
             );
         }
     }
+    Ok(())
+}
+
+/// Targets: ids are indices, and their views and objects exist.
+fn validate_targets(path: &Path, meta: &SceneMeta) -> Result<()> {
+    let bad = |field: String, reason: String| Err(EnvError::invalid(path, field, reason));
+    let n = meta.views.len();
     for (i, t) in meta.targets.iter().enumerate() {
         if t.id as usize != i {
             return bad(

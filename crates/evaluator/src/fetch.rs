@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use neonav_model::checkpoint;
-use neonav_proto::v1::{DownloadCheckpointRequest, checkpoint_chunk};
+use neonav_proto::v1::{CheckpointInfo, DownloadCheckpointRequest, checkpoint_chunk};
 use sha2::{Digest, Sha256};
 
 use crate::error::{EvaluatorError, Result};
@@ -63,20 +63,7 @@ pub async fn download_checkpoint(
             info.id
         )));
     }
-    let mut files: BTreeMap<String, Vec<u8>> = BTreeMap::new();
-    for f in &info.files {
-        if f.name.is_empty()
-            || f.name.contains('/')
-            || f.name.contains('\\')
-            || f.name.contains("..")
-        {
-            return Err(fail(format!("file name {:?} is not plain", f.name)));
-        }
-        files.insert(
-            f.name.clone(),
-            Vec::with_capacity(f.bytes.min(1 << 30) as usize),
-        );
-    }
+    let mut files = announced_files(&info)?;
     while let Some(chunk) = next().await? {
         let chunk = chunk.map_err(|s| EvaluatorError::from_status(&s))?;
         let Some(checkpoint_chunk::Chunk::File(part)) = chunk.chunk else {
@@ -98,6 +85,31 @@ pub async fn download_checkpoint(
         }
         buf.extend_from_slice(&part.data);
     }
+    check_received(&info, &files)?;
+    write_verified(out, &info.id, &files)
+}
+
+/// An empty buffer for each file the description announces, under a plain file name.
+fn announced_files(info: &CheckpointInfo) -> Result<BTreeMap<String, Vec<u8>>> {
+    let mut files = BTreeMap::new();
+    for f in &info.files {
+        if f.name.is_empty()
+            || f.name.contains('/')
+            || f.name.contains('\\')
+            || f.name.contains("..")
+        {
+            return Err(fail(format!("file name {:?} is not plain", f.name)));
+        }
+        files.insert(
+            f.name.clone(),
+            Vec::with_capacity(f.bytes.min(1 << 30) as usize),
+        );
+    }
+    Ok(files)
+}
+
+/// Every announced file arrived whole, with the announced SHA-256.
+fn check_received(info: &CheckpointInfo, files: &BTreeMap<String, Vec<u8>>) -> Result<()> {
     for f in &info.files {
         let data = &files[&f.name];
         if data.len() as u64 != f.bytes {
@@ -119,17 +131,24 @@ pub async fn download_checkpoint(
             )));
         }
     }
+    Ok(())
+}
+
+/// Writes the files into a temporary directory beside `out/<id>`, verifies the checkpoint
+/// there and only then renames it into place, so that a failed download leaves nothing
+/// that looks like a checkpoint.
+fn write_verified(out: &Path, id: &str, files: &BTreeMap<String, Vec<u8>>) -> Result<PathBuf> {
     let io = |path: &Path| {
         let path = path.to_path_buf();
         move |source| EvaluatorError::Io { path, source }
     };
     std::fs::create_dir_all(out).map_err(io(out))?;
-    let tmp = out.join(format!(".{}.download", info.id));
+    let tmp = out.join(format!(".{}.download", id));
     if tmp.exists() {
         std::fs::remove_dir_all(&tmp).map_err(io(&tmp))?;
     }
     std::fs::create_dir_all(&tmp).map_err(io(&tmp))?;
-    for (name, data) in &files {
+    for (name, data) in files {
         let path = tmp.join(name);
         std::fs::write(&path, data).map_err(io(&path))?;
     }
@@ -137,7 +156,7 @@ pub async fn download_checkpoint(
         let _ = std::fs::remove_dir_all(&tmp);
         return Err(fail(format!("the copy does not verify: {e}")));
     }
-    let dest = out.join(&info.id);
+    let dest = out.join(id);
     if dest.exists() {
         std::fs::remove_dir_all(&dest).map_err(io(&dest))?;
     }

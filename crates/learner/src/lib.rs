@@ -69,6 +69,15 @@ pub struct LearnerConfig {
 }
 
 impl LearnerConfig {
+    /// The bearer tokens the server accepts, by role.
+    fn tokens(&self) -> neonav_proto::auth::Tokens {
+        neonav_proto::auth::Tokens {
+            any: self.token.clone(),
+            worker: self.worker_token.clone(),
+            client: self.client_token.clone(),
+        }
+    }
+
     pub fn new(data: PathBuf, run: PathBuf) -> Self {
         Self {
             data,
@@ -153,24 +162,12 @@ pub async fn serve(
     shutdown: impl Future<Output = ()> + Send,
 ) -> Result<()> {
     let recipe = &config.recipe;
-    if recipe.variant == Variant::Random {
-        return Err(LearnerError::Config(
-            "the random variant has nothing to train".into(),
-        ));
-    }
-    let dataset = Dataset::open(&config.data)?;
-    let network = recipe.network();
-    network.validate()?;
-    check_dataset_fits(&dataset, recipe.preset.as_str(), &network)?;
-    std::fs::create_dir_all(&config.run).map_err(|source| LearnerError::Io {
-        path: config.run.clone(),
-        source,
-    })?;
+    let (network, start) = prepare(&config, &device)?;
     let Start {
         trainer,
         dedup,
         checkpoint,
-    } = open_trainer(&config, &network, &device)?;
+    } = start;
     let replay = ReplayHandle::spawn(
         batch_shape(config.replay, recipe),
         dedup,
@@ -182,13 +179,7 @@ pub async fn serve(
     let checkpoints = checkpoints_dir(&config.run);
     let (closing_tx, closing) = watch::channel(false);
     let service = LearnerService {
-        limits: Limits {
-            image_size: network.image_size as u32,
-            modality: network.modality,
-            max_payload_bytes: config.max_payload_bytes,
-            max_steps: config.max_steps_per_shard,
-            max_observations: 5 * config.max_steps_per_shard + 1,
-        },
+        limits: shard_limits(&config, &network),
         replay: replay.clone(),
         policy: policy_rx,
         status: status_rx,
@@ -214,16 +205,7 @@ pub async fn serve(
         stop: stop.clone(),
     }
     .spawn()?;
-    let (failed_tx, failed_rx) = oneshot::channel::<String>();
-    let trainer_done = tokio::task::spawn_blocking(move || {
-        let result = thread
-            .join()
-            .unwrap_or(Err(LearnerError::Stopped("trainer thread (it panicked)")));
-        if let Err(e) = &result {
-            let _ = failed_tx.send(e.to_string());
-        }
-        result
-    });
+    let (trainer_done, failed_rx) = join_in_background(thread);
 
     let learner = LearnerServer::new(service)
         .max_decoding_message_size(MAX_MESSAGE_BYTES)
@@ -239,11 +221,7 @@ pub async fn serve(
     neonav_proto::serving::serve(
         learner,
         config.tls.as_ref(),
-        neonav_proto::auth::Tokens {
-            any: config.token.clone(),
-            worker: config.worker_token.clone(),
-            client: config.client_token.clone(),
-        },
+        config.tokens(),
         listener,
         stopping,
     )
@@ -256,4 +234,59 @@ pub async fn serve(
     trainer_done
         .await
         .map_err(|_| LearnerError::Stopped("trainer thread"))?
+}
+
+/// What a shard may hold: images of the network's size and modality, within the
+/// configured sizes (four panorama views and a target a step, and the last step's next
+/// view: the most distinct observations that many steps can reference).
+fn shard_limits(config: &LearnerConfig, network: &NetworkConfig) -> Limits {
+    Limits {
+        image_size: network.image_size as u32,
+        modality: network.modality,
+        max_payload_bytes: config.max_payload_bytes,
+        max_steps: config.max_steps_per_shard,
+        max_observations: 5 * config.max_steps_per_shard + 1,
+    }
+}
+
+/// Checks the recipe and the dataset against each other and opens the trainer (resumed
+/// from the run's newest checkpoint where there is one), before anything listens.
+fn prepare(config: &LearnerConfig, device: &Device) -> Result<(NetworkConfig, Start)> {
+    let recipe = &config.recipe;
+    if recipe.variant == Variant::Random {
+        return Err(LearnerError::Config(
+            "the random variant has nothing to train".into(),
+        ));
+    }
+    let dataset = Dataset::open(&config.data)?;
+    let network = recipe.network();
+    network.validate()?;
+    check_dataset_fits(&dataset, recipe.preset.as_str(), &network)?;
+    std::fs::create_dir_all(&config.run).map_err(|source| LearnerError::Io {
+        path: config.run.clone(),
+        source,
+    })?;
+    let start = open_trainer(config, &network, device)?;
+    Ok((network, start))
+}
+
+/// Joins the trainer thread on a blocking task: its result, and its error message as soon
+/// as it fails, so that serving stops then rather than at the next signal.
+fn join_in_background(
+    thread: std::thread::JoinHandle<Result<()>>,
+) -> (
+    tokio::task::JoinHandle<Result<()>>,
+    oneshot::Receiver<String>,
+) {
+    let (failed_tx, failed_rx) = oneshot::channel::<String>();
+    let done = tokio::task::spawn_blocking(move || {
+        let result = thread
+            .join()
+            .unwrap_or(Err(LearnerError::Stopped("trainer thread (it panicked)")));
+        if let Err(e) = &result {
+            let _ = failed_tx.send(e.to_string());
+        }
+        result
+    });
+    (done, failed_rx)
 }

@@ -203,11 +203,53 @@ pub fn validate(shard: &Shard, limits: &Limits) -> Result<ValidShard, Rejection>
             ),
         ));
     }
+    let (observations, mut bytes) = validate_observations(&data.observations, limits)?;
+    if data.steps.is_empty() || data.steps.len() > limits.max_steps {
+        return Err(Rejection::new(
+            "payload.steps",
+            format!(
+                "must hold 1 to {} steps, got {}",
+                limits.max_steps,
+                data.steps.len()
+            ),
+        ));
+    }
+    let steps = data
+        .steps
+        .iter()
+        .enumerate()
+        .map(|(i, s)| validate_step(i, s, n))
+        .collect::<Result<Vec<_>, _>>()?;
+    bytes += steps.len() * std::mem::size_of::<Step>();
+    Ok(ValidShard {
+        worker_id: shard.worker_id.clone(),
+        incarnation: shard.incarnation,
+        sequence: shard.sequence,
+        policy_version: data.policy_version,
+        scene: data.scene,
+        resolution: Resolution {
+            width: side,
+            height: side,
+        },
+        max_depth_m: data.max_depth_m,
+        observations,
+        steps,
+        bytes,
+    })
+}
+
+/// The shard's observations, each image the size the learner's network takes (RGB where it
+/// reads RGB), kept as the payload's bytes; and how many bytes they hold.
+fn validate_observations(
+    wire: &[neonav_proto::v1::Observation],
+    limits: &Limits,
+) -> Result<(Vec<StoredObservation>, usize), Rejection> {
+    let side = limits.image_size;
     let pixels = (side * side) as usize;
     let needs_rgb = matches!(limits.modality, Modality::Rgb | Modality::RgbD);
-    let mut observations = Vec::with_capacity(n);
+    let mut observations = Vec::with_capacity(wire.len());
     let mut bytes = 0;
-    for (i, o) in data.observations.iter().enumerate() {
+    for (i, o) in wire.iter().enumerate() {
         if o.depth_mm.len() != 2 * pixels {
             return Err(Rejection::new(
                 format!("payload.observations[{i}].depth_mm"),
@@ -240,89 +282,66 @@ pub fn validate(shard: &Shard, limits: &Limits) -> Result<ValidShard, Rejection>
             rgb,
         });
     }
-    if data.steps.is_empty() || data.steps.len() > limits.max_steps {
+    Ok((observations, bytes))
+}
+
+/// Step `i` of the shard, its indices checked against the `n` observations and its labels
+/// against each other.
+fn validate_step(i: usize, s: &neonav_proto::v1::ShardStep, n: usize) -> Result<Step, Rejection> {
+    let at = |f: &str| format!("payload.steps[{i}].{f}");
+    if s.panorama.len() != 4 {
         return Err(Rejection::new(
-            "payload.steps",
+            at("panorama"),
+            format!("must hold 4 observation indices, got {}", s.panorama.len()),
+        ));
+    }
+    let mut panorama = [0u32; 4];
+    for (j, &v) in s.panorama.iter().enumerate() {
+        panorama[j] = index(|| format!("payload.steps[{i}].panorama[{j}]"), v, n)?;
+    }
+    let target_view = index(|| at("target"), s.target, n)?;
+    let next_view = index(|| at("next"), s.next, n)?;
+    let label = action(at("label"), s.label, true)?;
+    let executed = action(at("executed"), s.executed, true)?;
+    let previous = s
+        .previous
+        .map(|p| action(at("previous"), p, false))
+        .transpose()?;
+    if s.collision_mask >= 1 << (NUM_ACTIONS - 1) {
+        return Err(Rejection::new(
+            at("collision_mask"),
             format!(
-                "must hold 1 to {} steps, got {}",
-                limits.max_steps,
-                data.steps.len()
+                "{:#b} sets bits beyond the six moves (stop is never blocked)",
+                s.collision_mask
             ),
         ));
     }
-    let mut steps = Vec::with_capacity(data.steps.len());
-    for (i, s) in data.steps.iter().enumerate() {
-        let at = |f: &str| format!("payload.steps[{i}].{f}");
-        if s.panorama.len() != 4 {
-            return Err(Rejection::new(
-                at("panorama"),
-                format!("must hold 4 observation indices, got {}", s.panorama.len()),
-            ));
-        }
-        let mut panorama = [0u32; 4];
-        for (j, &v) in s.panorama.iter().enumerate() {
-            panorama[j] = index(|| format!("payload.steps[{i}].panorama[{j}]"), v, n)?;
-        }
-        let target_view = index(|| at("target"), s.target, n)?;
-        let next_view = index(|| at("next"), s.next, n)?;
-        let label = action(at("label"), s.label, true)?;
-        let executed = action(at("executed"), s.executed, true)?;
-        let previous = s
-            .previous
-            .map(|p| action(at("previous"), p, false))
-            .transpose()?;
-        if s.collision_mask >= 1 << (NUM_ACTIONS - 1) {
-            return Err(Rejection::new(
-                at("collision_mask"),
-                format!(
-                    "{:#b} sets bits beyond the six moves (stop is never blocked)",
-                    s.collision_mask
-                ),
-            ));
-        }
-        if s.stop != (label == Action::Stop) {
-            return Err(Rejection::new(
-                at("stop"),
-                format!("is {} but the label is {label:?}", s.stop),
-            ));
-        }
-        if s.stop != (s.distance == 0) {
-            return Err(Rejection::new(
-                at("distance"),
-                format!("is {} but stop is {}", s.distance, s.stop),
-            ));
-        }
-        let mut collision = [false; NUM_ACTIONS];
-        for (a, c) in collision.iter_mut().enumerate() {
-            *c = s.collision_mask & (1 << a) != 0;
-        }
-        steps.push(Step {
-            scene: 0,
-            panorama,
-            target_view,
-            next_view,
-            label,
-            previous,
-            collision,
-            stop: s.stop,
-            distance: s.distance,
-            executed,
-        });
+    if s.stop != (label == Action::Stop) {
+        return Err(Rejection::new(
+            at("stop"),
+            format!("is {} but the label is {label:?}", s.stop),
+        ));
     }
-    bytes += steps.len() * std::mem::size_of::<Step>();
-    Ok(ValidShard {
-        worker_id: shard.worker_id.clone(),
-        incarnation: shard.incarnation,
-        sequence: shard.sequence,
-        policy_version: data.policy_version,
-        scene: data.scene,
-        resolution: Resolution {
-            width: side,
-            height: side,
-        },
-        max_depth_m: data.max_depth_m,
-        observations,
-        steps,
-        bytes,
+    if s.stop != (s.distance == 0) {
+        return Err(Rejection::new(
+            at("distance"),
+            format!("is {} but stop is {}", s.distance, s.stop),
+        ));
+    }
+    let mut collision = [false; NUM_ACTIONS];
+    for (a, c) in collision.iter_mut().enumerate() {
+        *c = s.collision_mask & (1 << a) != 0;
+    }
+    Ok(Step {
+        scene: 0,
+        panorama,
+        target_view,
+        next_view,
+        label,
+        previous,
+        collision,
+        stop: s.stop,
+        distance: s.distance,
+        executed,
     })
 }

@@ -93,33 +93,7 @@ pub fn run_evaluator(args: EvaluatorArgs) -> Result<()> {
 #[derive(Subcommand)]
 pub enum RemoteEval {
     /// Ask an evaluator service to evaluate a checkpoint of its learner.
-    Request {
-        #[arg(long)]
-        evaluator: String,
-        /// A checkpoint id or `latest`.
-        #[arg(long, default_value = "latest")]
-        checkpoint: String,
-        #[arg(long, default_value = "test")]
-        split: String,
-        /// The first N tasks of the split's file (0: all).
-        #[arg(long, default_value_t = 100)]
-        tasks: u32,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        #[arg(long)]
-        greedy: bool,
-        /// Stop when the target checker's probability of the goal being reached exceeds
-        /// this, in [0, 1) (the evaluator's default: 0.5).
-        #[arg(long)]
-        stop_threshold: Option<f32>,
-        /// Follow the job to its end and print the results.
-        #[arg(long)]
-        wait: bool,
-        #[arg(long)]
-        json: bool,
-        #[command(flatten)]
-        auth: Auth,
-    },
+    Request(RequestArgs),
     /// The evaluator's jobs, newest first.
     List {
         #[arg(long)]
@@ -142,6 +116,36 @@ pub enum RemoteEval {
         #[command(flatten)]
         auth: Auth,
     },
+}
+
+/// What `eval request` asks for.
+#[derive(Args)]
+pub struct RequestArgs {
+    #[arg(long)]
+    pub evaluator: String,
+    /// A checkpoint id or `latest`.
+    #[arg(long, default_value = "latest")]
+    pub checkpoint: String,
+    #[arg(long, default_value = "test")]
+    pub split: String,
+    /// The first N tasks of the split's file (0: all).
+    #[arg(long, default_value_t = 100)]
+    pub tasks: u32,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    #[arg(long)]
+    pub greedy: bool,
+    /// Stop when the target checker's probability of the goal being reached exceeds
+    /// this, in [0, 1) (the evaluator's default: 0.5).
+    #[arg(long)]
+    pub stop_threshold: Option<f32>,
+    /// Follow the job to its end and print the results.
+    #[arg(long)]
+    pub wait: bool,
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub auth: Auth,
 }
 
 pub async fn evaluator_client(url: &str, auth: &Auth) -> Result<Evaluator> {
@@ -249,130 +253,146 @@ pub async fn wait_for(client: &mut Evaluator, job: &str) -> Result<Evaluation> {
 pub fn run_remote(cmd: RemoteEval) -> Result<()> {
     runtime()?.block_on(async move {
         match cmd {
-            RemoteEval::Request {
-                evaluator,
-                checkpoint,
-                split,
-                tasks,
-                seed,
-                greedy,
-                stop_threshold,
-                wait,
-                json,
-                auth,
-            } => {
-                let mut client = evaluator_client(&evaluator, &auth).await?;
-                let r = answered(
-                    "requesting the evaluation",
-                    client.request_evaluation(RequestEvaluationRequest {
-                        checkpoint,
-                        split,
-                        tasks,
-                        seed,
-                        greedy,
-                        stop_threshold,
-                    }),
-                )
-                .await?;
-                if !wait {
-                    if json {
-                        println!(
-                            "{}",
-                            serde_json::json!({"job_id": r.job_id, "checkpoint": r.checkpoint})
-                        );
-                    } else {
-                        println!("{} queued for {}", r.job_id, r.checkpoint);
-                    }
-                    return Ok(());
-                }
-                let e = wait_for(&mut client, &r.job_id).await?;
-                if json {
-                    println!("{}", evaluation_json(&e, false));
-                } else {
-                    print_evaluation(&e);
-                }
-                if e.state == JobState::Failed as i32 {
-                    bail!("the evaluation failed: {}", e.error);
-                }
-                Ok(())
-            }
+            RemoteEval::Request(args) => request_remote(args).await,
             RemoteEval::List {
                 evaluator,
                 json,
                 auth,
-            } => {
-                let mut client = evaluator_client(&evaluator, &auth).await?;
-                let mut evaluations = Vec::new();
-                let mut page_token = String::new();
-                loop {
-                    let page = answered(
-                        "listing evaluations",
-                        client.list_evaluations(ListEvaluationsRequest {
-                            page_size: 0,
-                            page_token,
-                        }),
-                    )
-                    .await?;
-                    evaluations.extend(page.evaluations);
-                    if page.next_page_token.is_empty() {
-                        break;
-                    }
-                    page_token = page.next_page_token;
-                }
-                for e in evaluations {
-                    if json {
-                        println!("{}", evaluation_json(&e, false));
-                    } else {
-                        let o = e.overall.unwrap_or_default();
-                        println!(
-                            "{}  {:<8} {}  {} {}/{}  success {:.3}  spl {:.3}",
-                            e.job_id,
-                            state_name(e.state),
-                            e.checkpoint,
-                            e.split,
-                            e.episodes_done,
-                            e.episodes_total,
-                            o.success,
-                            o.spl
-                        );
-                    }
-                }
-                Ok(())
-            }
+            } => list_remote(&evaluator, json, &auth).await,
             RemoteEval::Show {
                 evaluator,
                 job,
                 json,
                 csv,
                 auth,
-            } => {
-                let mut client = evaluator_client(&evaluator, &auth).await?;
-                let e = answered(
-                    "reading the job",
-                    client.get_evaluation(GetEvaluationRequest { job_id: job }),
-                )
-                .await?;
-                if let Some(path) = csv {
-                    write_episodes_csv(
-                        &path,
-                        e.episodes.iter().map(|r| EpisodeRow {
-                            scene: &r.scene,
-                            task: r.task_id,
-                            success: r.success as u8,
-                            spl: r.spl,
-                            collisions: r.collisions,
-                            actions: r.actions,
-                            shortest_actions: r.shortest,
-                        }),
-                    )?;
-                }
-                if json {
-                    println!("{}", evaluation_json(&e, true));
-                } else {
-                    print_evaluation(&e);
-                }
-                Ok(())
-            }
+            } => show_remote(&evaluator, job, json, csv, &auth).await,
         }
     })
+}
+
+/// `eval request`: queues the evaluation and, with `--wait`, follows it to the end.
+async fn request_remote(args: RequestArgs) -> Result<()> {
+    let RequestArgs {
+        evaluator,
+        checkpoint,
+        split,
+        tasks,
+        seed,
+        greedy,
+        stop_threshold,
+        wait,
+        json,
+        auth,
+    } = args;
+    let mut client = evaluator_client(&evaluator, &auth).await?;
+    let r = answered(
+        "requesting the evaluation",
+        client.request_evaluation(RequestEvaluationRequest {
+            checkpoint,
+            split,
+            tasks,
+            seed,
+            greedy,
+            stop_threshold,
+        }),
+    )
+    .await?;
+    if !wait {
+        if json {
+            println!(
+                "{}",
+                serde_json::json!({"job_id": r.job_id, "checkpoint": r.checkpoint})
+            );
+        } else {
+            println!("{} queued for {}", r.job_id, r.checkpoint);
+        }
+        return Ok(());
+    }
+    let e = wait_for(&mut client, &r.job_id).await?;
+    if json {
+        println!("{}", evaluation_json(&e, false));
+    } else {
+        print_evaluation(&e);
+    }
+    if e.state == JobState::Failed as i32 {
+        bail!("the evaluation failed: {}", e.error);
+    }
+    Ok(())
+}
+
+/// `eval list`: every evaluation the evaluator holds, page by page.
+async fn list_remote(evaluator: &str, json: bool, auth: &Auth) -> Result<()> {
+    let mut client = evaluator_client(evaluator, auth).await?;
+    let mut evaluations = Vec::new();
+    let mut page_token = String::new();
+    loop {
+        let page = answered(
+            "listing evaluations",
+            client.list_evaluations(ListEvaluationsRequest {
+                page_size: 0,
+                page_token,
+            }),
+        )
+        .await?;
+        evaluations.extend(page.evaluations);
+        if page.next_page_token.is_empty() {
+            break;
+        }
+        page_token = page.next_page_token;
+    }
+    for e in evaluations {
+        if json {
+            println!("{}", evaluation_json(&e, false));
+        } else {
+            let o = e.overall.unwrap_or_default();
+            println!(
+                "{}  {:<8} {}  {} {}/{}  success {:.3}  spl {:.3}",
+                e.job_id,
+                state_name(e.state),
+                e.checkpoint,
+                e.split,
+                e.episodes_done,
+                e.episodes_total,
+                o.success,
+                o.spl
+            );
+        }
+    }
+    Ok(())
+}
+
+/// `eval show`: one job's results, its episodes to CSV where asked.
+async fn show_remote(
+    evaluator: &str,
+    job: String,
+    json: bool,
+    csv: Option<PathBuf>,
+    auth: &Auth,
+) -> Result<()> {
+    let mut client = evaluator_client(evaluator, auth).await?;
+    let e = answered(
+        "reading the job",
+        client.get_evaluation(GetEvaluationRequest { job_id: job }),
+    )
+    .await?;
+    if let Some(path) = csv {
+        write_episodes_csv(
+            &path,
+            e.episodes.iter().map(|r| EpisodeRow {
+                scene: &r.scene,
+                task: r.task_id,
+                success: r.success as u8,
+                spl: r.spl,
+                collisions: r.collisions,
+                actions: r.actions,
+                shortest_actions: r.shortest,
+            }),
+        )?;
+    }
+    if json {
+        println!("{}", evaluation_json(&e, true));
+    } else {
+        print_evaluation(&e);
+    }
+    Ok(())
 }

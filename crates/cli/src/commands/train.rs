@@ -5,9 +5,11 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use neonav_env::dataset::Dataset;
+use neonav_env::episode::EpisodeResult;
 use neonav_env::expert::SceneExperts;
 use neonav_env::metrics::Summary;
 use neonav_env::scene::Scene;
+use neonav_env::tasks::Task;
 use neonav_model::acting::evaluate::{Acting, evaluate_model_parallel, evaluate_random};
 use neonav_model::checkpoint;
 use neonav_model::training::run::{TrainOptions, checkpoints_dir, train};
@@ -198,42 +200,7 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
         );
     }
     let (label, results) = match (&args.checkpoint, &args.variant) {
-        (Some(path), _) => {
-            let dir = resolve_checkpoint(path)?;
-            let dev = device(args.device)?;
-            let (model, meta) = checkpoint::load_model(&dir, &dev)
-                .with_context(|| format!("loading {}", dir.display()))?;
-            let res = scenes
-                .first()
-                .map(|s| s.observations.resolution.width as usize);
-            if res != Some(meta.network.image_size) {
-                bail!(
-                    "the checkpoint expects {}×{} images but split {} has {:?}",
-                    meta.network.image_size,
-                    meta.network.image_size,
-                    args.split,
-                    res
-                );
-            }
-            let bar = progress::bar(tasks.len() as u64, "episodes");
-            let results = evaluate_model_parallel(
-                &model,
-                &dev,
-                meta.network.modality,
-                &pairs,
-                tasks,
-                Acting::new(args.seed, args.greedy).with_stop_threshold(args.stop_threshold),
-                |chunk| {
-                    bar.inc(chunk.len() as u64);
-                    Ok(())
-                },
-            )?;
-            bar.finish_and_clear();
-            (
-                format!("{} ({}, step {})", dir.display(), meta.variant, meta.step),
-                results,
-            )
-        }
+        (Some(path), _) => evaluate_checkpoint(path, &args, &scenes, &pairs, tasks)?,
         (None, Some(v)) if v == "random" => (
             "random".to_string(),
             evaluate_random(&pairs, tasks, args.seed)?,
@@ -241,7 +208,55 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
         (None, Some(v)) => bail!("--variant {v:?}: only `random` runs without a checkpoint"),
         (None, None) => bail!("pass --checkpoint PATH or --variant random"),
     };
-    let summary = Summary::of(&results);
+    report_evaluation(&args, &label, &results)
+}
+
+/// A checkpoint's policy on `tasks`, with a progress bar: its label for the report and
+/// every episode. The checkpoint must take the split's image size.
+fn evaluate_checkpoint(
+    path: &Path,
+    args: &EvalArgs,
+    scenes: &[Scene],
+    pairs: &[(&Scene, &SceneExperts)],
+    tasks: &[Task],
+) -> Result<(String, Vec<EpisodeResult>)> {
+    let dir = resolve_checkpoint(path)?;
+    let dev = device(args.device)?;
+    let (model, meta) =
+        checkpoint::load_model(&dir, &dev).with_context(|| format!("loading {}", dir.display()))?;
+    let res = scenes
+        .first()
+        .map(|s| s.observations.resolution.width as usize);
+    if res != Some(meta.network.image_size) {
+        bail!(
+            "the checkpoint expects {}×{} images but split {} has {:?}",
+            meta.network.image_size,
+            meta.network.image_size,
+            args.split,
+            res
+        );
+    }
+    let bar = progress::bar(tasks.len() as u64, "episodes");
+    let results = evaluate_model_parallel(
+        &model,
+        &dev,
+        meta.network.modality,
+        pairs,
+        tasks,
+        Acting::new(args.seed, args.greedy).with_stop_threshold(args.stop_threshold),
+        |chunk| {
+            bar.inc(chunk.len() as u64);
+            Ok(())
+        },
+    )?;
+    bar.finish_and_clear();
+    let label = format!("{} ({}, step {})", dir.display(), meta.variant, meta.step);
+    Ok((label, results))
+}
+
+/// The evaluation as JSON or a table, and its episodes as CSV where asked.
+fn report_evaluation(args: &EvalArgs, label: &str, results: &[EpisodeResult]) -> Result<()> {
+    let summary = Summary::of(results);
     if let Some(csv) = &args.csv {
         write_episodes_csv(
             csv,

@@ -84,8 +84,43 @@ fn try_generate(
     let mut rng = Rng::new(mix_seed(&[seed, attempt]));
     let plan = floorplan::generate(cfg, &mut rng);
 
-    // The largest room is the living room, each other common kind appears once before any
-    // repeats, and a small last room in a home of four or more becomes the bathroom.
+    let (rooms, kinds) = assign_rooms(&plan, &mut rng);
+    let objects = place_objects(cfg, &plan, &kinds, &mut rng);
+    let views = reachable_views(cfg, &plan, &objects)?;
+    let mut meta = SceneMeta {
+        format: SCENE_FORMAT.into(),
+        version: SCENE_VERSION,
+        name: name.into(),
+        source: "procedural".into(),
+        seed: Some(seed),
+        resolution: Resolution::square(cfg.resolution),
+        camera: cfg.camera,
+        step_m: cfg.step_m,
+        ceiling_m: Some(cfg.ceiling_m),
+        classes: procedural_classes(),
+        rooms,
+        objects,
+        views,
+        targets: Vec::new(),
+        placeholder_images: false,
+    };
+    let world = World::from_meta(&meta).map_err(|e| e.to_string())?;
+    let (observations, candidates) = render_all(cfg, &meta, &world, seed);
+    meta.targets = targets::select(cfg, &meta, &candidates, &mut rng);
+    if meta.targets.len() < cfg.targets_min {
+        return Err(format!(
+            "{} target views, {} needed",
+            meta.targets.len(),
+            cfg.targets_min
+        ));
+    }
+    Ok(Scene { meta, observations })
+}
+
+/// Each room's kind and colours. The largest room is the living room, each other common
+/// kind appears once before any repeats, and a small last room in a home of four or more
+/// becomes the bathroom.
+fn assign_rooms(plan: &floorplan::FloorPlan, rng: &mut Rng) -> (Vec<Room>, Vec<&'static str>) {
     let mut order: Vec<usize> = (0..plan.rooms.len()).collect();
     order.sort_by(|&a, &b| plan.rooms[b].area().total_cmp(&plan.rooms[a].area()));
     let mut palette: Vec<usize> = (0..WALL_PALETTE.len()).collect();
@@ -119,7 +154,16 @@ fn try_generate(
             floor_color: floor_color(kinds[i]),
         })
         .collect();
+    (rooms, kinds)
+}
 
+/// The walls, then each room's furniture, with ids in that order.
+fn place_objects(
+    cfg: &GeneratorConfig,
+    plan: &floorplan::FloorPlan,
+    kinds: &[&str],
+    rng: &mut Rng,
+) -> Vec<Object> {
     let mut objects = Vec::new();
     for wall in &plan.walls {
         objects.push(Object {
@@ -136,7 +180,7 @@ fn try_generate(
     let half_t = cfg.wall_thickness_m / 2.0;
     for (i, r) in plan.rooms.iter().enumerate() {
         let interior = r.expand(-half_t);
-        for p in furniture::furnish(cfg, kinds[i], interior, &plan.doors, &mut rng) {
+        for p in furniture::furnish(cfg, kinds[i], interior, &plan.doors, rng) {
             objects.push(Object {
                 id: objects.len() as u32,
                 class: p.class.into(),
@@ -149,7 +193,16 @@ fn try_generate(
             });
         }
     }
+    objects
+}
 
+/// The views of the largest connected part of the lattice of free positions; too few of
+/// them reject the attempt.
+fn reachable_views(
+    cfg: &GeneratorConfig,
+    plan: &floorplan::FloorPlan,
+    objects: &[Object],
+) -> std::result::Result<Vec<View>, String> {
     let obstacles: Vec<Rect> = objects.iter().map(|o| Rect::new(o.min, o.max)).collect();
     let lattice = lattice::build(cfg, plan.outline, &obstacles);
     let (kept, transitions) = lattice.largest_component();
@@ -157,7 +210,7 @@ fn try_generate(
     if positions_kept < 8 {
         return Err(format!("only {positions_kept} reachable positions"));
     }
-    let views: Vec<View> = kept
+    let views = kept
         .iter()
         .zip(&transitions)
         .enumerate()
@@ -171,35 +224,7 @@ fn try_generate(
             camera_world: None,
         })
         .collect();
-
-    let mut meta = SceneMeta {
-        format: SCENE_FORMAT.into(),
-        version: SCENE_VERSION,
-        name: name.into(),
-        source: "procedural".into(),
-        seed: Some(seed),
-        resolution: Resolution::square(cfg.resolution),
-        camera: cfg.camera,
-        step_m: cfg.step_m,
-        ceiling_m: Some(cfg.ceiling_m),
-        classes: procedural_classes(),
-        rooms,
-        objects,
-        views,
-        targets: Vec::new(),
-        placeholder_images: false,
-    };
-    let world = World::from_meta(&meta).map_err(|e| e.to_string())?;
-    let (observations, candidates) = render_all(cfg, &meta, &world, seed);
-    meta.targets = targets::select(cfg, &meta, &candidates, &mut rng);
-    if meta.targets.len() < cfg.targets_min {
-        return Err(format!(
-            "{} target views, {} needed",
-            meta.targets.len(),
-            cfg.targets_min
-        ));
-    }
-    Ok(Scene { meta, observations })
+    Ok(views)
 }
 
 /// Renders every view in parallel; also returns each view's target candidate (if any).

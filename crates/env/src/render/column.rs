@@ -17,7 +17,9 @@ pub(super) struct Span {
 impl World {
     /// Collects, sorted by entry depth, every prism the column ray (origin `o`, horizontal
     /// direction `d` scaled so that the parameter is z-depth) enters before it is fully
-    /// occluded or leaves the range.
+    /// occluded or leaves the range. It is one grid walk (Amanatides and Woo's traversal),
+    /// kept whole: its cell, step and crossing distances along both axes change together
+    /// at every cell, and split into pieces they would be passed through each call.
     pub(super) fn column_spans(
         &self,
         o: [f32; 2],

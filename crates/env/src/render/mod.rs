@@ -21,7 +21,7 @@ use shading::RoomPaint;
 
 use crate::error::{EnvError, Result};
 use crate::rng::{Rng, mix_seed};
-use crate::scene::{CLASS_CEILING, CLASS_FLOOR, CLASS_NONE, Camera, Resolution, SceneMeta};
+use crate::scene::{CLASS_CEILING, CLASS_FLOOR, CLASS_NONE, Camera, Resolution, SceneMeta, View};
 
 /// A solid as the renderer sees it.
 #[derive(Debug, Clone, Copy)]
@@ -107,31 +107,7 @@ impl World {
                 ),
             )
         })?;
-        let mut prisms = Vec::with_capacity(meta.objects.len());
-        for obj in &meta.objects {
-            let class = meta
-                .classes
-                .iter()
-                .position(|c| *c == obj.class)
-                .ok_or_else(|| {
-                    EnvError::config(
-                        "scene",
-                        format!("object {} has unknown class {}", obj.id, obj.class),
-                    )
-                })?;
-            let full = obj.bottom_m <= 0.0 && obj.top_m >= ceiling;
-            prisms.push(Prism {
-                min: [obj.min[0] as f32, obj.min[1] as f32],
-                max: [obj.max[0] as f32, obj.max[1] as f32],
-                bottom: obj.bottom_m as f32,
-                top: obj.top_m as f32,
-                class: class as u8,
-                instance: obj.id + 1,
-                color: obj.color.map(|c| c as f32),
-                occludes_column: full,
-                is_wall: obj.class == WALL_CLASS_NAME,
-            });
-        }
+        let prisms = prisms_of(meta, ceiling)?;
         let rooms = meta
             .rooms
             .iter()
@@ -143,51 +119,16 @@ impl World {
             })
             .collect::<Vec<_>>();
 
-        let mut lo = [f32::INFINITY; 2];
-        let mut hi = [f32::NEG_INFINITY; 2];
-        for p in &prisms {
-            for a in 0..2 {
-                lo[a] = lo[a].min(p.min[a]);
-                hi[a] = hi[a].max(p.max[a]);
-            }
-        }
-        for v in &meta.views {
-            for a in 0..2 {
-                lo[a] = lo[a].min(v.position[a] as f32);
-                hi[a] = hi[a].max(v.position[a] as f32);
-            }
-        }
-        if !lo[0].is_finite() {
-            lo = [0.0; 2];
-            hi = [1.0; 2];
-        }
-        let cell = 0.5f32;
-        let grid_origin = [lo[0] - cell, lo[1] - cell];
-        let grid_size = [
-            (((hi[0] - grid_origin[0]) / cell).ceil() as usize + 2).max(1),
-            (((hi[1] - grid_origin[1]) / cell).ceil() as usize + 2).max(1),
-        ];
-        let mut cells = vec![Vec::new(); grid_size[0] * grid_size[1]];
-        for (i, p) in prisms.iter().enumerate() {
-            let cx0 = ((p.min[0] - grid_origin[0]) / cell).floor().max(0.0) as usize;
-            let cy0 = ((p.min[1] - grid_origin[1]) / cell).floor().max(0.0) as usize;
-            let cx1 = (((p.max[0] - grid_origin[0]) / cell).floor() as usize).min(grid_size[0] - 1);
-            let cy1 = (((p.max[1] - grid_origin[1]) / cell).floor() as usize).min(grid_size[1] - 1);
-            for cy in cy0..=cy1 {
-                for cx in cx0..=cx1 {
-                    cells[cy * grid_size[0] + cx].push(i as u32);
-                }
-            }
-        }
+        let grid = PrismGrid::over(&prisms, &meta.views);
         Ok(World {
             prisms,
             rooms,
             camera: meta.camera,
             ceiling: ceiling as f32,
-            grid_origin,
-            cell,
-            grid_size,
-            cells,
+            grid_origin: grid.origin,
+            cell: grid.cell,
+            grid_size: grid.size,
+            cells: grid.cells,
         })
     }
 
@@ -232,23 +173,7 @@ impl World {
         let want_color = rgb.is_some();
         let want_labels = want_color || class.is_some() || instance.is_some();
 
-        // Per row: the ray's slope, and the floor or ceiling depth (z-depth does not depend
-        // on the column).
-        let row_v: Vec<f32> = (0..h)
-            .map(|r| (h as f32 / 2.0 - (r as f32 + 0.5)) / fy)
-            .collect();
-        let (base_s, base_surface): (Vec<f32>, Vec<Surface>) = row_v
-            .iter()
-            .map(|&v| {
-                if v < 0.0 {
-                    (-cam_h / v, Surface::Floor)
-                } else if v > 0.0 {
-                    ((self.ceiling - cam_h) / v, Surface::Ceiling)
-                } else {
-                    (f32::INFINITY, Surface::Nothing)
-                }
-            })
-            .unzip();
+        let (row_v, base_s, base_surface) = self.row_rays(h, fy, cam_h);
         scratch.best.resize(h, 0.0);
         scratch.surface.resize(h, Surface::Nothing);
         for c in 0..w {
@@ -277,17 +202,7 @@ impl World {
                 if !want_labels {
                     continue;
                 }
-                let (cls, inst) = match surface {
-                    Surface::Nothing => (CLASS_NONE, 0),
-                    Surface::Floor => (CLASS_FLOOR, 0),
-                    Surface::Ceiling => (CLASS_CEILING, 0),
-                    Surface::Side { prism, .. }
-                    | Surface::Top { prism }
-                    | Surface::Bottom { prism } => {
-                        let p = &self.prisms[prism as usize];
-                        (p.class, p.instance)
-                    }
-                };
+                let (cls, inst) = self.labels(surface);
                 if let Some(cm) = class.as_deref_mut() {
                     cm[idx] = cls;
                 }
@@ -308,6 +223,127 @@ impl World {
                     }
                 }
             }
+        }
+    }
+
+    /// Per row: the ray's slope, and the depth and surface where it meets the floor or the
+    /// ceiling (z-depth does not depend on the column).
+    fn row_rays(&self, h: usize, fy: f32, cam_h: f32) -> (Vec<f32>, Vec<f32>, Vec<Surface>) {
+        let row_v: Vec<f32> = (0..h)
+            .map(|r| (h as f32 / 2.0 - (r as f32 + 0.5)) / fy)
+            .collect();
+        let (base_s, base_surface): (Vec<f32>, Vec<Surface>) = row_v
+            .iter()
+            .map(|&v| {
+                if v < 0.0 {
+                    (-cam_h / v, Surface::Floor)
+                } else if v > 0.0 {
+                    ((self.ceiling - cam_h) / v, Surface::Ceiling)
+                } else {
+                    (f32::INFINITY, Surface::Nothing)
+                }
+            })
+            .unzip();
+        (row_v, base_s, base_surface)
+    }
+
+    /// The class and instance labels of what a pixel shows.
+    fn labels(&self, surface: Surface) -> (u8, u32) {
+        match surface {
+            Surface::Nothing => (CLASS_NONE, 0),
+            Surface::Floor => (CLASS_FLOOR, 0),
+            Surface::Ceiling => (CLASS_CEILING, 0),
+            Surface::Side { prism, .. } | Surface::Top { prism } | Surface::Bottom { prism } => {
+                let p = &self.prisms[prism as usize];
+                (p.class, p.instance)
+            }
+        }
+    }
+}
+
+/// The scene's objects as prisms, with their class index; `full` ones (floor to ceiling)
+/// hide everything behind them in a column.
+fn prisms_of(meta: &SceneMeta, ceiling: f64) -> Result<Vec<Prism>> {
+    let mut prisms = Vec::with_capacity(meta.objects.len());
+    for obj in &meta.objects {
+        let class = meta
+            .classes
+            .iter()
+            .position(|c| *c == obj.class)
+            .ok_or_else(|| {
+                EnvError::config(
+                    "scene",
+                    format!("object {} has unknown class {}", obj.id, obj.class),
+                )
+            })?;
+        let full = obj.bottom_m <= 0.0 && obj.top_m >= ceiling;
+        prisms.push(Prism {
+            min: [obj.min[0] as f32, obj.min[1] as f32],
+            max: [obj.max[0] as f32, obj.max[1] as f32],
+            bottom: obj.bottom_m as f32,
+            top: obj.top_m as f32,
+            class: class as u8,
+            instance: obj.id + 1,
+            color: obj.color.map(|c| c as f32),
+            occludes_column: full,
+            is_wall: obj.class == WALL_CLASS_NAME,
+        });
+    }
+    Ok(prisms)
+}
+
+/// A uniform grid over the scene's extent (its prisms and views), each cell listing the
+/// prisms that overlap it, so that a ray visits only the prisms of the cells it crosses.
+struct PrismGrid {
+    origin: [f32; 2],
+    cell: f32,
+    size: [usize; 2],
+    cells: Vec<Vec<u32>>,
+}
+
+impl PrismGrid {
+    fn over(prisms: &[Prism], views: &[View]) -> Self {
+        let mut lo = [f32::INFINITY; 2];
+        let mut hi = [f32::NEG_INFINITY; 2];
+        for p in prisms {
+            for a in 0..2 {
+                lo[a] = lo[a].min(p.min[a]);
+                hi[a] = hi[a].max(p.max[a]);
+            }
+        }
+        for v in views {
+            for a in 0..2 {
+                lo[a] = lo[a].min(v.position[a] as f32);
+                hi[a] = hi[a].max(v.position[a] as f32);
+            }
+        }
+        if !lo[0].is_finite() {
+            lo = [0.0; 2];
+            hi = [1.0; 2];
+        }
+        let cell = 0.5f32;
+        let grid_origin = [lo[0] - cell, lo[1] - cell];
+        let grid_size = [
+            (((hi[0] - grid_origin[0]) / cell).ceil() as usize + 2).max(1),
+            (((hi[1] - grid_origin[1]) / cell).ceil() as usize + 2).max(1),
+        ];
+        let mut cells = vec![Vec::new(); grid_size[0] * grid_size[1]];
+        for (i, p) in prisms.iter().enumerate() {
+            let cx0 = ((p.min[0] - grid_origin[0]) / cell).floor().max(0.0) as usize;
+            let cy0 = ((p.min[1] - grid_origin[1]) / cell).floor().max(0.0) as usize;
+            let cx1 = (((p.max[0] - grid_origin[0]) / cell).floor() as usize).min(grid_size[0] - 1);
+            let cy1 = (((p.max[1] - grid_origin[1]) / cell).floor() as usize).min(grid_size[1] - 1);
+            for cy in cy0..=cy1 {
+                for cx in cx0..=cx1 {
+                    cells[cy * grid_size[0] + cx].push(i as u32);
+                }
+            }
+        }
+        Self {
+            origin: grid_origin,
+            cell,
+            size: grid_size,
+            cells,
         }
     }
 }

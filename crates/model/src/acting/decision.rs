@@ -200,11 +200,12 @@ pub struct Decision {
     pub target_check: Option<Vec<f32>>,
 }
 
-impl DecisionPlan {
-    /// Packs `model`'s heads (weights read once; call again after they change).
-    pub fn new(model: &NeoNav) -> Result<Self> {
+impl ControllerInput {
+    /// How the controller's first layer is fed: whole (`td-a3c-il`), or in parts whose
+    /// previous-action rows are precomputed, one per action and one for none.
+    fn of(model: &NeoNav) -> Result<Self> {
         let f = model.feature;
-        let input = match model.variant {
+        Ok(match model.variant {
             Variant::TdA3cIl => ControllerInput::Fused,
             _ => {
                 let first = model
@@ -255,7 +256,15 @@ impl DecisionPlan {
                     previous_rows,
                 }
             }
-        };
+        })
+    }
+}
+
+impl DecisionPlan {
+    /// Packs `model`'s heads (weights read once; call again after they change).
+    pub fn new(model: &NeoNav) -> Result<Self> {
+        let f = model.feature;
+        let input = ControllerInput::of(model)?;
         let controller_layers = match input {
             ControllerInput::Fused => &model.controller.layers[..],
             ControllerInput::Split { .. } => &model.controller.layers[1..],

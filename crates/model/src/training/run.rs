@@ -22,10 +22,10 @@ use crate::checkpoint;
 use crate::config::{NetworkConfig, Variant};
 use crate::error::{ModelError, Result};
 use crate::recipe::Recipe;
-use crate::training::batch::make_batch;
+use crate::training::batch::{Batch, make_batch};
 use crate::training::loss::LossTerms;
 use crate::training::pooled::PooledImages;
-use crate::training::rollouts::{Collector, Step};
+use crate::training::rollouts::{Collector, Segment, Step};
 use crate::training::trainer::Trainer;
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -160,6 +160,9 @@ pub fn check_modality<'a>(
     Ok(())
 }
 
+/// Trains `opts.recipe` on `opts.data` to `opts.steps` updates: each update's batch,
+/// then an evaluation and a checkpoint when they are due, then a line of `metrics.jsonl`
+/// and a call of `progress`.
 pub fn train(
     opts: &TrainOptions,
     device: &Device,
@@ -170,94 +173,33 @@ pub fn train(
         return Err(ModelError::Config("the random variant has nothing to train; evaluate it with `neonav eval --variant random`".into()));
     }
     let run_started = Instant::now();
-    let dataset = Dataset::open(&opts.data)?;
     let network = recipe.network();
     network.validate()?;
-    check_dataset_fits(&dataset, recipe.preset.as_str(), &network)?;
-    let eval_dataset = match &opts.eval_data {
-        Some(dir) => Dataset::open(dir)?,
-        None => dataset.clone(),
-    };
-    let test_scenes = eval_dataset.load_split("test")?;
-    let test_file = eval_dataset.load_tasks("test", &test_scenes)?;
-    check_modality(&test_scenes, recipe.modality)?;
-    let (train_scenes, pooled) = load_training_scenes(&dataset, &network)?;
-    if train_scenes.iter().any(|s| s.meta.placeholder_images) {
-        tracing::warn!(
-            "some training scenes have blank stand-in images (imported from AVD's metadata \
-             alone): the policy will learn from nothing"
-        );
-    }
-    let train_experts: Vec<SceneExperts> = dataset.experts(&train_scenes);
-    let test_experts: Vec<SceneExperts> = eval_dataset.experts(&test_scenes);
-    let train_pairs: Vec<(&Scene, &SceneExperts)> =
-        train_scenes.iter().zip(&train_experts).collect();
-    let test_pairs: Vec<(&Scene, &SceneExperts)> = test_scenes.iter().zip(&test_experts).collect();
-    let eval_tasks = &test_file.tasks[..opts.eval_tasks.min(test_file.tasks.len())];
-
+    let data = RunData::load(opts, &network)?;
     // Checked before anything is written; a resumed run keeps its checkpoint's weights.
     recipe.check()?;
-    let weights = recipe.loss_config()?;
-    let ckpt_root = checkpoints_dir(&opts.run);
-    std::fs::create_dir_all(&opts.run).map_err(|e| ModelError::io(&opts.run, e))?;
-    let mut trainer = match (opts.resume, checkpoint::latest_valid(&ckpt_root)?) {
-        (true, Some((dir, meta))) => checkpoint::resume_matching(&dir, &meta, &network, device)?,
-        (false, Some((dir, _))) => {
-            return Err(ModelError::Config(format!(
-                "{} already holds checkpoints ({}); pass --resume to continue or choose another run directory",
-                opts.run.display(),
-                dir.display()
-            )));
-        }
-        (_, None) => match &opts.init_from {
-            Some(dir) => checkpoint::init_from(dir, &network, weights, recipe.optim, device)?,
-            None => Trainer::seeded(network.clone(), weights, recipe.optim, device, opts.seed)?,
-        },
-    };
+    let mut trainer = open_trainer(opts, &network, device)?;
     crate::training::trainer::warn_unless_kept(&trainer.optim_config, &recipe.optim);
     device.seed(mix_seed(&[opts.seed, trainer.step]));
+    let test_pairs = data.test_pairs();
     // Rollout streams are seeded by the step, so a resumed run draws fresh tasks.
     let mut collector = Collector::new(
-        train_pairs.clone(),
-        dataset.meta.sampler,
+        data.train_pairs(),
+        data.dataset.meta.sampler,
         recipe.rollout,
         mix_seed(&[opts.seed, trainer.step, 1]),
     )?;
     let plain = device.clone().without_autodiff();
-    let modality = network.modality;
-    let scene_refs: Vec<&Scene> = train_scenes.iter().collect();
-    let pooled_refs: Vec<&PooledImages> = pooled.iter().collect();
-    let metrics_path = opts.run.join("metrics.jsonl");
-    let mut metrics_file = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&metrics_path)
-        .map_err(|e| ModelError::io(&metrics_path, e))?;
+    let images = BatchImages::of(&data, network.modality);
+    let mut metrics = MetricsFile::open(&opts.run)?;
 
     while trainer.step < opts.steps {
         let span = tracing::info_span!("step", step = trainer.step + 1);
         let _guard = span.enter();
         let started = Instant::now();
-        let segments = if recipe.rollout.expert_states {
-            collector.collect_states()?
-        } else {
-            let inference = trainer.model.valid();
-            let mut agent = Agent::new(
-                &inference,
-                &plain,
-                modality,
-                mix_seed(&[opts.seed, trainer.step, 2]),
-                false,
-            )?;
-            collector.collect(&mut agent)?
-        };
+        let segments = collect_segments(&mut collector, &trainer, &plain, opts)?;
         let steps: Vec<&Step> = segments.iter().flat_map(|s| s.steps.iter()).collect();
-        let batch = if pooled_refs.is_empty() {
-            make_batch(&steps, &scene_refs, modality, device)?
-        } else {
-            make_batch(&steps, &pooled_refs, modality, device)?
-        };
-        let stats = trainer.update(&batch);
+        let stats = trainer.update(&images.batch(&steps, device)?);
         let samples_per_s = steps.len() as f64 / started.elapsed().as_secs_f64();
         if !stats.loss.total.is_finite() {
             return Err(ModelError::Data(format!(
@@ -265,58 +207,207 @@ pub fn train(
                 stats.loss.total, trainer.step
             )));
         }
-        let mut eval = None;
-        if opts.eval_every > 0
-            && (trainer.step % opts.eval_every == 0 || trainer.step == opts.steps)
-        {
-            let inference = trainer.model.valid();
-            eval = Some(quick_eval(
-                &inference,
-                &plain,
-                modality,
-                &test_pairs,
-                eval_tasks,
-                opts.seed,
-            )?);
-        }
-        let mut saved = None;
-        if (opts.checkpoint_every > 0 && trainer.step % opts.checkpoint_every == 0)
-            || trainer.step == opts.steps
-        {
-            let mut extra = serde_json::json!({
-                "data": opts.data,
-                "seed": opts.seed,
-                "rollout": recipe.rollout,
-            });
-            extra[RECIPE_KEY] = serde_json::json!(recipe);
-            let dir = checkpoint::save(&ckpt_root, &trainer, recipe.preset.as_str(), extra)?;
-            checkpoint::prune(&ckpt_root, opts.keep_checkpoints.max(1))?;
-            tracing::info!(checkpoint = %dir.display(), "checkpoint written");
-            saved = Some(dir);
-        }
-        let line = MetricsLine {
+        let (step, last) = (trainer.step, opts.steps);
+        // An evaluation every `eval_every` updates and after the last (none with 0); a
+        // checkpoint every `checkpoint_every` and always after the last.
+        let eval_due = opts.eval_every > 0 && (step % opts.eval_every == 0 || step == last);
+        let eval = eval_due
+            .then(|| {
+                let model = trainer.model.valid();
+                quick_eval(
+                    &model,
+                    &plain,
+                    network.modality,
+                    &test_pairs,
+                    &data.eval_tasks,
+                    opts.seed,
+                )
+            })
+            .transpose()?;
+        let checkpoint_due =
+            (opts.checkpoint_every > 0 && step % opts.checkpoint_every == 0) || step == last;
+        let checkpoint = checkpoint_due
+            .then(|| save_checkpoint(opts, &trainer))
+            .transpose()?;
+        metrics.append(&MetricsLine {
             step: trainer.step,
             loss: stats.loss,
             grad_norm: stats.grad_norm,
             samples_per_s,
             eval,
             elapsed_s: run_started.elapsed().as_secs_f64(),
-        };
-        let mut json = serde_json::to_vec(&line).map_err(|e| ModelError::Data(e.to_string()))?;
-        json.push(b'\n');
-        metrics_file
-            .write_all(&json)
-            .map_err(|e| ModelError::io(&metrics_path, e))?;
+        })?;
         progress(&Progress {
             step: trainer.step,
             target_steps: opts.steps,
             loss: stats.loss,
             samples_per_s,
             eval,
-            checkpoint: saved,
+            checkpoint,
         });
     }
     Ok(trainer)
+}
+
+/// One update's states: expert-labelled states sampled around the goals, or rollouts of
+/// the current policy (an inference copy, on `plain`) relabelled by the expert.
+fn collect_segments(
+    collector: &mut Collector,
+    trainer: &Trainer,
+    plain: &Device,
+    opts: &TrainOptions,
+) -> Result<Vec<Segment>> {
+    if opts.recipe.rollout.expert_states {
+        return collector.collect_states();
+    }
+    let inference = trainer.model.valid();
+    let modality = trainer.network.modality;
+    let seed = mix_seed(&[opts.seed, trainer.step, 2]);
+    let mut agent = Agent::new(&inference, plain, modality, seed, false)?;
+    collector.collect(&mut agent)
+}
+
+/// What a run reads, checked against its network before training starts: the training
+/// homes (and their pooled images for a pooled encoder), and the homes and tasks of its
+/// evaluations.
+struct RunData {
+    dataset: Dataset,
+    train_scenes: Vec<Scene>,
+    pooled: Vec<PooledImages>,
+    train_experts: Vec<SceneExperts>,
+    test_scenes: Vec<Scene>,
+    test_experts: Vec<SceneExperts>,
+    eval_tasks: Vec<Task>,
+}
+
+impl RunData {
+    fn train_pairs(&self) -> Vec<(&Scene, &SceneExperts)> {
+        self.train_scenes.iter().zip(&self.train_experts).collect()
+    }
+
+    fn test_pairs(&self) -> Vec<(&Scene, &SceneExperts)> {
+        self.test_scenes.iter().zip(&self.test_experts).collect()
+    }
+
+    fn load(opts: &TrainOptions, network: &NetworkConfig) -> Result<Self> {
+        let dataset = Dataset::open(&opts.data)?;
+        check_dataset_fits(&dataset, opts.recipe.preset.as_str(), network)?;
+        let eval_dataset = match &opts.eval_data {
+            Some(dir) => Dataset::open(dir)?,
+            None => dataset.clone(),
+        };
+        let test_scenes = eval_dataset.load_split("test")?;
+        let mut test_file = eval_dataset.load_tasks("test", &test_scenes)?;
+        check_modality(&test_scenes, network.modality)?;
+        let (train_scenes, pooled) = load_training_scenes(&dataset, network)?;
+        if train_scenes.iter().any(|s| s.meta.placeholder_images) {
+            tracing::warn!(
+                "some training scenes have blank stand-in images (imported from AVD's metadata \
+                 alone): the policy will learn from nothing"
+            );
+        }
+        test_file.tasks.truncate(opts.eval_tasks);
+        Ok(Self {
+            train_experts: dataset.experts(&train_scenes),
+            test_experts: eval_dataset.experts(&test_scenes),
+            dataset,
+            train_scenes,
+            pooled,
+            test_scenes,
+            eval_tasks: test_file.tasks,
+        })
+    }
+}
+
+/// The trainer a run starts from: its newest valid checkpoint when resuming, else the
+/// weights of `opts.init_from` or a fresh seeded network. Checkpoints already in a run
+/// that does not resume are an error, so that nothing is overwritten by accident.
+fn open_trainer(opts: &TrainOptions, network: &NetworkConfig, device: &Device) -> Result<Trainer> {
+    let recipe = &opts.recipe;
+    let weights = recipe.loss_config()?;
+    std::fs::create_dir_all(&opts.run).map_err(|e| ModelError::io(&opts.run, e))?;
+    match (
+        opts.resume,
+        checkpoint::latest_valid(&checkpoints_dir(&opts.run))?,
+    ) {
+        (true, Some((dir, meta))) => checkpoint::resume_matching(&dir, &meta, network, device),
+        (false, Some((dir, _))) => Err(ModelError::Config(format!(
+            "{} already holds checkpoints ({}); pass --resume to continue or choose another run directory",
+            opts.run.display(),
+            dir.display()
+        ))),
+        (_, None) => match &opts.init_from {
+            Some(dir) => checkpoint::init_from(dir, network, weights, recipe.optim, device),
+            None => Trainer::seeded(network.clone(), weights, recipe.optim, device, opts.seed),
+        },
+    }
+}
+
+/// Writes the trainer's checkpoint, with the recipe and the run's data and seed in its
+/// `extra`, and keeps the newest `opts.keep_checkpoints`.
+fn save_checkpoint(opts: &TrainOptions, trainer: &Trainer) -> Result<PathBuf> {
+    let recipe = &opts.recipe;
+    let mut extra = serde_json::json!({
+        "data": opts.data,
+        "seed": opts.seed,
+        "rollout": recipe.rollout,
+    });
+    extra[RECIPE_KEY] = serde_json::json!(recipe);
+    let root = checkpoints_dir(&opts.run);
+    let dir = checkpoint::save(&root, trainer, recipe.preset.as_str(), extra)?;
+    checkpoint::prune(&root, opts.keep_checkpoints.max(1))?;
+    tracing::info!(checkpoint = %dir.display(), "checkpoint written");
+    Ok(dir)
+}
+
+/// Where a batch's images come from: the pooled images of a pooled encoder, else the scenes.
+struct BatchImages<'a> {
+    scenes: Vec<&'a Scene>,
+    pooled: Vec<&'a PooledImages>,
+    modality: neonav_env::Modality,
+}
+
+impl<'a> BatchImages<'a> {
+    fn of(data: &'a RunData, modality: neonav_env::Modality) -> Self {
+        Self {
+            scenes: data.train_scenes.iter().collect(),
+            pooled: data.pooled.iter().collect(),
+            modality,
+        }
+    }
+
+    fn batch(&self, steps: &[&Step], device: &Device) -> Result<Batch> {
+        match self.pooled.is_empty() {
+            true => make_batch(steps, &self.scenes, self.modality, device),
+            false => make_batch(steps, &self.pooled, self.modality, device),
+        }
+    }
+}
+
+/// `RUN/metrics.jsonl`, appended to line by line (a resumed run adds to it).
+struct MetricsFile {
+    path: PathBuf,
+    file: std::fs::File,
+}
+
+impl MetricsFile {
+    fn open(run: &Path) -> Result<Self> {
+        let path = run.join("metrics.jsonl");
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .map_err(|e| ModelError::io(&path, e))?;
+        Ok(Self { path, file })
+    }
+
+    fn append(&mut self, line: &MetricsLine) -> Result<()> {
+        let mut json = serde_json::to_vec(line).map_err(|e| ModelError::Data(e.to_string()))?;
+        json.push(b'\n');
+        self.file
+            .write_all(&json)
+            .map_err(|e| ModelError::io(&self.path, e))
+    }
 }
 
 /// The train split's scenes. For a pooled encoder also their pooled images, with the
