@@ -126,6 +126,8 @@ fn checkpoint_written(run: &Path) -> bool {
     checkpoint_ids(run).iter().any(|c| c.starts_with("step-"))
 }
 
+/// Both loads at once against one learner and one evaluator, as a busy cluster meets them;
+/// the counters checked at the end cover the whole run, so it stays one test.
 #[test]
 fn thirty_two_shard_streams_and_fifty_watched_evaluations_lose_nothing() {
     let (tmp, data, run) = fixture();

@@ -108,6 +108,8 @@ const TINY_RECIPE: [&str; 13] = [
     "1",
 ];
 
+/// A recipe's whole life: trained, exported, fine-tuned by a learner fed by workers. One
+/// test, since each stage starts from the checkpoint the stage before wrote.
 #[test]
 fn the_recipe_trains_exports_and_fine_tunes_through_the_learner_and_workers() {
     let dir = tempfile::tempdir().unwrap();

@@ -174,6 +174,9 @@ fn import_avd_writes_a_loadable_scene() {
     assert!(err.contains("annotations.json"), "{err}");
 }
 
+/// From AVD folders to a dataset that runs: import two homes (one without images), assemble
+/// them with a task list, then run the baselines on it. One test: each stage reads the
+/// files the stage before wrote.
 #[test]
 fn imported_homes_assemble_into_a_dataset_that_baselines_run_on() {
     let tmp = tempfile::tempdir().unwrap();

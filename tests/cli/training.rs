@@ -3,6 +3,9 @@
 
 use super::*;
 
+/// One run followed the way a user meets it: train, evaluate, navigate, resume, damage.
+/// It is long on purpose: each step reads what the steps before wrote (the dataset, the
+/// run, its checkpoints), and split up every part would train its own run again.
 #[test]
 fn train_eval_navigate_and_resume_on_the_tiny_preset() {
     let tmp = tempfile::tempdir().unwrap();
@@ -268,6 +271,8 @@ fn the_same_seed_trains_the_same_run_and_another_seed_does_not() {
     assert_ne!(first, weights_after_two_updates("other", "6"));
 }
 
+/// The picture from a real evaluation and from a hand-made summary whose averages are
+/// known, then every bad input; one test, so that the evaluation runs once.
 #[test]
 fn collision_curves_draw_evaluations_and_refuse_bad_summaries() {
     let tmp = tempfile::tempdir().unwrap();

@@ -3,7 +3,9 @@
 
 use super::*;
 
-/// A valid one-step shard of a 16×16 depth observation.
+/// Every malformed shard, one after another, against one learner that must name the
+/// field each time and keep training after them all; one test, so that the learner and
+/// its trainer are the same throughout.
 #[test]
 fn malformed_shards_get_invalid_argument_naming_the_field_and_training_goes_on() {
     let (_tmp, data, run) = fixture();

@@ -4,6 +4,9 @@
 
 use super::*;
 
+/// The service end to end on one learner: two workers' shards, the updates, the
+/// checkpoints, their listing and verified download. One test, long on purpose: starting
+/// processes and training is the expensive part, and every check reads the same run.
 #[test]
 fn two_workers_train_a_learner_and_a_checkpoint_downloads_verified() {
     let (tmp, data, run) = fixture();

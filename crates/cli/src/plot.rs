@@ -6,6 +6,7 @@ use std::sync::Once;
 
 use anyhow::{Context, Result};
 use neonav_model::training::run::MetricsLine;
+use plotters::coord::Shift;
 use plotters::prelude::*;
 
 static FONT: Once = Once::new();
@@ -67,7 +68,16 @@ pub fn plot_curves(metrics: &[MetricsLine], out: &Path) -> Result<()> {
     root.fill(&WHITE)?;
     let (top, bottom) = root.split_vertically(380);
     let last_step = metrics.iter().map(|m| m.step).max().unwrap_or(1).max(1) as f64;
+    draw_losses(&top, &loss_series(metrics), last_step)?;
+    draw_evaluations(&bottom, metrics, last_step)?;
+    root.present()
+        .with_context(|| format!("writing {}", out.display()))?;
+    Ok(())
+}
 
+/// Every loss term as a running mean over 10 updates, which keeps the noise of 60-step
+/// batches readable.
+fn loss_series(metrics: &[MetricsLine]) -> Vec<Series> {
     let terms: [Curve; 6] = [
         ("total", |m| m.loss.total, BLACK),
         ("action CE", |m| m.loss.action, BLUE),
@@ -76,8 +86,7 @@ pub fn plot_curves(metrics: &[MetricsLine], out: &Path) -> Result<()> {
         ("reconstruction", |m| m.loss.reconstruction, MAGENTA),
         ("KL", |m| m.loss.kl, RGBColor(200, 140, 0)),
     ];
-    // A running mean over 10 updates keeps the noise of 60-step batches readable.
-    let series: Vec<Series> = terms
+    terms
         .into_iter()
         .map(|(name, get, color)| {
             let values = metrics
@@ -93,7 +102,15 @@ pub fn plot_curves(metrics: &[MetricsLine], out: &Path) -> Result<()> {
                 .collect();
             (name, values, color)
         })
-        .collect();
+        .collect()
+}
+
+/// The upper panel: the loss terms over updates.
+fn draw_losses(
+    area: &DrawingArea<BitMapBackend<'_>, Shift>,
+    series: &[Series],
+    last_step: f64,
+) -> Result<()> {
     // The axis fits every plotted line: the KL term alone can exceed the total, which
     // weighs it down.
     let max_loss = series
@@ -102,7 +119,7 @@ pub fn plot_curves(metrics: &[MetricsLine], out: &Path) -> Result<()> {
         .filter(|y| y.is_finite())
         .fold(0.1, f64::max)
         * 1.05;
-    let mut chart = ChartBuilder::on(&top)
+    let mut chart = ChartBuilder::on(area)
         .caption("training loss", ("sans-serif", 22))
         .margin(12)
         .x_label_area_size(30)
@@ -113,9 +130,12 @@ pub fn plot_curves(metrics: &[MetricsLine], out: &Path) -> Result<()> {
         .x_desc("update")
         .y_desc("loss")
         .draw()?;
-    for (name, values, color) in series {
+    for &(name, ref values, color) in series {
         chart
-            .draw_series(LineSeries::new(values, color.stroke_width(2)))?
+            .draw_series(LineSeries::new(
+                values.iter().copied(),
+                color.stroke_width(2),
+            ))?
             .label(name)
             .legend(move |(x, y)| {
                 PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
@@ -123,11 +143,20 @@ pub fn plot_curves(metrics: &[MetricsLine], out: &Path) -> Result<()> {
     }
     draw_legend(&mut chart, SeriesLabelPosition::MiddleRight)?;
 
+    Ok(())
+}
+
+/// The lower panel: SR and SPL of the evaluations during training.
+fn draw_evaluations(
+    area: &DrawingArea<BitMapBackend<'_>, Shift>,
+    metrics: &[MetricsLine],
+    last_step: f64,
+) -> Result<()> {
     let evals: Vec<(f64, f64, f64)> = metrics
         .iter()
         .filter_map(|m| m.eval.map(|e| (m.step as f64, e.success, e.spl)))
         .collect();
-    let mut chart = ChartBuilder::on(&bottom)
+    let mut chart = ChartBuilder::on(area)
         .caption("test split", ("sans-serif", 22))
         .margin(12)
         .x_label_area_size(30)
@@ -152,8 +181,6 @@ pub fn plot_curves(metrics: &[MetricsLine], out: &Path) -> Result<()> {
         chart.draw_series(pts.into_iter().map(|p| Circle::new(p, 4, color.filled())))?;
     }
     draw_legend(&mut chart, SeriesLabelPosition::MiddleRight)?;
-    root.present()
-        .with_context(|| format!("writing {}", out.display()))?;
     Ok(())
 }
 

@@ -10,6 +10,8 @@ use neonav_model::checkpoint;
 use neonav_model::config::{LossConfig, NetworkConfig};
 use neonav_model::training::trainer::{OptimConfig, Trainer};
 
+/// A job interrupted half-way, then resumed by a new evaluator on the same store: one
+/// story, whose second half reads what the first stored.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_interrupted_job_resumes_with_its_stored_episodes() {
     let data = tempfile::tempdir().unwrap();

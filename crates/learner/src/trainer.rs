@@ -2,25 +2,27 @@
 //! batches from the replay, applies the model crate's update, publishes policy snapshots
 //! for the workers and writes checkpoints on a timer, every K updates and when it stops.
 
-use neonav_model::Recipe;
-use neonav_model::training::run::RECIPE_KEY;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+use burn::tensor::Device;
 use bytes::Bytes;
+use neonav_env::Modality;
+use neonav_model::Recipe;
 use neonav_model::checkpoint;
-use neonav_model::training::batch::make_batch;
+use neonav_model::training::batch::{Batch, make_batch};
 use neonav_model::training::loss::LossTerms;
 use neonav_model::training::rollouts::Step;
+use neonav_model::training::run::RECIPE_KEY;
 use neonav_model::training::trainer::Trainer;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use tokio::sync::watch;
 
 use crate::error::{LearnerError, Result};
-use crate::replay::{DedupTable, ReplayHandle};
+use crate::replay::{DedupTable, Draw, ReplayHandle};
 use crate::validate::ValidShard;
 
 /// Weights the workers act with. `version` is the trainer step it was taken at plus one,
@@ -133,6 +135,23 @@ impl TrainerThread {
         Ok(())
     }
 
+    /// The replay's next draw, waiting while it holds too little; None once stopping.
+    /// Also whether it had to wait, which the trainer reports as starvation.
+    fn next_draw(&self) -> Result<(Option<Draw>, bool)> {
+        let mut waited = false;
+        loop {
+            match self.replay.draw_blocking() {
+                None => return Err(LearnerError::Stopped("replay")),
+                Some(Some(draw)) => return Ok((Some(draw), waited)),
+                Some(None) if self.stop.load(Ordering::Relaxed) => return Ok((None, waited)),
+                Some(None) => {
+                    waited = true;
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+            }
+        }
+    }
+
     fn run(mut self) -> Result<()> {
         let mut status = TrainerStatus {
             step: self.trainer.step,
@@ -148,36 +167,11 @@ impl TrainerThread {
         // The step whose weights workers have: `serve` published the starting ones.
         let mut published = self.trainer.step;
         while !self.stop.load(Ordering::Relaxed) && !done(&self.trainer) {
-            let mut waited = false;
-            let draw = loop {
-                match self.replay.draw_blocking() {
-                    None => return Err(LearnerError::Stopped("replay")),
-                    Some(Some(draw)) => break Some(draw),
-                    Some(None) if self.stop.load(Ordering::Relaxed) => break None,
-                    Some(None) => {
-                        waited = true;
-                        std::thread::sleep(Duration::from_millis(10));
-                    }
-                }
-            };
+            let (draw, waited) = self.next_draw()?;
             let Some(draw) = draw else { break };
             let span = tracing::info_span!("step", step = self.trainer.step + 1);
             let _guard = span.enter();
-            let steps: Vec<Step> = draw
-                .shards
-                .iter()
-                .zip(&draw.ranges)
-                .enumerate()
-                .flat_map(|(i, (shard, range))| {
-                    shard.steps[range.clone()].iter().map(move |s| Step {
-                        scene: i,
-                        ..s.clone()
-                    })
-                })
-                .collect();
-            let refs: Vec<&Step> = steps.iter().collect();
-            let sources: Vec<&ValidShard> = draw.shards.iter().map(|s| s.as_ref()).collect();
-            let batch = make_batch(&refs, &sources, modality, &self.trainer.device)?;
+            let (batch, samples) = batch_of(&draw, modality, &self.trainer.device)?;
             let stats = self.trainer.update(&batch);
             if !stats.loss.total.is_finite() {
                 tracing::error!(loss = stats.loss.total, "the loss is not finite; stopping");
@@ -188,7 +182,7 @@ impl TrainerThread {
             }
             updates += 1;
             starved += waited as u64;
-            window.1 += steps.len();
+            window.1 += samples;
             let elapsed = window.0.elapsed().as_secs_f64();
             if elapsed >= 2.0 || status.samples_per_s == 0.0 {
                 status.samples_per_s = window.1 as f64 / elapsed.max(1e-9);
@@ -228,4 +222,25 @@ impl TrainerThread {
         self.status.send_replace(status);
         Ok(())
     }
+}
+
+/// The batch of a draw's steps, each pointing at its own shard's images; and how many
+/// samples it holds.
+fn batch_of(draw: &Draw, modality: Modality, device: &Device) -> Result<(Batch, usize)> {
+    let steps: Vec<Step> = draw
+        .shards
+        .iter()
+        .zip(&draw.ranges)
+        .enumerate()
+        .flat_map(|(i, (shard, range))| {
+            shard.steps[range.clone()].iter().map(move |s| Step {
+                scene: i,
+                ..s.clone()
+            })
+        })
+        .collect();
+    let refs: Vec<&Step> = steps.iter().collect();
+    let sources: Vec<&ValidShard> = draw.shards.iter().map(|s| s.as_ref()).collect();
+    let batch = make_batch(&refs, &sources, modality, device)?;
+    Ok((batch, steps.len()))
 }

@@ -151,6 +151,40 @@ fn rollout_thread(
     Ok(())
 }
 
+impl Shared {
+    /// Checks the configuration and loads the train split the rollout threads share.
+    fn open(config: &WorkerConfig, device: Device) -> Result<Self> {
+        neonav_proto::check_worker_id(&config.id)
+            .map_err(|e| WorkerError::Config(format!("--id: {e}")))?;
+        if config.threads == 0 {
+            return Err(WorkerError::Config("--threads must be at least 1".into()));
+        }
+        let dataset = Dataset::open(&config.data)?;
+        let scenes = dataset.load_split("train")?;
+        if scenes.is_empty() {
+            return Err(WorkerError::Config("the train split is empty".into()));
+        }
+        let experts = dataset.experts(&scenes);
+        // A restarted worker is a new incarnation, so its numbers start at 1 again (as the
+        // contract says) without the learner taking its shards for resends of its earlier life.
+        let sender = shard::Sender::new(&config.id);
+        let first_sequence = 1;
+        Ok(Shared {
+            sender,
+            scenes,
+            experts,
+            sampler: dataset.meta.sampler,
+            last_sequence: config
+                .max_shards
+                .map(|m| first_sequence + m.saturating_sub(1)),
+            next_sequence: AtomicU64::new(first_sequence),
+            stop: AtomicBool::new(false),
+            device,
+            config: config.clone(),
+        })
+    }
+}
+
 /// Runs a worker until `shutdown` resolves (or `max_shards` are made), then lets the uplink
 /// deliver what it holds: after a `shutdown`, for at most `drain_deadline`, past which it
 /// fails with `Undelivered`, naming how many shards the learner never acked. Returns the
@@ -160,34 +194,8 @@ pub async fn run(
     device: Device,
     shutdown: impl Future<Output = ()> + Send,
 ) -> Result<UplinkCounters> {
-    neonav_proto::check_worker_id(&config.id)
-        .map_err(|e| WorkerError::Config(format!("--id: {e}")))?;
-    if config.threads == 0 {
-        return Err(WorkerError::Config("--threads must be at least 1".into()));
-    }
-    let dataset = Dataset::open(&config.data)?;
-    let scenes = dataset.load_split("train")?;
-    if scenes.is_empty() {
-        return Err(WorkerError::Config("the train split is empty".into()));
-    }
-    let experts = dataset.experts(&scenes);
-    // A restarted worker is a new incarnation, so its numbers start at 1 again (as the
-    // contract says) without the learner taking its shards for resends of its earlier life.
-    let sender = shard::Sender::new(&config.id);
-    let first_sequence = 1;
-    let shared = Arc::new(Shared {
-        sender: sender.clone(),
-        scenes,
-        experts,
-        sampler: dataset.meta.sampler,
-        last_sequence: config
-            .max_shards
-            .map(|m| first_sequence + m.saturating_sub(1)),
-        next_sequence: AtomicU64::new(first_sequence),
-        stop: AtomicBool::new(false),
-        device,
-        config: config.clone(),
-    });
+    let shared = Arc::new(Shared::open(&config, device)?);
+    let sender = shared.sender.clone();
     tracing::info!(id = %config.id, incarnation = sender.incarnation, learner = %config.learner, threads = config.threads, "worker starting");
 
     let (policy_tx, policy_rx) = watch::channel(None);

@@ -51,7 +51,7 @@ pub use mat::{ImagePose, read_image_structs};
 
 use crate::error::{EnvError, Result};
 use crate::scene::{Camera, NUM_HEADINGS, SCENE_FORMAT, SCENE_VERSION, Scene, SceneMeta};
-use image_graph::{keep_largest_component, median_step_mm, place_views, read_graph};
+use image_graph::{SourceGraph, keep_largest_component, median_step_mm, place_views, read_graph};
 use paint::{class_table, load_and_paint};
 
 pub const ANNOTATIONS: &str = "annotations.json";
@@ -107,6 +107,67 @@ pub struct Imported {
     pub report: ImportReport,
 }
 
+/// Refuses an image size or a coverage threshold the import cannot use, before any file is read.
+fn check_options(options: &ImportOptions) -> Result<()> {
+    if !(4..=1024).contains(&options.resolution) {
+        return Err(EnvError::config(
+            "resolution",
+            format!("{} is outside 4..=1024", options.resolution),
+        ));
+    }
+    if !(options.min_coverage > 0.0 && options.min_coverage <= 1.0) {
+        return Err(EnvError::config(
+            "min_coverage",
+            format!("{} is outside (0, 1]", options.min_coverage),
+        ));
+    }
+    Ok(())
+}
+
+/// What the import leaves the user to judge: images outside the largest component,
+/// positions that are not one rotation cycle (`irregular` of `positions`), a step that does
+/// not look like AVD's, and too few targets.
+fn import_warnings(
+    graph: &SourceGraph,
+    dropped: usize,
+    (irregular, positions): (usize, usize),
+    median_step: Option<f64>,
+    targets: usize,
+    options: &ImportOptions,
+) -> Vec<String> {
+    let mut warnings = Vec::new();
+    if dropped > 0 {
+        warnings.push(format!(
+            "left out {dropped} of {} images outside the largest strongly connected component",
+            graph.names.len()
+        ));
+    }
+    if irregular > 0 {
+        warnings.push(format!(
+            "{irregular} of {positions} positions are not one rotation cycle of \
+             {NUM_HEADINGS} images; their headings are the nearest free ones"
+        ));
+    }
+    if let Some(step) = median_step
+        && !PLAUSIBLE_STEP_MM.contains(&step)
+    {
+        warnings.push(format!(
+            "the median step between positions is {step:.0} mm with scale {}; AVD's robot \
+             moved about 300 mm, so the scale may be wrong",
+            graph.scale
+        ));
+    }
+    if targets < FEW_TARGETS {
+        warnings.push(format!(
+            "only {} targets reach {:.1}% of the central region; lower the minimum coverage \
+             or register goals from a task list when building a dataset",
+            targets,
+            options.min_coverage * 100.0
+        ));
+    }
+    warnings
+}
+
 /// Imports the AVD scene folder `src` as scene `name` at `resolution`×`resolution`, with
 /// the default target rule.
 pub fn import(src: &Path, name: &str, resolution: u32) -> Result<Scene> {
@@ -125,56 +186,23 @@ pub fn import_with(
     options: &ImportOptions,
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<Imported> {
-    if !(4..=1024).contains(&options.resolution) {
-        return Err(EnvError::config(
-            "resolution",
-            format!("{} is outside 4..=1024", options.resolution),
-        ));
-    }
-    if !(options.min_coverage > 0.0 && options.min_coverage <= 1.0) {
-        return Err(EnvError::config(
-            "min_coverage",
-            format!("{} is outside (0, 1]", options.min_coverage),
-        ));
-    }
+    check_options(options)?;
     let graph = read_graph(src)?;
     let kept = keep_largest_component(&graph)?;
     let (views, positions, irregular) = place_views(&graph, &kept);
     let (classes, class_of) = class_table(src, &graph, &kept)?;
     let painted = load_and_paint(src, &graph, &kept, (&classes, &class_of), options, progress)?;
 
-    let mut warnings = Vec::new();
     let dropped = graph.names.len() - kept.source.len();
-    if dropped > 0 {
-        warnings.push(format!(
-            "left out {dropped} of {} images outside the largest strongly connected component",
-            graph.names.len()
-        ));
-    }
-    if irregular > 0 {
-        warnings.push(format!(
-            "{irregular} of {positions} positions are not one rotation cycle of \
-             {NUM_HEADINGS} images; their headings are the nearest free ones"
-        ));
-    }
     let median_step_mm = median_step_mm(&views);
-    if let Some(step) = median_step_mm
-        && !PLAUSIBLE_STEP_MM.contains(&step)
-    {
-        warnings.push(format!(
-            "the median step between positions is {step:.0} mm with scale {}; AVD's robot \
-             moved about 300 mm, so the scale may be wrong",
-            graph.scale
-        ));
-    }
-    if painted.targets.len() < FEW_TARGETS {
-        warnings.push(format!(
-            "only {} targets reach {:.1}% of the central region; lower the minimum coverage \
-             or register goals from a task list when building a dataset",
-            painted.targets.len(),
-            options.min_coverage * 100.0
-        ));
-    }
+    let warnings = import_warnings(
+        &graph,
+        dropped,
+        (irregular, positions),
+        median_step_mm,
+        painted.targets.len(),
+        options,
+    );
 
     let meta = SceneMeta {
         format: SCENE_FORMAT.into(),

@@ -104,24 +104,7 @@ pub fn build(cfg: &GeneratorConfig, outline: Rect, obstacles: &[Rect]) -> Lattic
                 for (slot, turn) in [0.0, 180.0, 90.0, -90.0].into_iter().enumerate() {
                     let a = (yaw + turn).to_radians();
                     let goal = [pos[0] + step * a.cos(), pos[1] + step * a.sin()];
-                    let micrometres = |x: f64| (x * 1e6).round() as i64;
-                    let (k, d) = NEIGHBOURS
-                        .iter()
-                        .enumerate()
-                        .map(|(k, &(di, dj))| {
-                            (
-                                k,
-                                distance(
-                                    goal,
-                                    [pos[0] + di as f64 * step, pos[1] + dj as f64 * step],
-                                ),
-                            )
-                        })
-                        .min_by_key(|&(k, d)| {
-                            let (di, dj) = NEIGHBOURS[k];
-                            (micrometres(d), di.abs() + dj.abs())
-                        })
-                        .expect("eight neighbours");
+                    let (k, d) = nearest_neighbour(pos, goal, step);
                     if d <= cfg.snap_tolerance_m + 1e-9 {
                         m[slot] = open[p][k].map(|q| (q, h as u8));
                     }
@@ -133,6 +116,27 @@ pub fn build(cfg: &GeneratorConfig, outline: Rect, obstacles: &[Rect]) -> Lattic
         })
         .collect();
     Lattice { positions, moves }
+}
+
+/// The lattice neighbour of `pos` nearest to `goal`, and its distance. Distances are
+/// compared in whole micrometres and ties go to the straight neighbour before the diagonal,
+/// so that rounding never decides which one a move snaps to.
+fn nearest_neighbour(pos: [f64; 2], goal: [f64; 2], step: f64) -> (usize, f64) {
+    let micrometres = |x: f64| (x * 1e6).round() as i64;
+    let candidates = NEIGHBOURS.iter().enumerate().map(|(k, &(di, dj))| {
+        let neighbour = [pos[0] + di as f64 * step, pos[1] + dj as f64 * step];
+        (k, distance(goal, neighbour))
+    });
+    let mut best = (0, f64::INFINITY);
+    let mut best_key = (i64::MAX, i64::MAX);
+    for (k, d) in candidates {
+        let (di, dj) = NEIGHBOURS[k];
+        let key = (micrometres(d), di.abs() + dj.abs());
+        if key < best_key {
+            (best, best_key) = ((k, d), key);
+        }
+    }
+    best
 }
 
 impl Lattice {

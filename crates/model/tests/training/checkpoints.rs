@@ -3,6 +3,9 @@
 
 use super::*;
 
+/// A saved checkpoint read back whole, then damaged (refused, the file named), skipped by
+/// the newest-valid search, pruned around and saved again: one test, since each step acts
+/// on the checkpoints the steps before left.
 #[test]
 fn checkpoints_round_trip_and_reject_damage() {
     let dev = Device::flex().autodiff();
