@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use matrw::{MatFile, MatVariable, MatlabType};
+use matrw::{MatFile, MatVariable, MatlabType, StructureArray};
 
 use super::images::{DEPTH_DIR, RGB_DIR, depth_name, image_err};
 use super::{ANNOTATIONS, IMAGE_STRUCTS};
@@ -19,7 +19,7 @@ use crate::error::{EnvError, Result};
 /// back (the import drops it with everything outside the largest strongly connected
 /// component). Returns the image names, the dead-end position's last.
 pub fn write_fixture(dir: &Path) -> Result<Vec<String>> {
-    use matrw::{NumericArray, StructureArray};
+    use matrw::NumericArray;
     let (gw, gh) = (3i32, 2i32);
     let dead_end = gw * gh;
     let (img_w, img_h) = (64u32, 36u32);
@@ -96,29 +96,41 @@ pub fn write_fixture(dir: &Path) -> Result<Vec<String>> {
                 )
                 .map_err(|e| EnvError::Generation(format!("{e:?}")))?,
             ));
-            let rgb = image::RgbImage::from_fn(img_w, img_h, |c, r| {
-                image::Rgb([(p * 40) as u8, (h * 20) as u8, ((c + r) * 3) as u8])
-            });
-            let rgb_path = dir.join(RGB_DIR).join(&n);
-            rgb.save_with_format(&rgb_path, image::ImageFormat::Jpeg)
-                .map_err(|e| image_err(&rgb_path, e))?;
-            let depth =
-                image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_fn(img_w, img_h, |c, r| {
-                    // A hole in the corner, as Kinect depth has.
-                    if c < 4 && r < 4 {
-                        image::Luma([0])
-                    } else {
-                        image::Luma([1000 + 50 * h as u16 + c as u16 + r as u16])
-                    }
-                });
-            let depth_path = dir.join(DEPTH_DIR).join(depth_name(&n));
-            depth
-                .save_with_format(&depth_path, image::ImageFormat::Png)
-                .map_err(|e| image_err(&depth_path, e))?;
+            write_images(dir, &n, (p, h), (img_w, img_h))?;
             written.push(n);
         }
     }
     crate::io::write_json(&dir.join(ANNOTATIONS), &serde_json::Value::Object(ann))?;
+    write_image_structs(dir, structs, scale)?;
+    Ok(written)
+}
+
+/// The RGB and depth images of heading `h` at position `p`: colours that tell them apart,
+/// depth rising with the heading, and a hole in a corner.
+fn write_images(dir: &Path, n: &str, (p, h): (i32, i32), (img_w, img_h): (u32, u32)) -> Result<()> {
+    let rgb = image::RgbImage::from_fn(img_w, img_h, |c, r| {
+        image::Rgb([(p * 40) as u8, (h * 20) as u8, ((c + r) * 3) as u8])
+    });
+    let rgb_path = dir.join(RGB_DIR).join(n);
+    rgb.save_with_format(&rgb_path, image::ImageFormat::Jpeg)
+        .map_err(|e| image_err(&rgb_path, e))?;
+    let depth = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_fn(img_w, img_h, |c, r| {
+        // A hole in the corner, as Kinect depth has.
+        if c < 4 && r < 4 {
+            image::Luma([0])
+        } else {
+            image::Luma([1000 + 50 * h as u16 + c as u16 + r as u16])
+        }
+    });
+    let depth_path = dir.join(DEPTH_DIR).join(depth_name(n));
+    depth
+        .save_with_format(&depth_path, image::ImageFormat::Png)
+        .map_err(|e| image_err(&depth_path, e))?;
+    Ok(())
+}
+
+/// `image_structs.mat`: each image's name, camera centre and direction, and the scale.
+fn write_image_structs(dir: &Path, structs: Vec<MatVariable>, scale: f64) -> Result<()> {
     let count = structs.len() / 3;
     let array = StructureArray::new(
         vec![1, count],
@@ -137,5 +149,5 @@ pub fn write_fixture(dir: &Path) -> Result<Vec<String>> {
         path: mat_path.clone(),
         reason: format!("{e:?}"),
     })?;
-    Ok(written)
+    Ok(())
 }
