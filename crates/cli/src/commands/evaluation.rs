@@ -272,33 +272,22 @@ pub fn run_remote(cmd: RemoteEval) -> Result<()> {
 
 /// `eval request`: queues the evaluation and, with `--wait`, follows it to the end.
 async fn request_remote(args: RequestArgs) -> Result<()> {
-    let RequestArgs {
-        evaluator,
-        checkpoint,
-        split,
-        tasks,
-        seed,
-        greedy,
-        stop_threshold,
-        wait,
-        json,
-        auth,
-    } = args;
-    let mut client = evaluator_client(&evaluator, &auth).await?;
+    let request = RequestEvaluationRequest {
+        checkpoint: args.checkpoint,
+        split: args.split,
+        tasks: args.tasks,
+        seed: args.seed,
+        greedy: args.greedy,
+        stop_threshold: args.stop_threshold,
+    };
+    let mut client = evaluator_client(&args.evaluator, &args.auth).await?;
     let r = answered(
         "requesting the evaluation",
-        client.request_evaluation(RequestEvaluationRequest {
-            checkpoint,
-            split,
-            tasks,
-            seed,
-            greedy,
-            stop_threshold,
-        }),
+        client.request_evaluation(request),
     )
     .await?;
-    if !wait {
-        if json {
+    if !args.wait {
+        if args.json {
             println!(
                 "{}",
                 serde_json::json!({"job_id": r.job_id, "checkpoint": r.checkpoint})
@@ -309,7 +298,7 @@ async fn request_remote(args: RequestArgs) -> Result<()> {
         return Ok(());
     }
     let e = wait_for(&mut client, &r.job_id).await?;
-    if json {
+    if args.json {
         println!("{}", evaluation_json(&e, false));
     } else {
         print_evaluation(&e);

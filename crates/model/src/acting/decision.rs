@@ -200,6 +200,16 @@ pub struct Decision {
     pub target_check: Option<Vec<f32>>,
 }
 
+/// The controller's first layer, which the plans split by the part of the input each
+/// block of its rows reads.
+fn first_controller_layer(model: &NeoNav) -> Result<&Linear> {
+    model
+        .controller
+        .layers
+        .first()
+        .ok_or_else(|| ModelError::Config("the controller has no layers".into()))
+}
+
 impl ControllerInput {
     /// How the controller's first layer is fed: whole (`td-a3c-il`), or in parts whose
     /// previous-action rows are precomputed, one per action and one for none.
@@ -208,11 +218,7 @@ impl ControllerInput {
         Ok(match model.variant {
             Variant::TdA3cIl => ControllerInput::Fused,
             _ => {
-                let first = model
-                    .controller
-                    .layers
-                    .first()
-                    .ok_or_else(|| ModelError::Config("the controller has no layers".into()))?;
+                let first = first_controller_layer(model)?;
                 let middle = match (&model.posterior, &model.decoder, &model.fused_projection) {
                     (Some(posterior), Some(decoder), _) => {
                         ControllerMiddle::Imagined(Imagination {
@@ -458,11 +464,7 @@ impl FeatureHeads {
         let controller_view = match model.variant {
             Variant::TdA3cIl => None,
             _ => {
-                let first = model
-                    .controller
-                    .layers
-                    .first()
-                    .ok_or_else(|| ModelError::Config("the controller has no layers".into()))?;
+                let first = first_controller_layer(model)?;
                 Some(Dense::from_linear_rows(first, 0..f, false)?)
             }
         };
