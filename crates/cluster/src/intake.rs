@@ -3,13 +3,15 @@
 //! the same bytes through bare loopback TCP, all in one run. The learner does not train
 //! (`max_steps = 0`), so the figure is the intake path alone.
 //!
-//! Each of the three takes two passes of the shards. The first fills a learner's empty
-//! replay, which holds exactly one pass: every byte it keeps is memory the process has
-//! never used, faulted in and zeroed by the kernel. The second pass is a learner at work,
-//! its replay full, each new shard evicting the oldest and reusing its memory. The second
-//! passes are compared (`ratio_to_bare_tonic`); the first pass of the learner is reported
-//! beside them (`cold_*`). The second pass comes from other senders, so that none of it
-//! is a resend the learner could skip.
+//! A first pass fills the learner's empty replay, which holds exactly one pass: every byte
+//! it keeps is memory the process has never used, faulted in and zeroed by the kernel
+//! (`cold_*`); the same pass warms the sink and the socket. Then come `rounds` rounds of
+//! one warm pass through each of the three, back to back: the learner at work, its replay
+//! full, each new shard evicting the oldest and reusing its memory. Each path's figure is
+//! its median round, and the round-by-round ratios are reported too: measured back to back,
+//! they do not drift with what else the machine does, as figures from passes minutes
+//! apart do. Every pass comes from other senders, so that none of it is a resend the
+//! learner could skip.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -41,6 +43,8 @@ pub struct IntakeSpec {
     pub streams: usize,
     pub shards_per_stream: usize,
     pub preset: neonav_model::Preset,
+    /// Warm passes through each path, interleaved.
+    pub rounds: usize,
 }
 
 /// The figures of one run; ratios are of throughputs measured in that run.
@@ -59,6 +63,9 @@ pub struct IntakeReport {
     /// Learner intake over raw TCP.
     pub ratio: f64,
     pub ratio_to_bare_tonic: f64,
+    pub rounds: usize,
+    /// Learner intake over the bare tonic stream, in each round.
+    pub ratio_to_bare_tonic_per_round: Vec<f64>,
 }
 
 fn measure(what: impl Into<String>) -> ClusterError {
@@ -102,9 +109,9 @@ pub fn make_shards(data: &Path, count: usize) -> Result<Vec<ShardData>> {
 
 /// Runs the three measurements on `spec`'s shards.
 pub async fn measure_intake(spec: &IntakeSpec) -> Result<IntakeReport> {
-    if spec.streams == 0 || spec.shards_per_stream == 0 {
+    if spec.streams == 0 || spec.shards_per_stream == 0 || spec.rounds == 0 {
         return Err(ClusterError::Invalid(
-            "--workers and --shards must be positive".into(),
+            "--workers, --shards and --rounds must be positive".into(),
         ));
     }
     let payloads = make_shards(&spec.data, spec.shards_per_stream)?;
@@ -120,149 +127,198 @@ pub async fn measure_intake(spec: &IntakeSpec) -> Result<IntakeReport> {
             })
             .collect()
     };
-    let passes = [sealed("fill"), sealed("steady")];
-    let bytes: usize = passes[1].iter().flatten().map(|s| s.encoded_len()).sum();
+    let encoded = |pass: &[Vec<Shard>]| pass.iter().flatten().map(|s| s.encoded_len()).sum();
+    let fill = sealed("pass0");
+    let fill_bytes: usize = encoded(&fill);
+    let learner = LearnerUnderTest::start(spec, fill_bytes).await?;
+    let sink = SinkUnderTest::start().await?;
+    let cold_s = push_all(&learner.remote, &fill).await?;
+    push_all(&sink.remote, &fill).await?;
+    raw_pass(&fill, fill_bytes).await?;
+    drop(fill);
+
+    // Per round: (bytes, learner seconds, sink seconds, raw TCP seconds).
+    let mut rounds = Vec::with_capacity(spec.rounds);
+    for round in 0..spec.rounds {
+        let pass = sealed(&format!("pass{}", round + 1));
+        let bytes: usize = encoded(&pass);
+        let learner_s = push_all(&learner.remote, &pass).await?;
+        let sink_s = push_all(&sink.remote, &pass).await?;
+        let raw_s = raw_pass(&pass, bytes).await?;
+        rounds.push((bytes as f64 / 1e6, learner_s, sink_s, raw_s));
+    }
+    learner
+        .stop(spec.streams * spec.shards_per_stream * (spec.rounds + 1))
+        .await?;
+    sink.stop().await?;
+
+    let mb_per_s = |pick: fn(&(f64, f64, f64, f64)) -> f64| {
+        median(rounds.iter().map(|r| r.0 / pick(r)).collect())
+    };
+    let (ingest, bare_tonic, raw) = (mb_per_s(|r| r.1), mb_per_s(|r| r.2), mb_per_s(|r| r.3));
     let shards = spec.streams * spec.shards_per_stream;
-
-    let [cold_s, ingest_s] = through_learner(spec, &passes, bytes).await?;
-    let [_, tonic_s] = through_sink(&passes).await?;
-    let [_, raw_s] = through_raw_tcp(&passes, bytes).await?;
-
-    let mb = bytes as f64 / 1e6;
-    let (ingest, bare_tonic, raw) = (mb / ingest_s, mb / tonic_s, mb / raw_s);
+    let cold = fill_bytes as f64 / 1e6 / cold_s;
     Ok(IntakeReport {
         workers: spec.streams,
         shards,
-        bytes,
-        ingest_shards_per_s: shards as f64 / ingest_s,
+        bytes: fill_bytes,
+        ingest_shards_per_s: ingest * 1e6 * shards as f64 / fill_bytes as f64,
         ingest_mb_per_s: ingest,
-        cold_ingest_mb_per_s: mb / cold_s,
-        cold_ratio_to_bare_tonic: mb / cold_s / bare_tonic,
+        cold_ingest_mb_per_s: cold,
+        cold_ratio_to_bare_tonic: cold / bare_tonic,
         bare_tonic_mb_per_s: bare_tonic,
         raw_tcp_mb_per_s: raw,
         ratio: ingest / raw,
         ratio_to_bare_tonic: ingest / bare_tonic,
+        rounds: spec.rounds,
+        ratio_to_bare_tonic_per_round: rounds.iter().map(|r| r.2 / r.1).collect(),
     })
 }
 
-/// Seconds for a learner (serving from a temporary run directory, its replay holding
-/// `replay_bytes`) to ack every shard of each pass.
-async fn through_learner(
-    spec: &IntakeSpec,
-    passes: &[Vec<Vec<Shard>>; 2],
-    replay_bytes: usize,
-) -> Result<[f64; 2]> {
-    let run = tempfile::tempdir().map_err(io("a temporary run directory"))?;
-    let mut config = LearnerConfig::new(spec.data.clone(), run.path().to_path_buf());
-    config.recipe.preset = spec.preset;
-    config.trainer.max_steps = Some(0);
-    config.replay.capacity_bytes = replay_bytes;
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
-        .await
-        .map_err(io("a loopback port"))?;
-    let url = format!(
-        "http://{}",
-        listener.local_addr().map_err(io("its address"))?
-    );
-    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-    let server = tokio::spawn(neonav_learner::serve(
-        config,
-        listener,
-        Device::flex().autodiff(),
-        async {
-            let _ = stopped.await;
-        },
-    ));
-    let remote = neonav_proto::Remote::new(&url, None);
-    // Timing starts once the learner is at rest: serving, and done with the checkpoint its
-    // trainer writes when it has nothing to train, which would otherwise share the CPU
-    // with the first shards and count as intake.
-    let mut client = loop {
-        if let Ok(mut c) = remote.learner().await
-            && let Ok(status) = c.get_status(GetStatusRequest {}).await
-            && !status.into_inner().latest_checkpoint.is_empty()
-        {
-            break c;
-        }
-        if server.is_finished() {
-            server
-                .await
-                .map_err(|e| measure(format!("the learner's task: {e}")))??;
-            return Err(measure("the learner stopped before it served"));
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    };
-    let mut seconds = [0.0; 2];
-    for (pass, streams) in passes.iter().enumerate() {
-        seconds[pass] = push_all(&remote, streams).await?;
+/// The middle value (the mean of the two middle ones for an even count).
+fn median(mut values: Vec<f64>) -> f64 {
+    values.sort_by(f64::total_cmp);
+    let n = values.len();
+    match n % 2 {
+        1 => values[n / 2],
+        _ => (values[n / 2 - 1] + values[n / 2]) / 2.0,
     }
-    let status = client
-        .get_status(GetStatusRequest {})
-        .await
-        .map_err(|status| ClusterError::Status {
-            what: "learner's status".into(),
-            status,
-        })?
-        .into_inner();
-    let total: usize = passes.iter().flatten().map(Vec::len).sum();
-    if status.shards_accepted as usize != total {
-        return Err(measure(format!(
-            "the learner counted {} accepted shards of {total}",
-            status.shards_accepted
-        )));
-    }
-    let _ = stop.send(());
-    server
-        .await
-        .map_err(|e| measure(format!("the learner's task: {e}")))??;
-    drop(run);
-    Ok(seconds)
 }
 
-/// Seconds for the bare tonic sink to ack every shard of each pass.
-async fn through_sink(passes: &[Vec<Vec<Shard>>; 2]) -> Result<[f64; 2]> {
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
-        .await
-        .map_err(io("a loopback port"))?;
-    let remote = neonav_proto::Remote::new(
-        format!(
+/// A learner serving from a temporary run directory, its replay holding `replay_bytes`.
+struct LearnerUnderTest {
+    remote: neonav_proto::Remote,
+    client: neonav_proto::auth::Learner,
+    server: tokio::task::JoinHandle<neonav_learner::Result<()>>,
+    stop: tokio::sync::oneshot::Sender<()>,
+    _run: tempfile::TempDir,
+}
+
+impl LearnerUnderTest {
+    async fn start(spec: &IntakeSpec, replay_bytes: usize) -> Result<Self> {
+        let run = tempfile::tempdir().map_err(io("a temporary run directory"))?;
+        let mut config = LearnerConfig::new(spec.data.clone(), run.path().to_path_buf());
+        config.recipe.preset = spec.preset;
+        config.trainer.max_steps = Some(0);
+        config.replay.capacity_bytes = replay_bytes;
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+            .await
+            .map_err(io("a loopback port"))?;
+        let url = format!(
             "http://{}",
             listener.local_addr().map_err(io("its address"))?
-        ),
-        None,
-    );
-    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-    let sink = tokio::spawn(neonav_proto::serving::serve(
-        LearnerServer::new(Sink)
-            .max_decoding_message_size(neonav_proto::MAX_MESSAGE_BYTES)
-            .max_encoding_message_size(neonav_proto::MAX_MESSAGE_BYTES),
-        None,
-        neonav_proto::auth::Tokens::default(),
-        listener,
-        async {
-            let _ = stopped.await;
-        },
-    ));
-    let mut seconds = [0.0; 2];
-    for (pass, streams) in passes.iter().enumerate() {
-        seconds[pass] = push_all(&remote, streams).await?;
+        );
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let server = tokio::spawn(neonav_learner::serve(
+            config,
+            listener,
+            Device::flex().autodiff(),
+            async {
+                let _ = stopped.await;
+            },
+        ));
+        let remote = neonav_proto::Remote::new(&url, None);
+        // Timing starts once the learner is at rest: serving, and done with the checkpoint
+        // its trainer writes when it has nothing to train, which would otherwise share the
+        // CPU with the first shards and count as intake.
+        let client = loop {
+            if let Ok(mut c) = remote.learner().await
+                && let Ok(status) = c.get_status(GetStatusRequest {}).await
+                && !status.into_inner().latest_checkpoint.is_empty()
+            {
+                break c;
+            }
+            if server.is_finished() {
+                server
+                    .await
+                    .map_err(|e| measure(format!("the learner's task: {e}")))??;
+                return Err(measure("the learner stopped before it served"));
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        };
+        Ok(Self {
+            remote,
+            client,
+            server,
+            stop,
+            _run: run,
+        })
     }
-    let _ = stop.send(());
-    sink.await
-        .map_err(|e| measure(format!("the sink's task: {e}")))?
-        .map_err(|e| measure(format!("the sink: {e}")))?;
-    Ok(seconds)
+
+    /// Checks that the learner accepted all `total` shards it was sent, then stops it.
+    async fn stop(mut self, total: usize) -> Result<()> {
+        let status = self
+            .client
+            .get_status(GetStatusRequest {})
+            .await
+            .map_err(|status| ClusterError::Status {
+                what: "learner's status".into(),
+                status,
+            })?
+            .into_inner();
+        if status.shards_accepted as usize != total {
+            return Err(measure(format!(
+                "the learner counted {} accepted shards of {total}",
+                status.shards_accepted
+            )));
+        }
+        let _ = self.stop.send(());
+        self.server
+            .await
+            .map_err(|e| measure(format!("the learner's task: {e}")))??;
+        Ok(())
+    }
+}
+
+/// The bare tonic sink: a server that acks every shard without looking at it.
+struct SinkUnderTest {
+    remote: neonav_proto::Remote,
+    server: tokio::task::JoinHandle<std::result::Result<(), neonav_proto::serving::ServeError>>,
+    stop: tokio::sync::oneshot::Sender<()>,
+}
+
+impl SinkUnderTest {
+    async fn start() -> Result<Self> {
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+            .await
+            .map_err(io("a loopback port"))?;
+        let remote = neonav_proto::Remote::new(
+            format!(
+                "http://{}",
+                listener.local_addr().map_err(io("its address"))?
+            ),
+            None,
+        );
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let server = tokio::spawn(neonav_proto::serving::serve(
+            LearnerServer::new(Sink)
+                .max_decoding_message_size(neonav_proto::MAX_MESSAGE_BYTES)
+                .max_encoding_message_size(neonav_proto::MAX_MESSAGE_BYTES),
+            None,
+            neonav_proto::auth::Tokens::default(),
+            listener,
+            async {
+                let _ = stopped.await;
+            },
+        ));
+        Ok(Self {
+            remote,
+            server,
+            stop,
+        })
+    }
+
+    async fn stop(self) -> Result<()> {
+        let _ = self.stop.send(());
+        self.server
+            .await
+            .map_err(|e| measure(format!("the sink's task: {e}")))?
+            .map_err(|e| measure(format!("the sink: {e}")))
+    }
 }
 
 /// Seconds to move the same bytes over bare loopback TCP, length-prefixed, read and
-/// discarded, for each pass.
-async fn through_raw_tcp(passes: &[Vec<Vec<Shard>>; 2], bytes: usize) -> Result<[f64; 2]> {
-    Ok([
-        raw_pass(&passes[0], bytes).await?,
-        raw_pass(&passes[1], bytes).await?,
-    ])
-}
-
+/// discarded.
 async fn raw_pass(streams: &[Vec<Shard>], bytes: usize) -> Result<f64> {
     let raw = tokio::net::TcpListener::bind("127.0.0.1:0")
         .await

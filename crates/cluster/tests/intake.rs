@@ -1,4 +1,4 @@
-//! The intake benchmark on a tiny dataset: both passes of every shard reach the learner
+//! The intake benchmark on a tiny dataset: every pass of every shard reaches the learner
 //! (it checks its own count) and the sink, and the report's figures are consistent.
 
 use neonav_cluster::intake::{IntakeSpec, make_shards, measure_intake};
@@ -19,8 +19,17 @@ fn the_intake_benchmark_moves_every_shard_three_ways_and_reports_consistent_rati
         streams: 2,
         shards_per_stream: 12,
         preset: neonav_model::Preset::Tiny,
+        rounds: 3,
     };
     let r = runtime().block_on(measure_intake(&spec)).unwrap();
+    assert_eq!(r.rounds, 3);
+    assert_eq!(r.ratio_to_bare_tonic_per_round.len(), 3, "{r:?}");
+    assert!(
+        r.ratio_to_bare_tonic_per_round
+            .iter()
+            .all(|x| x.is_finite() && *x > 0.0),
+        "{r:?}"
+    );
     assert_eq!(r.shards, 24);
     assert_eq!(r.workers, 2);
     let one_stream: usize = make_shards(tmp.path(), 12)
@@ -74,6 +83,7 @@ fn an_empty_benchmark_is_refused_naming_the_flags() {
         streams: 0,
         shards_per_stream: 12,
         preset: neonav_model::Preset::Tiny,
+        rounds: 5,
     };
     let err = runtime().block_on(measure_intake(&spec)).unwrap_err();
     assert!(err.to_string().contains("--workers"), "{err}");

@@ -22,6 +22,9 @@ pub struct IngestArgs {
     shards: usize,
     #[arg(long, default_value = "small")]
     preset: neonav_model::Preset,
+    /// Warm passes through each path, interleaved; each path's figure is its median.
+    #[arg(long, default_value_t = 5)]
+    rounds: usize,
     #[arg(long)]
     json: bool,
 }
@@ -32,6 +35,7 @@ pub fn bench_ingest(args: IngestArgs) -> Result<()> {
         streams: args.workers,
         shards_per_stream: args.shards,
         preset: args.preset,
+        rounds: args.rounds,
     };
     let r = runtime()?.block_on(measure_intake(&spec))?;
     if !args.json {
@@ -49,6 +53,16 @@ pub fn bench_ingest(args: IngestArgs) -> Result<()> {
         println!(
             "ingest / raw TCP {:.2}, ingest / bare tonic {:.2}; into an empty replay {:.0} MB/s, {:.2} of bare tonic",
             r.ratio, r.ratio_to_bare_tonic, r.cold_ingest_mb_per_s, r.cold_ratio_to_bare_tonic
+        );
+        let per_round: Vec<String> = r
+            .ratio_to_bare_tonic_per_round
+            .iter()
+            .map(|x| format!("{x:.2}"))
+            .collect();
+        println!(
+            "medians of {} rounds; ingest / bare tonic round by round: {}",
+            r.rounds,
+            per_round.join(", ")
         );
     }
     println!("{}", serde_json::to_string(&r)?);
