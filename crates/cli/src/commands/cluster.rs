@@ -11,8 +11,8 @@ use neonav_cluster::{LocalCluster, LocalSpec};
 use neonav_proto::v1::RequestEvaluationRequest;
 
 use crate::commands::evaluation::{evaluator_client, print_evaluation, wait_for};
+use crate::commands::plumbing::{Auth, answered, runtime};
 use crate::commands::recipe::RecipeArgs;
-use crate::commands::service::{Auth, answered, runtime};
 use crate::progress;
 
 #[derive(Subcommand)]

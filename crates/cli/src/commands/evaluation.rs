@@ -16,7 +16,7 @@ use neonav_proto::v1::{
 use tokio_stream::StreamExt;
 
 use crate::commands::device::{DeviceKind, device};
-use crate::commands::service::{
+use crate::commands::plumbing::{
     Auth, MetricsArgs, ServerTlsArgs, answered, runtime, shutdown_signal,
 };
 use crate::progress;

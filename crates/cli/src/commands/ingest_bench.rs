@@ -7,7 +7,7 @@ use anyhow::Result;
 use clap::Args;
 use neonav_cluster::intake::{IntakeSpec, measure_intake};
 
-use crate::commands::service::runtime;
+use crate::commands::plumbing::runtime;
 
 #[derive(Args)]
 pub struct IngestArgs {

@@ -5,6 +5,7 @@ pub mod device;
 pub mod evaluation;
 pub mod ingest_bench;
 pub mod navigate;
+pub mod plumbing;
 pub mod recipe;
 pub mod scenes;
 pub mod service;
