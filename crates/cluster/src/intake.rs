@@ -137,25 +137,27 @@ pub async fn measure_intake(spec: &IntakeSpec) -> Result<IntakeReport> {
     raw_pass(&fill, fill_bytes).await?;
     drop(fill);
 
-    // Per round: (bytes, learner seconds, sink seconds, raw TCP seconds).
     let mut rounds = Vec::with_capacity(spec.rounds);
     for round in 0..spec.rounds {
         let pass = sealed(&format!("pass{}", round + 1));
         let bytes: usize = encoded(&pass);
-        let learner_s = push_all(&learner.remote, &pass).await?;
-        let sink_s = push_all(&sink.remote, &pass).await?;
-        let raw_s = raw_pass(&pass, bytes).await?;
-        rounds.push((bytes as f64 / 1e6, learner_s, sink_s, raw_s));
+        rounds.push(Round {
+            mb: bytes as f64 / 1e6,
+            learner_s: push_all(&learner.remote, &pass).await?,
+            sink_s: push_all(&sink.remote, &pass).await?,
+            raw_s: raw_pass(&pass, bytes).await?,
+        });
     }
     learner
         .stop(spec.streams * spec.shards_per_stream * (spec.rounds + 1))
         .await?;
     sink.stop().await?;
 
-    let mb_per_s = |pick: fn(&(f64, f64, f64, f64)) -> f64| {
-        median(rounds.iter().map(|r| r.0 / pick(r)).collect())
-    };
-    let (ingest, bare_tonic, raw) = (mb_per_s(|r| r.1), mb_per_s(|r| r.2), mb_per_s(|r| r.3));
+    let mb_per_s =
+        |seconds: fn(&Round) -> f64| median(rounds.iter().map(|r| r.mb / seconds(r)).collect());
+    let ingest = mb_per_s(|r| r.learner_s);
+    let bare_tonic = mb_per_s(|r| r.sink_s);
+    let raw = mb_per_s(|r| r.raw_s);
     let shards = spec.streams * spec.shards_per_stream;
     let cold = fill_bytes as f64 / 1e6 / cold_s;
     Ok(IntakeReport {
@@ -171,8 +173,16 @@ pub async fn measure_intake(spec: &IntakeSpec) -> Result<IntakeReport> {
         ratio: ingest / raw,
         ratio_to_bare_tonic: ingest / bare_tonic,
         rounds: spec.rounds,
-        ratio_to_bare_tonic_per_round: rounds.iter().map(|r| r.2 / r.1).collect(),
+        ratio_to_bare_tonic_per_round: rounds.iter().map(|r| r.sink_s / r.learner_s).collect(),
     })
+}
+
+/// One warm round: the megabytes of its pass and the seconds each path took to move them.
+struct Round {
+    mb: f64,
+    learner_s: f64,
+    sink_s: f64,
+    raw_s: f64,
 }
 
 /// The middle value (the mean of the two middle ones for an even count).

@@ -281,6 +281,9 @@ fn the_encoder_shortcuts_give_the_plain_convolutions_results() {
 #[test]
 fn spectral_norm_matches_a_float64_power_iteration() {
     let dev = Device::flex();
+    // Fixed weights: the check of the estimate at initialisation depends on the gap between
+    // W's top two singular values, which an unseeded draw occasionally makes too small.
+    dev.seed(0);
     let mut conv = SnConv2dConfig::new([3, 5], 3).init(&dev);
     let at_init = values(conv.sigma())[0] as f64;
     // A random W may have its top two singular values close together, and power
