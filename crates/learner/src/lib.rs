@@ -5,7 +5,7 @@
 //! learner restarted on the same run directory continues from the newest valid checkpoint,
 //! de-duplication table included, so a resent shard never trains twice.
 //!
-//! Pieces: `validate` (every field of a shard), `replay` (the actor owning the data),
+//! Pieces: `validate` (every field of a shard), `replay` (the shards, behind one lock),
 //! `trainer` (the OS thread owning the model), `service` (the gRPC handlers).
 
 pub mod error;
@@ -168,7 +168,7 @@ pub async fn serve(
         dedup,
         checkpoint,
     } = start;
-    let replay = ReplayHandle::spawn(
+    let replay = ReplayHandle::new(
         batch_shape(config.replay, recipe),
         dedup,
         config.seed ^ trainer.step,

@@ -1,6 +1,9 @@
-//! The replay: an actor that owns the validated shards. Ingest streams insert (and hear
-//! back whether a shard was new or a resend), the trainer thread asks for the segments of
-//! the next batch, and status readers watch its counters.
+//! The replay: the validated shards, behind one lock. Ingest streams insert (and hear back
+//! whether a shard was new or a resend), the trainer thread takes the segments of the next
+//! batch, and status readers copy its counters. Each of them holds the lock for a few
+//! microseconds of bookkeeping; no image is copied and no shard freed under it. (It was an
+//! actor; trading the hand-off of every shard to its task, and of the answer back, for this
+//! lock raised intake from about 0.75 to 0.82 of a bare tonic stream, docs/benchmarks.md.)
 //!
 //! De-duplication is by (worker id, incarnation, sequence). Each worker process draws a
 //! random incarnation when it starts, numbers its shards one by one from 1 and resends only
@@ -18,11 +21,10 @@
 //! close to on-policy and makes a trainer that outruns its workers wait (and count it).
 
 use std::collections::{BTreeMap, BTreeSet, HashMap, VecDeque};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex, MutexGuard};
 
 use neonav_env::rng::Rng;
 use serde::{Deserialize, Serialize};
-use tokio::sync::{mpsc, oneshot, watch};
 
 use crate::validate::ValidShard;
 
@@ -142,72 +144,59 @@ pub struct Draw {
     pub ranges: Vec<std::ops::Range<usize>>,
 }
 
-enum Command {
-    Insert {
-        shard: ValidShard,
-        reply: oneshot::Sender<Insertion>,
-    },
-    Rejected,
-    Draw {
-        reply: oneshot::Sender<Option<Draw>>,
-    },
-    Dedup {
-        reply: oneshot::Sender<DedupTable>,
-    },
-}
-
-/// The handle everyone else holds; the actor stops when the last handle is dropped.
+/// The handle everyone holds: ingest streams, the trainer thread, status readers.
 #[derive(Clone)]
 pub struct ReplayHandle {
-    commands: mpsc::Sender<Command>,
-    counters: watch::Receiver<ReplayCounters>,
+    replay: Arc<Mutex<Replay>>,
 }
 
 impl ReplayHandle {
-    /// Spawns the actor on the current tokio runtime.
-    pub fn spawn(config: ReplayConfig, dedup: DedupTable, seed: u64) -> Self {
-        let (commands, rx) = mpsc::channel(256);
-        let initial = ReplayCounters {
+    pub fn new(config: ReplayConfig, dedup: DedupTable, seed: u64) -> Self {
+        let counters = ReplayCounters {
             capacity_bytes: config.capacity_bytes as u64,
             ..Default::default()
         };
-        let (counters_tx, counters) = watch::channel(initial);
-        let actor = Replay::new(config, dedup, seed, initial, counters_tx);
-        tokio::spawn(actor.run(rx));
-        Self { commands, counters }
+        Self {
+            replay: Arc::new(Mutex::new(Replay::new(config, dedup, seed, counters))),
+        }
     }
 
-    /// Stores a validated shard; the answer comes once it is in the replay.
-    pub async fn insert(&self, shard: ValidShard) -> Option<Insertion> {
-        let (reply, rx) = oneshot::channel();
-        self.commands
-            .send(Command::Insert { shard, reply })
-            .await
-            .ok()?;
-        rx.await.ok()
+    fn lock(&self) -> MutexGuard<'_, Replay> {
+        // Every update leaves the replay consistent before the next can fail, so one that
+        // panicked midway poisons nothing worth refusing service over.
+        self.replay
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner())
     }
 
-    pub async fn count_rejected(&self) {
-        let _ = self.commands.send(Command::Rejected).await;
+    /// Stores a validated shard, or recognises a resend. The shards it evicts are freed
+    /// after the lock is released.
+    pub fn insert(&self, shard: ValidShard) -> Insertion {
+        let (insertion, _evicted) = self.lock().insert(shard);
+        insertion
     }
 
-    /// The next batch's segments, or `None` while there is not enough fresh data. For the
-    /// trainer's OS thread: it blocks, so it must not be called from async code.
-    pub fn draw_blocking(&self) -> Option<Option<Draw>> {
-        let (reply, rx) = oneshot::channel();
-        self.commands.blocking_send(Command::Draw { reply }).ok()?;
-        rx.blocking_recv().ok()
+    pub fn count_rejected(&self) {
+        self.lock().counters.shards_rejected += 1;
     }
 
-    /// The de-duplication table (for checkpoints); blocking, like `draw_blocking`.
-    pub fn dedup_blocking(&self) -> Option<DedupTable> {
-        let (reply, rx) = oneshot::channel();
-        self.commands.blocking_send(Command::Dedup { reply }).ok()?;
-        rx.blocking_recv().ok()
+    /// The next batch's segments, or `None` while there is not enough fresh data.
+    pub fn draw(&self) -> Option<Draw> {
+        self.lock().draw()
+    }
+
+    /// The de-duplication table, for checkpoints.
+    pub fn dedup(&self) -> DedupTable {
+        let replay = self.lock();
+        replay
+            .seen
+            .iter()
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect()
     }
 
     pub fn counters(&self) -> ReplayCounters {
-        *self.counters.borrow()
+        self.lock().counters
     }
 }
 
@@ -219,18 +208,11 @@ struct Replay {
     newest_incarnation: HashMap<String, u64>,
     inserts: u64,
     counters: ReplayCounters,
-    counters_tx: watch::Sender<ReplayCounters>,
     rng: Rng,
 }
 
 impl Replay {
-    fn new(
-        config: ReplayConfig,
-        dedup: DedupTable,
-        seed: u64,
-        counters: ReplayCounters,
-        counters_tx: watch::Sender<ReplayCounters>,
-    ) -> Self {
+    fn new(config: ReplayConfig, dedup: DedupTable, seed: u64, counters: ReplayCounters) -> Self {
         let now = now_s();
         Replay {
             config,
@@ -247,26 +229,7 @@ impl Replay {
             newest_incarnation: HashMap::new(),
             inserts: 0,
             counters,
-            counters_tx,
             rng: Rng::new(seed),
-        }
-    }
-
-    async fn run(mut self, mut rx: mpsc::Receiver<Command>) {
-        while let Some(command) = rx.recv().await {
-            match command {
-                Command::Insert { shard, reply } => {
-                    let _ = reply.send(self.insert(shard));
-                }
-                Command::Rejected => self.counters.shards_rejected += 1,
-                Command::Draw { reply } => {
-                    let _ = reply.send(self.draw());
-                }
-                Command::Dedup { reply } => {
-                    let _ = reply.send(self.seen.clone().into_iter().collect());
-                }
-            }
-            self.counters_tx.send_replace(self.counters);
         }
     }
 
@@ -302,7 +265,9 @@ impl Replay {
             .retain(|id, incarnation| seen.contains_key(&sender_key(id, *incarnation)));
     }
 
-    fn insert(&mut self, shard: ValidShard) -> Insertion {
+    /// What became of `shard`, and the shards it evicted: the caller drops them once it
+    /// has let go of the replay.
+    fn insert(&mut self, shard: ValidShard) -> (Insertion, Vec<Arc<ValidShard>>) {
         let now = now_s();
         self.inserts += 1;
         if self.inserts.is_multiple_of(SWEEP_EVERY) {
@@ -315,7 +280,7 @@ impl Replay {
         seen.last_seen_s = now;
         if !seen.insert(shard.sequence) {
             self.counters.shards_duplicate += 1;
-            return Insertion::Duplicate;
+            return (Insertion::Duplicate, Vec::new());
         }
         let c = &mut self.counters;
         c.shards_accepted += 1;
@@ -324,6 +289,7 @@ impl Replay {
         c.steps_held += shard.steps.len() as u64;
         c.bytes_held += shard.bytes as u64;
         self.shards.push_back(Arc::new(shard));
+        let mut evicted = Vec::new();
         while self.counters.bytes_held > self.config.capacity_bytes as u64 && self.shards.len() > 1
         {
             if let Some(old) = self.shards.pop_front() {
@@ -331,9 +297,10 @@ impl Replay {
                 c.shards_held -= 1;
                 c.steps_held -= old.steps.len() as u64;
                 c.bytes_held -= old.bytes as u64;
+                evicted.push(old);
             }
         }
-        Insertion::Accepted
+        (Insertion::Accepted, evicted)
     }
 
     fn draw(&mut self) -> Option<Draw> {
@@ -367,13 +334,11 @@ mod tests {
     use super::*;
 
     fn replay() -> Replay {
-        let (tx, _) = watch::channel(ReplayCounters::default());
         Replay::new(
             ReplayConfig::default(),
             DedupTable::new(),
             0,
             ReplayCounters::default(),
-            tx,
         )
     }
 
@@ -398,20 +363,63 @@ mod tests {
     #[test]
     fn incarnations_of_one_id_are_kept_apart_and_two_live_ones_are_reported() {
         let mut r = replay();
-        assert_eq!(r.insert(shard("w", 7, 1)), Insertion::Accepted);
-        assert_eq!(r.insert(shard("w", 7, 1)), Insertion::Duplicate, "a resend");
+        assert_eq!(r.insert(shard("w", 7, 1)).0, Insertion::Accepted);
+        assert_eq!(
+            r.insert(shard("w", 7, 1)).0,
+            Insertion::Duplicate,
+            "a resend"
+        );
         // A restart under the same name numbers from 1 again: new data, not resends.
-        assert_eq!(r.insert(shard("w", 8, 1)), Insertion::Accepted);
-        assert_eq!(r.insert(shard("w", 8, 2)), Insertion::Accepted);
+        assert_eq!(r.insert(shard("w", 8, 1)).0, Insertion::Accepted);
+        assert_eq!(r.insert(shard("w", 8, 2)).0, Insertion::Accepted);
         assert_eq!(
             r.counters.worker_id_conflicts, 0,
             "a restart is no conflict"
         );
         // The first incarnation sends again: two processes share the id.
-        assert_eq!(r.insert(shard("w", 7, 2)), Insertion::Accepted);
+        assert_eq!(r.insert(shard("w", 7, 2)).0, Insertion::Accepted);
         assert_eq!(r.counters.worker_id_conflicts, 1);
         assert_eq!(r.counters.shards_accepted, 4);
         assert_eq!(r.counters.shards_duplicate, 1);
+    }
+
+    #[test]
+    fn inserts_from_many_threads_are_each_answered_and_memory_stays_capped() {
+        let config = ReplayConfig {
+            capacity_bytes: 1000,
+            ..ReplayConfig::default()
+        };
+        let replay = ReplayHandle::new(config, DedupTable::new(), 0);
+        std::thread::scope(|scope| {
+            for w in 0..4 {
+                let replay = replay.clone();
+                scope.spawn(move || {
+                    let id = format!("w{w}");
+                    for sequence in 1..=100 {
+                        let s = ValidShard {
+                            bytes: 100,
+                            ..shard(&id, 1, sequence)
+                        };
+                        assert_eq!(replay.insert(s), Insertion::Accepted);
+                    }
+                    let resend = ValidShard {
+                        bytes: 100,
+                        ..shard(&id, 1, 100)
+                    };
+                    assert_eq!(replay.insert(resend), Insertion::Duplicate);
+                });
+            }
+        });
+        let c = replay.counters();
+        assert_eq!((c.shards_accepted, c.shards_duplicate), (400, 4));
+        assert_eq!(
+            (c.shards_held, c.bytes_held),
+            (10, 1000),
+            "the newest ten of 100 B"
+        );
+        let table = replay.dedup();
+        assert_eq!(table.len(), 4);
+        assert!(table.values().all(|seen| seen.highest == 100));
     }
 
     #[test]
@@ -446,16 +454,9 @@ mod tests {
                 last_seen_s: 0,
             },
         );
-        let (tx, _) = watch::channel(ReplayCounters::default());
-        let mut loaded = Replay::new(
-            ReplayConfig::default(),
-            table,
-            0,
-            ReplayCounters::default(),
-            tx,
-        );
+        let mut loaded = Replay::new(ReplayConfig::default(), table, 0, ReplayCounters::default());
         assert!(loaded.seen["w"].last_seen_s >= now);
-        assert_eq!(loaded.insert(shard("w", 0, 5)), Insertion::Duplicate);
+        assert_eq!(loaded.insert(shard("w", 0, 5)).0, Insertion::Duplicate);
     }
 
     #[test]

@@ -1,5 +1,5 @@
 //! The `neonav.v1.Learner` gRPC service: shard ingest, policy snapshots, checkpoints and
-//! status. Handlers only validate, forward to the replay actor and read watch channels;
+//! status. Handlers only validate, hand shards to the replay and read watch channels;
 //! nothing here touches the model.
 
 use std::path::PathBuf;
@@ -66,22 +66,20 @@ fn ack(shard: &Shard, status: AckStatus, rejection: Option<&Rejection>) -> Shard
 }
 
 impl LearnerService {
-    /// Validates and stores one shard; the ack says what became of it. Errs only when the
-    /// replay is gone (the learner is shutting down).
-    async fn ingest(&self, shard: &Shard) -> Result<ShardAck, Status> {
+    /// Validates and stores one shard; the ack says what became of it.
+    fn ingest(&self, shard: &Shard) -> ShardAck {
         let span =
             tracing::debug_span!("shard", worker = %shard.worker_id, sequence = shard.sequence);
         let _guard = span.enter();
         match validate(shard, &self.limits) {
             Err(rejection) => {
                 tracing::warn!(field = %rejection.field, reason = %rejection.message, "shard rejected");
-                self.replay.count_rejected().await;
-                Ok(ack(shard, AckStatus::Rejected, Some(&rejection)))
+                self.replay.count_rejected();
+                ack(shard, AckStatus::Rejected, Some(&rejection))
             }
-            Ok(valid) => match self.replay.insert(valid).await {
-                Some(Insertion::Accepted) => Ok(ack(shard, AckStatus::Accepted, None)),
-                Some(Insertion::Duplicate) => Ok(ack(shard, AckStatus::Duplicate, None)),
-                None => Err(Status::unavailable("the learner is shutting down")),
+            Ok(valid) => match self.replay.insert(valid) {
+                Insertion::Accepted => ack(shard, AckStatus::Accepted, None),
+                Insertion::Duplicate => ack(shard, AckStatus::Duplicate, None),
             },
         }
     }
@@ -119,6 +117,38 @@ impl LearnerService {
     }
 }
 
+/// One `PushShards` call: the shards still to come and what to answer them with.
+struct AckStream {
+    service: LearnerService,
+    incoming: Streaming<Shard>,
+    closing: std::pin::Pin<Box<dyn std::future::Future<Output = ()> + Send>>,
+    ended: bool,
+}
+
+impl AckStream {
+    /// The answer to the next shard; `None` once the client's stream ends or fails. When
+    /// the learner stops, UNAVAILABLE is the last item.
+    async fn next_ack(&mut self) -> Option<Result<ShardAck, Status>> {
+        if self.ended {
+            return None;
+        }
+        let next = tokio::select! {
+            next = self.incoming.next() => next,
+            _ = &mut self.closing => {
+                self.ended = true;
+                return Some(Err(shutting_down()));
+            }
+        };
+        match next? {
+            Ok(shard) => Some(Ok(self.service.ingest(&shard))),
+            Err(status) => {
+                tracing::debug!(%status, "shard stream ended");
+                None
+            }
+        }
+    }
+}
+
 #[tonic::async_trait]
 impl Learner for LearnerService {
     type PushShardsStream = ResponseStream<ShardAck>;
@@ -127,40 +157,24 @@ impl Learner for LearnerService {
         &self,
         request: Request<Streaming<Shard>>,
     ) -> Result<Response<Self::PushShardsStream>, Status> {
-        let mut incoming = request.into_inner();
-        let (tx, rx) = mpsc::channel(64);
-        let service = self.clone();
-        let closing = until_closing(self.closing.clone());
-        tokio::spawn(async move {
-            tokio::pin!(closing);
-            loop {
-                let next = tokio::select! {
-                    next = incoming.next() => next,
-                    _ = &mut closing => {
-                        let _ = tx.send(Err(shutting_down())).await;
-                        break;
-                    }
-                };
-                let Some(next) = next else { break };
-                let reply = match next {
-                    Ok(shard) => service.ingest(&shard).await,
-                    Err(status) => {
-                        tracing::debug!(%status, "shard stream ended");
-                        break;
-                    }
-                };
-                let stop = reply.is_err();
-                if tx.send(reply).await.is_err() || stop {
-                    break;
-                }
-            }
+        // The acks are made as hyper reads the response, on the stream's own task, the way a
+        // bare tonic stream makes them: a shard goes from tonic's decoder through validation
+        // into the replay with no second task or channel between it and its ack.
+        let stream = AckStream {
+            service: self.clone(),
+            incoming: request.into_inner(),
+            closing: Box::pin(until_closing(self.closing.clone())),
+            ended: false,
+        };
+        let acks = futures_util::stream::unfold(stream, |mut s| async move {
+            let ack = s.next_ack().await?;
+            Some((ack, s))
         });
-        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+        Ok(Response::new(Box::pin(acks)))
     }
 
     async fn push_shard(&self, request: Request<Shard>) -> Result<Response<ShardAck>, Status> {
-        let shard = request.into_inner();
-        let ack = self.ingest(&shard).await?;
+        let ack = self.ingest(&request.into_inner());
         if ack.status == AckStatus::Rejected as i32 {
             return Err(Status::invalid_argument(format!(
                 "{}: {}",

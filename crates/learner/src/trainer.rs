@@ -116,10 +116,7 @@ impl TrainerThread {
     fn checkpoint(&self, status: &mut TrainerStatus) -> Result<()> {
         let span = tracing::info_span!("checkpoint", step = self.trainer.step);
         let _guard = span.enter();
-        let dedup: DedupTable = self
-            .replay
-            .dedup_blocking()
-            .ok_or(LearnerError::Stopped("replay"))?;
+        let dedup: DedupTable = self.replay.dedup();
         let mut extra = serde_json::json!({ DEDUP_KEY: dedup });
         extra[RECIPE_KEY] = serde_json::json!(self.recipe);
         let dir = checkpoint::save(
@@ -140,11 +137,10 @@ impl TrainerThread {
     fn next_draw(&self) -> Result<(Option<Draw>, bool)> {
         let mut waited = false;
         loop {
-            match self.replay.draw_blocking() {
-                None => return Err(LearnerError::Stopped("replay")),
-                Some(Some(draw)) => return Ok((Some(draw), waited)),
-                Some(None) if self.stop.load(Ordering::Relaxed) => return Ok((None, waited)),
-                Some(None) => {
+            match self.replay.draw() {
+                Some(draw) => return Ok((Some(draw), waited)),
+                None if self.stop.load(Ordering::Relaxed) => return Ok((None, waited)),
+                None => {
                     waited = true;
                     std::thread::sleep(Duration::from_millis(10));
                 }

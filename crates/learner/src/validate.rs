@@ -110,7 +110,7 @@ pub fn check_envelope(shard: &Shard, limits: &Limits) -> Result<(), Rejection> {
     }
     let corrupted = "does not match the payload (corrupted in transit?)";
     if let Some(crc) = shard.payload_crc32c {
-        if crc32c::crc32c(&shard.payload) != crc {
+        if neonav_proto::crc32c(&shard.payload) != crc {
             return Err(Rejection::new("payload_crc32c", corrupted));
         }
         return Ok(());

@@ -202,7 +202,7 @@ fn a_crc32c_checksum_is_checked_before_and_instead_of_sha256() {
     let payload = valid_data(4).encode_to_vec();
     let mut shard = sealed(payload.clone());
     shard.payload_sha256 = Default::default();
-    shard.payload_crc32c = Some(crc32c::crc32c(&payload));
+    shard.payload_crc32c = Some(neonav_proto::crc32c(&payload));
     assert!(validate(&shard, &limits()).is_ok());
     shard.payload_crc32c = shard.payload_crc32c.map(|c| c ^ 1);
     let r = validate(&shard, &limits()).unwrap_err();

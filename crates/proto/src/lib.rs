@@ -32,6 +32,13 @@ pub fn check_worker_id(id: &str) -> Result<(), String> {
     Ok(())
 }
 
+/// CRC-32C (Castagnoli), the checksum `Shard.payload_crc32c` carries: the one definition
+/// workers seal with and the learner checks against.
+pub fn crc32c(bytes: &[u8]) -> u32 {
+    // CRC-32/ISCSI is CRC-32C's catalogue name; its 32-bit value comes back in a u64.
+    crc_fast::checksum(crc_fast::CrcAlgorithm::Crc32Iscsi, bytes) as u32
+}
+
 /// Large enough for a shard of 64×64 RGB-D observations and for policy and checkpoint
 /// chunks; set on every server and client instead of tonic's 4 MiB default.
 pub const MAX_MESSAGE_BYTES: usize = 64 * 1024 * 1024;
@@ -124,4 +131,44 @@ where
     tokio::time::timeout(deadline, tokio_stream::StreamExt::next(stream))
         .await
         .map_err(|_| NoAnswer(deadline))
+}
+
+#[cfg(test)]
+mod tests {
+    /// CRC-32C bit by bit (reflected polynomial 0x82F63B78), as the definition reads.
+    fn crc32c_bitwise(bytes: &[u8]) -> u32 {
+        let mut crc = !0u32;
+        for &b in bytes {
+            crc ^= u32::from(b);
+            for _ in 0..8 {
+                crc = if crc & 1 == 1 {
+                    (crc >> 1) ^ 0x82F6_3B78
+                } else {
+                    crc >> 1
+                };
+            }
+        }
+        !crc
+    }
+
+    #[test]
+    fn the_shard_checksum_is_crc32c_at_every_length_and_alignment() {
+        assert_eq!(
+            super::crc32c(b"123456789"),
+            0xE306_9283,
+            "the catalogue's check value"
+        );
+        assert_eq!(super::crc32c(b""), 0);
+        let data: Vec<u8> = (0..300_000u32)
+            .map(|i| (i.wrapping_mul(2_654_435_761) >> 24) as u8)
+            .collect();
+        for (start, len) in [(0, 1), (1, 15), (3, 64), (7, 255), (5, 4097), (11, 249_000)] {
+            let part = &data[start..start + len];
+            assert_eq!(
+                super::crc32c(part),
+                crc32c_bitwise(part),
+                "{len} bytes from {start}"
+            );
+        }
+    }
 }

@@ -45,7 +45,7 @@ pub fn seal(sender: &Sender, sequence: u64, data: &ShardData) -> Shard {
         worker_id: sender.worker_id.clone(),
         incarnation: sender.incarnation,
         sequence,
-        payload_crc32c: Some(crc32c::crc32c(&payload)),
+        payload_crc32c: Some(neonav_proto::crc32c(&payload)),
         payload_sha256: Default::default(),
         payload: payload.into(),
     }

@@ -22,8 +22,9 @@ pub struct IngestArgs {
     shards: usize,
     #[arg(long, default_value = "small")]
     preset: neonav_model::Preset,
-    /// Warm passes through each path, interleaved; each path's figure is its median.
-    #[arg(long, default_value_t = 5)]
+    /// Warm passes through each path, interleaved; each path's figure is its median. One
+    /// round's ratio swings by ±0.1 on the 2-core development machine.
+    #[arg(long, default_value_t = 15)]
     rounds: usize,
     #[arg(long)]
     json: bool,
