@@ -172,6 +172,8 @@ impl ReplayHandle {
     /// Stores a validated shard, or recognises a resend. The shards it evicts are freed
     /// after the lock is released.
     pub fn insert(&self, shard: ValidShard) -> Insertion {
+        // The guard is a temporary of this statement; `_evicted` lives to the end of the
+        // function, so the evicted shards are freed after the lock is released.
         let (insertion, _evicted) = self.lock().insert(shard);
         insertion
     }

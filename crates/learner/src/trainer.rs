@@ -134,12 +134,12 @@ impl TrainerThread {
 
     /// The replay's next draw, waiting while it holds too little; None once stopping.
     /// Also whether it had to wait, which the trainer reports as starvation.
-    fn next_draw(&self) -> Result<(Option<Draw>, bool)> {
+    fn next_draw(&self) -> (Option<Draw>, bool) {
         let mut waited = false;
         loop {
             match self.replay.draw() {
-                Some(draw) => return Ok((Some(draw), waited)),
-                None if self.stop.load(Ordering::Relaxed) => return Ok((None, waited)),
+                Some(draw) => return (Some(draw), waited),
+                None if self.stop.load(Ordering::Relaxed) => return (None, waited),
                 None => {
                     waited = true;
                     std::thread::sleep(Duration::from_millis(10));
@@ -163,7 +163,7 @@ impl TrainerThread {
         // The step whose weights workers have: `serve` published the starting ones.
         let mut published = self.trainer.step;
         while !self.stop.load(Ordering::Relaxed) && !done(&self.trainer) {
-            let (draw, waited) = self.next_draw()?;
+            let (draw, waited) = self.next_draw();
             let Some(draw) = draw else { break };
             let span = tracing::info_span!("step", step = self.trainer.step + 1);
             let _guard = span.enter();
