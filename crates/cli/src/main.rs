@@ -92,6 +92,11 @@ struct EvalCommand {
     local: commands::train::EvalArgs,
 }
 
+/// Large blocks of the async runtime's workers from mimalloc, the rest from glibc
+/// (`allocator.rs` says why).
+#[global_allocator]
+static ALLOCATOR: allocator::RoutedAllocator = allocator::RoutedAllocator;
+
 fn main() -> std::process::ExitCode {
     allocator::keep_freed_memory();
     let cli = Cli::parse();

@@ -11,7 +11,11 @@ use clap::Args;
 pub use neonav_proto::answered;
 
 pub fn runtime() -> Result<tokio::runtime::Runtime> {
+    // Only the workers idle and wake, so these hooks mark them and not the blocking pool,
+    // whose threads run model inference and checkpoint writes on glibc like the trainer.
     tokio::runtime::Builder::new_multi_thread()
+        .on_thread_park(crate::allocator::mark_runtime_worker)
+        .on_thread_unpark(crate::allocator::mark_runtime_worker)
         .enable_all()
         .build()
         .context("cannot start the async runtime")
