@@ -38,8 +38,8 @@ thread_local! {
 }
 
 /// Marks the calling thread as one of the async runtime's workers, whose large blocks
-/// mimalloc serves. Called by the runtime each time a worker wakes; the blocking pool and
-/// the trainer's threads never call it.
+/// mimalloc serves. Called by the runtime each time a worker idles or wakes; the blocking
+/// pool and the trainer's threads never call it.
 pub fn mark_runtime_worker() {
     ON_RUNTIME_WORKER.with(|marked| marked.set(true));
 }
@@ -120,9 +120,9 @@ unsafe impl GlobalAlloc for RoutedAllocator {
             },
             // SAFETY: glibc owns the block and keeps it; the caller's arguments pass on.
             (false, false) => unsafe { System.realloc(ptr, layout, new_size) },
-            // SAFETY: the block moves to the other allocator: the new one is allocated by
-            // this allocator's own rules (which send it where `to_mimalloc` says, since the
-            // thread and the size are the same), the old one freed by its owner.
+            // SAFETY: the block moves to the other allocator: a new block from the one that
+            // `to_mimalloc` names, the bytes both hold copied, the old block freed by its
+            // owner (and left as it was if no new block could be had).
             _ => unsafe {
                 let Ok(new_layout) = Layout::from_size_align(new_size, layout.align()) else {
                     return std::ptr::null_mut();
