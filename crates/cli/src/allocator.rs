@@ -169,9 +169,12 @@ pub fn keep_freed_memory() {}
 mod tests {
     use super::*;
 
-    fn owner(ptr: *mut u8, size: usize) -> &'static str {
-        // SAFETY: the tests pass live blocks of RoutedAllocator with their sizes.
-        if unsafe { RoutedAllocator::owned_by_mimalloc(ptr, size) } {
+    /// Asks mimalloc's page map itself, whatever the size: `owned_by_mimalloc` answers
+    /// "glibc" for small blocks without looking, which would make the checks that small
+    /// blocks are glibc's unable to fail.
+    fn owner(ptr: *mut u8) -> &'static str {
+        // SAFETY: mi_is_in_heap_region only looks the pointer up; the tests pass live blocks.
+        if unsafe { libmimalloc_sys::mi_is_in_heap_region(ptr.cast()) } {
             "mimalloc"
         } else {
             "glibc"
@@ -218,7 +221,7 @@ mod tests {
         let small = Layout::from_size_align(ROUTED_MIN_BYTES - 1, 8).unwrap();
         let outside = std::thread::spawn(move || unsafe {
             let p = a.alloc(large);
-            let owner = owner(p, large.size());
+            let owner = owner(p);
             a.dealloc(p, large);
             owner
         })
@@ -234,11 +237,7 @@ mod tests {
                 .iter()
                 .all(|b| *b == 0);
             assert!(zeroed);
-            let got = (
-                owner(p, large.size()),
-                owner(q, small.size()),
-                (p as usize).is_multiple_of(64),
-            );
+            let got = (owner(p), owner(q), (p as usize).is_multiple_of(64));
             a.dealloc(p, large);
             a.dealloc(q, small);
             got
@@ -269,7 +268,7 @@ mod tests {
         .unwrap();
         for p in blocks {
             let p = p as *mut u8;
-            assert_eq!(owner(p, layout.size()), "mimalloc");
+            assert_eq!(owner(p), "mimalloc");
             assert!(holds_pattern(p, layout.size()));
             unsafe { a.dealloc(p, layout) };
         }
@@ -284,23 +283,23 @@ mod tests {
             let small = Layout::from_size_align(1000, 16).unwrap();
             let p = a.alloc(small);
             fill(p, small.size());
-            assert_eq!(owner(p, small.size()), "glibc");
+            assert_eq!(owner(p), "glibc");
             let big = 3 * ROUTED_MIN_BYTES;
             let p = a.realloc(p, small, big);
-            assert_eq!(owner(p, big), "mimalloc");
+            assert_eq!(owner(p), "mimalloc");
             assert!(holds_pattern(p, small.size()));
             fill(p, big);
             // Within mimalloc.
             let bigger = 10 * ROUTED_MIN_BYTES;
             let big_layout = Layout::from_size_align(big, 16).unwrap();
             let p = a.realloc(p, big_layout, bigger);
-            assert_eq!(owner(p, bigger), "mimalloc");
+            assert_eq!(owner(p), "mimalloc");
             assert!(holds_pattern(p, big));
             // Back to glibc when it shrinks below, so that a small layout never names a
             // mimalloc block.
             let bigger_layout = Layout::from_size_align(bigger, 16).unwrap();
             let p = a.realloc(p, bigger_layout, 100);
-            assert_eq!(owner(p, 100), "glibc");
+            assert_eq!(owner(p), "glibc");
             assert!(holds_pattern(p, 100));
             a.dealloc(p, Layout::from_size_align(100, 16).unwrap());
         })
@@ -323,7 +322,7 @@ mod tests {
         unsafe {
             let grown = 4 * ROUTED_MIN_BYTES;
             let p = a.realloc(p, layout, grown);
-            assert_eq!(owner(p, grown), "mimalloc");
+            assert_eq!(owner(p), "mimalloc");
             assert!(holds_pattern(p, layout.size()));
             a.dealloc(p, Layout::from_size_align(grown, 8).unwrap());
         }
