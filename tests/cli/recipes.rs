@@ -201,3 +201,69 @@ fn the_recipe_trains_exports_and_fine_tunes_through_the_learner_and_workers() {
     assert_eq!(meta["network"]["modality"], "rgb-d");
     assert!(meta["step"].as_u64().unwrap() >= 3, "{meta}");
 }
+
+/// The recurrent recipe through the distributed path: workers act with the learner's
+/// snapshots, carrying each stream's state from segment to segment, and the learner accepts
+/// their shards only when every stored state has the network's width; then the evaluator
+/// scores the result, carrying the state through each episode.
+#[test]
+fn the_recurrent_recipe_trains_through_the_learner_and_workers() {
+    let dir = tempfile::tempdir().unwrap();
+    tiny(dir.path());
+    let data = dir.path().to_str().unwrap();
+    let cluster = dir.path().join("cluster");
+    let recipe = concat!(env!("CARGO_MANIFEST_DIR"), "/../../recipes/memory.json");
+    let out = ok(&[
+        "cluster",
+        "local",
+        "--data",
+        data,
+        "--run",
+        cluster.to_str().unwrap(),
+        "--workers",
+        "1",
+        "--steps",
+        "3",
+        "--eval-tasks",
+        "4",
+        "--recipe",
+        recipe,
+        "--preset",
+        "tiny-pooled",
+        "--segments",
+        "2",
+        "--segment-len",
+        "4",
+        "--sampled-states",
+        "2",
+    ]);
+    assert!(out.contains("overall"), "{out}");
+    let handed: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(cluster.join("recipe.json")).unwrap()).unwrap();
+    assert_eq!(handed["memory"], "gru", "{handed}");
+    assert_eq!(handed["rollout"]["continue_episodes"], true, "{handed}");
+    let newest = std::fs::read_dir(cluster.join("learner/checkpoints"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.join("meta.json").is_file())
+        .max()
+        .expect("a checkpoint");
+    let meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(newest.join("meta.json")).unwrap()).unwrap();
+    assert_eq!(meta["network"]["memory"], "gru", "{meta}");
+    assert!(meta["step"].as_u64().unwrap() >= 3, "{meta}");
+    // Memory cannot train on independent states: refused before anything starts.
+    let err = fails(&[
+        "train",
+        "--data",
+        data,
+        "--out",
+        dir.path().join("x").to_str().unwrap(),
+        "--recipe",
+        recipe,
+        "--preset",
+        "tiny-pooled",
+        "--expert-states",
+    ]);
+    assert!(err.contains("expert_states"), "{err}");
+}

@@ -276,6 +276,7 @@ pub fn shard_data() -> ShardData {
             stop: false,
             distance: 3,
             executed: 0,
+            ..Default::default()
         }],
     }
 }

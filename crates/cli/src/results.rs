@@ -64,6 +64,24 @@ pub fn metrics_table<'a>(
     per_scene: impl IntoIterator<Item = (&'a str, &'a Metrics)>,
     overall: &Metrics,
 ) -> Table {
+    grouped_table("scene", per_scene, overall)
+}
+
+/// The metrics of episodes grouped by the shortest path of their tasks, then overall.
+pub fn path_table(summary: &neonav_env::metrics::Summary) -> Table {
+    let groups = summary
+        .by_shortest_path
+        .iter()
+        .map(|g| (g.actions.as_str(), &g.metrics));
+    grouped_table("shortest path", groups, &summary.overall)
+}
+
+/// One row of metrics per group, labelled in a first column headed `what`, then overall.
+fn grouped_table<'a>(
+    what: &str,
+    groups: impl IntoIterator<Item = (&'a str, &'a Metrics)>,
+    overall: &Metrics,
+) -> Table {
     let row = |label: &str, m: &Metrics| {
         [
             label.to_string(),
@@ -73,10 +91,10 @@ pub fn metrics_table<'a>(
             format!("{:.2}", m.collisions),
         ]
     };
-    let rows: Vec<[String; 5]> = per_scene
+    let rows: Vec<[String; 5]> = groups
         .into_iter()
-        .map(|(scene, m)| row(scene, m))
+        .map(|(label, m)| row(label, m))
         .chain(std::iter::once(row("overall", overall)))
         .collect();
-    table(["scene", "episodes", "success", "spl", "collisions"], rows)
+    table([what, "episodes", "success", "spl", "collisions"], rows)
 }

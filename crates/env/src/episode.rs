@@ -35,8 +35,27 @@ pub struct StepInput<'a> {
 }
 
 /// Anything that picks actions from observations.
+///
+/// A policy with memory carries a recurrent state through an episode and clears it when
+/// `StepInput::step` is 0. Whoever plays several trajectories with one policy in turn (a
+/// rollout collector's streams) swaps each trajectory's state in and out through
+/// `recurrent_state` and `set_recurrent_state`; a policy without memory has none.
 pub trait Policy {
     fn act(&mut self, input: &StepInput<'_>) -> Action;
+
+    /// The state the next `act` continues from (`None`: none, or a fresh episode's).
+    fn recurrent_state(&self) -> Option<Vec<f32>> {
+        None
+    }
+
+    /// Continues from `state` at the next `act` (`None`: a fresh episode's state).
+    fn set_recurrent_state(&mut self, _state: Option<Vec<f32>>) {}
+
+    /// Whether the policy carries a recurrent state: then it must see every step of an
+    /// episode, also those whose action someone else chose.
+    fn has_memory(&self) -> bool {
+        false
+    }
 }
 
 /// Uniform over all seven actions.

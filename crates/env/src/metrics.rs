@@ -67,6 +67,47 @@ pub struct Summary {
     /// few, and their rates are noise).
     #[serde(default)]
     pub running_per_step: Vec<u32>,
+    /// The metrics of tasks grouped by their shortest path (`PATH_GROUPS`), shortest
+    /// first; groups without tasks are left out.
+    #[serde(default)]
+    pub by_shortest_path: Vec<PathGroup>,
+}
+
+/// Task groups by the shortest path in actions (the final stop included), with their
+/// bounds: near goals that are nearly in view, to far ones that are out of sight.
+pub const PATH_GROUPS: [(&str, u32, u32); 4] = [
+    ("1-4", 1, 4),
+    ("5-9", 5, 9),
+    ("10-19", 10, 19),
+    ("20+", 20, u32::MAX),
+];
+
+/// The metrics of one group of `PATH_GROUPS`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PathGroup {
+    /// The group's name, such as `20+`.
+    pub actions: String,
+    #[serde(flatten)]
+    pub metrics: Metrics,
+}
+
+/// `results` grouped by `PATH_GROUPS` (a path of 0 actions counts in the first group).
+pub fn by_shortest_path(results: &[EpisodeResult]) -> Vec<PathGroup> {
+    PATH_GROUPS
+        .iter()
+        .enumerate()
+        .filter_map(|(i, &(name, low, high))| {
+            let low = if i == 0 { 0 } else { low };
+            let group: Vec<&EpisodeResult> = results
+                .iter()
+                .filter(|r| (low..=high).contains(&r.shortest_actions))
+                .collect();
+            (!group.is_empty()).then(|| PathGroup {
+                actions: name.to_string(),
+                metrics: Metrics::of(group),
+            })
+        })
+        .collect()
 }
 
 impl Summary {
@@ -84,6 +125,7 @@ impl Summary {
             per_scene,
             collision_rate_per_step: collision_curve(results),
             running_per_step: running_per_step(results),
+            by_shortest_path: by_shortest_path(results),
         }
     }
 }

@@ -198,6 +198,22 @@ fn spl_and_success_rate_arithmetic() {
     assert_eq!(Metrics::pooled([]), Metrics::default());
     // Step 0: 2 of 4 collided; step 1: 1 of 3 running; step 2: 1 of 2; step 3: 0 of 1.
     assert_eq!(s.collision_rate_per_step, vec![0.5, 1.0 / 3.0, 0.5, 0.0]);
+    // Every task here is one action long: one group, the overall figures; empty groups
+    // are left out.
+    assert_eq!(s.by_shortest_path.len(), 1);
+    assert_eq!(s.by_shortest_path[0].actions, "1-4");
+    assert_eq!(s.by_shortest_path[0].metrics, s.overall);
+    let mut lengths = results.clone();
+    for (r, shortest) in lengths.iter_mut().zip([4, 5, 19, 20]) {
+        r.shortest_actions = shortest;
+    }
+    let groups = Summary::of(&lengths).by_shortest_path;
+    let names: Vec<&str> = groups.iter().map(|g| g.actions.as_str()).collect();
+    assert_eq!(names, ["1-4", "5-9", "10-19", "20+"]);
+    assert_eq!(
+        groups.iter().map(|g| g.metrics.success).collect::<Vec<_>>(),
+        [1.0, 0.0, 1.0, 0.0]
+    );
     assert_eq!(s.running_per_step, vec![4, 3, 2, 1]);
 }
 

@@ -36,6 +36,8 @@ pub async fn sample_forever(
         metrics::counter!("neonav_learner_updates_total").absolute(t.step);
         metrics::gauge!("neonav_learner_samples_per_second").set(t.samples_per_s);
         metrics::gauge!("neonav_learner_starved_fraction").set(t.starved_fraction);
+        metrics::gauge!("neonav_learner_policy_lag").set(t.policy_lag);
+        metrics::gauge!("neonav_learner_policy_lag_max").set(t.policy_lag_max as f64);
         for (term, v) in t.loss.named() {
             metrics::gauge!("neonav_learner_loss", "term" => term).set(v);
         }

@@ -369,6 +369,8 @@ impl Learner for LearnerService {
             steps_received: r.steps_received,
             variant: self.variant.clone(),
             preset: self.preset.clone(),
+            policy_lag: t.policy_lag,
+            policy_lag_max: t.policy_lag_max,
         }))
     }
 }

@@ -37,12 +37,17 @@ pub struct PolicySnapshot {
 }
 
 impl PolicySnapshot {
+    /// The version of a snapshot of the weights after `step` updates.
+    pub fn version_at(step: u64) -> u64 {
+        step + 1
+    }
+
     pub fn of(trainer: &Trainer) -> Result<Self> {
         let weights = checkpoint::weights_bytes(&trainer.model, std::path::Path::new("policy"))?;
         let network_json = serde_json::to_string(&trainer.network)
             .map_err(|e| LearnerError::Config(e.to_string()))?;
         Ok(Self {
-            version: trainer.step + 1,
+            version: Self::version_at(trainer.step),
             step: trainer.step,
             network_json,
             sha256: Sha256::digest(&weights).into(),
@@ -86,6 +91,32 @@ pub struct TrainerStatus {
     pub starved_fraction: f64,
     pub latest_checkpoint: Option<String>,
     pub finished: bool,
+    /// The last update's mean policy lag over the steps a policy acted (see `policy_lag`).
+    pub policy_lag: f64,
+    /// The last update's largest policy lag.
+    pub policy_lag_max: u64,
+}
+
+/// Policy lag of a draw: for each step acted by a policy snapshot (version > 0; 0 marks
+/// the expert's shards), how many versions the weights being trained (`current_version`)
+/// are past that snapshot. The mean and the largest; zeros when no step was a policy's.
+pub fn policy_lag(draw: &Draw, current_version: u64) -> (f64, u64) {
+    let (mut sum, mut steps, mut max) = (0u64, 0u64, 0u64);
+    for (shard, range) in draw.shards.iter().zip(&draw.ranges) {
+        if shard.policy_version == 0 {
+            continue;
+        }
+        let lag = current_version.saturating_sub(shard.policy_version);
+        sum += lag * range.len() as u64;
+        steps += range.len() as u64;
+        max = max.max(lag);
+    }
+    let mean = if steps == 0 {
+        0.0
+    } else {
+        sum as f64 / steps as f64
+    };
+    (mean, max)
 }
 
 pub struct TrainerThread {
@@ -156,6 +187,8 @@ impl TrainerThread {
         };
         self.status.send_replace(status.clone());
         let modality = self.trainer.network.modality;
+        let network = &self.trainer.network;
+        let memory_width = network.memory().is_recurrent().then_some(network.feature);
         let mut last_checkpoint = Instant::now();
         let (mut updates, mut starved) = (0u64, 0u64);
         let mut window = (Instant::now(), 0usize);
@@ -167,7 +200,10 @@ impl TrainerThread {
             let Some(draw) = draw else { break };
             let span = tracing::info_span!("step", step = self.trainer.step + 1);
             let _guard = span.enter();
-            let (batch, samples) = batch_of(&draw, modality, &self.trainer.device)?;
+            let (batch, samples) = batch_of(&draw, modality, memory_width, &self.trainer.device)?;
+            // The weights about to be updated are what a snapshot now would hold.
+            (status.policy_lag, status.policy_lag_max) =
+                policy_lag(&draw, PolicySnapshot::version_at(self.trainer.step));
             let stats = self.trainer.update(&batch);
             if !stats.loss.total.is_finite() {
                 tracing::error!(loss = stats.loss.total, "the loss is not finite; stopping");
@@ -222,7 +258,12 @@ impl TrainerThread {
 
 /// The batch of a draw's steps, each pointing at its own shard's images; and how many
 /// samples it holds.
-fn batch_of(draw: &Draw, modality: Modality, device: &Device) -> Result<(Batch, usize)> {
+fn batch_of(
+    draw: &Draw,
+    modality: Modality,
+    memory_width: Option<usize>,
+    device: &Device,
+) -> Result<(Batch, usize)> {
     let steps: Vec<Step> = draw
         .shards
         .iter()
@@ -237,6 +278,54 @@ fn batch_of(draw: &Draw, modality: Modality, device: &Device) -> Result<(Batch, 
         .collect();
     let refs: Vec<&Step> = steps.iter().collect();
     let sources: Vec<&ValidShard> = draw.shards.iter().map(|s| s.as_ref()).collect();
-    let batch = make_batch(&refs, &sources, modality, device)?;
+    let mut batch = make_batch(&refs, &sources, modality, device)?;
+    // A recurrent network unrolls its state through each drawn range, from the state its
+    // first step was acted with.
+    if let Some(width) = memory_width {
+        let lengths: Vec<usize> = draw.ranges.iter().map(|r| r.len()).collect();
+        batch = batch.in_segments(&refs, &lengths, width, device)?;
+    }
     Ok((batch, steps.len()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn shard(policy_version: u64) -> Arc<ValidShard> {
+        Arc::new(ValidShard {
+            worker_id: "w".into(),
+            incarnation: 1,
+            sequence: policy_version,
+            policy_version,
+            scene: "s".into(),
+            resolution: neonav_env::scene::Resolution {
+                width: 1,
+                height: 1,
+            },
+            max_depth_m: 1.0,
+            observations: Vec::new(),
+            steps: Vec::new(),
+            bytes: 0,
+        })
+    }
+
+    #[test]
+    fn policy_lag_weighs_each_policy_acted_step_and_leaves_the_expert_out() {
+        // Version 7 trains: 3 steps acted by version 5 (lag 2), 1 by version 7 (lag 0), 4 by
+        // the expert (left out), 2 by version 9, newer than the weights (counted as 0).
+        let draw = Draw {
+            shards: vec![shard(5), shard(7), shard(0), shard(9)],
+            ranges: vec![0..3, 2..3, 0..4, 1..3],
+        };
+        let (mean, max) = policy_lag(&draw, 7);
+        assert!((mean - 6.0 / 6.0).abs() < 1e-12, "{mean}");
+        assert_eq!(max, 2);
+        let experts_only = Draw {
+            shards: vec![shard(0), shard(0)],
+            ranges: vec![0..4, 1..2],
+        };
+        assert_eq!(policy_lag(&experts_only, 7), (0.0, 0));
+        assert_eq!(PolicySnapshot::version_at(6), 7);
+    }
 }

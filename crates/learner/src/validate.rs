@@ -19,6 +19,9 @@ pub struct Limits {
     pub max_payload_bytes: usize,
     pub max_steps: usize,
     pub max_observations: usize,
+    /// The width of the network's recurrent state: what a step's `memory` must hold when
+    /// it holds anything (0: the network has no memory, and steps carry none).
+    pub memory_width: usize,
 }
 
 /// Why a shard was refused: the field's path and what is wrong with it.
@@ -218,7 +221,7 @@ pub fn validate(shard: &Shard, limits: &Limits) -> Result<ValidShard, Rejection>
         .steps
         .iter()
         .enumerate()
-        .map(|(i, s)| validate_step(i, s, n))
+        .map(|(i, s)| validate_step(i, s, n, limits.memory_width))
         .collect::<Result<Vec<_>, _>>()?;
     bytes += steps.len() * std::mem::size_of::<Step>();
     Ok(ValidShard {
@@ -287,7 +290,12 @@ fn validate_observations(
 
 /// Step `i` of the shard, its indices checked against the `n` observations and its labels
 /// against each other.
-fn validate_step(i: usize, s: &neonav_proto::v1::ShardStep, n: usize) -> Result<Step, Rejection> {
+fn validate_step(
+    i: usize,
+    s: &neonav_proto::v1::ShardStep,
+    n: usize,
+    memory_width: usize,
+) -> Result<Step, Rejection> {
     let at = |f: &str| format!("payload.steps[{i}].{f}");
     if s.panorama.len() != 4 {
         return Err(Rejection::new(
@@ -332,6 +340,22 @@ fn validate_step(i: usize, s: &neonav_proto::v1::ShardStep, n: usize) -> Result<
     for (a, c) in collision.iter_mut().enumerate() {
         *c = s.collision_mask & (1 << a) != 0;
     }
+    let memory = match s.memory.len() {
+        0 => None,
+        len if len != memory_width => {
+            return Err(Rejection::new(
+                at("memory"),
+                format!("holds {len} values but the network's recurrent state has {memory_width}"),
+            ));
+        }
+        _ if s.memory.iter().any(|v| !v.is_finite()) => {
+            return Err(Rejection::new(
+                at("memory"),
+                "holds a value that is not finite",
+            ));
+        }
+        _ => Some(s.memory.clone()),
+    };
     Ok(Step {
         scene: 0,
         panorama,
@@ -343,5 +367,7 @@ fn validate_step(i: usize, s: &neonav_proto::v1::ShardStep, n: usize) -> Result<
         stop: s.stop,
         distance: s.distance,
         executed,
+        episode_start: s.episode_start,
+        memory,
     })
 }

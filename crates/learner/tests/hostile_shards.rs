@@ -18,6 +18,7 @@ fn limits() -> Limits {
         max_payload_bytes: 1 << 16,
         max_steps: 8,
         max_observations: 41,
+        memory_width: 0,
     }
 }
 
@@ -58,6 +59,7 @@ fn valid_data(views: u32) -> ShardData {
             stop: false,
             distance: 3,
             executed: 0,
+            ..Default::default()
         }],
     }
 }
@@ -177,7 +179,7 @@ proptest! {
             steps: steps
                 .into_iter()
                 .map(|(panorama, target, next, label, previous, collision_mask, stop, distance, executed)| {
-                    ShardStep { panorama, target, next, label, previous, collision_mask, stop, distance, executed }
+                    ShardStep { panorama, target, next, label, previous, collision_mask, stop, distance, executed, ..Default::default() }
                 })
                 .collect(),
         };

@@ -383,7 +383,7 @@ pub fn resume_matching(
 ) -> Result<Trainer> {
     if &meta.network != network {
         return Err(ModelError::Config(format!(
-            "{} was trained with another network ({} / {}; {}); continue it with the same --preset, --variant, --modality, --latent-std, --center-input and --fusion",
+            "{} was trained with another network ({} / {}; {}); continue it with the same --preset, --variant, --modality, --latent-std, --center-input, --fusion and --memory",
             dir.display(),
             meta.preset,
             meta.variant,

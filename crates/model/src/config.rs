@@ -175,6 +175,40 @@ pub struct NetworkConfig {
     /// Give the fusion comparison features beside the concatenation (absent: the paper's
     /// concatenation). See `Fusion`.
     pub fusion: Option<Fusion>,
+    /// A recurrent state carried through each episode (absent: none, the paper's reactive
+    /// policy). See `Memory`.
+    pub memory: Option<Memory>,
+}
+
+/// A recurrent state that an agent carries from step to step of an episode.
+///
+/// The paper's policy is reactive: it sees the current panorama, the goal and the previous
+/// action, and nothing of where it has been, so once the goal is out of sight it paces the
+/// rooms it has already seen. With `Gru`, a GRU cell of width F reads the fused feature xx
+/// and the previous action at every step, and the controller sees its state beside its
+/// other inputs. The state is zero at an episode's first step; training unrolls it over
+/// segments of consecutive steps and back-propagates through them (truncated at each
+/// segment's start, from the state the acting policy had there).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, Hash)]
+#[serde(rename_all = "kebab-case")]
+pub enum Memory {
+    /// Reactive: no state (the paper's).
+    #[default]
+    None,
+    /// A GRU cell over [xx, one-hot previous action], state of width F.
+    Gru,
+}
+
+impl Memory {
+    /// What a `NetworkConfig` records: no memory as absent, as checkpoints from before the
+    /// switch have it.
+    pub fn recorded(chosen: Self) -> Option<Self> {
+        (chosen != Self::None).then_some(chosen)
+    }
+
+    pub fn is_recurrent(self) -> bool {
+        self != Self::None
+    }
 }
 
 /// How each view's feature meets the goal's in the fusion's first layer.
@@ -264,6 +298,10 @@ impl NetworkConfig {
 
     pub fn fusion(&self) -> Fusion {
         self.fusion.unwrap_or_default()
+    }
+
+    pub fn memory(&self) -> Memory {
+        self.memory.unwrap_or_default()
     }
 
     /// The side of the grid a pooled encoder averages to, or `None` for the CNN.

@@ -9,6 +9,7 @@
 //! - [`layers`]: the building blocks and their CPU kernels (convolutions, linear layers,
 //!   spectral normalisation, the CNN encoder, initial weights);
 //! - [`network`] and [`config`]: the network built from them and its shape;
+//! - [`memory`]: the recurrent state unrolled over a batch's segments;
 //! - [`training`]: rollouts and their labels, batches, the loss, the optimiser step and the
 //!   whole training run;
 //! - [`acting`]: the trained network as a policy, its CPU decision path, evaluation and
@@ -22,11 +23,12 @@ pub mod checkpoint;
 pub mod config;
 pub mod error;
 pub mod layers;
+pub mod memory;
 pub mod network;
 pub mod recipe;
 pub mod training;
 
-pub use config::{Fusion, LatentStd, LossConfig, NetworkConfig, Variant};
+pub use config::{Fusion, LatentStd, LossConfig, Memory, NetworkConfig, Variant};
 pub use error::{ModelError, Result};
 pub use network::NeoNav;
 pub use recipe::{LossWeights, Preset, Recipe};

@@ -11,8 +11,10 @@ use burn::tensor::{Device, Tensor};
 use neonav_env::NUM_ACTIONS;
 
 use crate::config::{Fusion, LatentStd, NetworkConfig, Variant};
-use crate::error::Result;
+use crate::error::{ModelError, Result};
 use crate::layers::encoder::{Encoder, EncoderConfig};
+use crate::layers::gru::{GruCell, gru_cell};
+use crate::memory::{Sequences, unroll};
 
 /// Linear layers with ReLU between them (and after the last one when `relu_last`).
 #[derive(Config, Debug)]
@@ -105,6 +107,9 @@ pub struct NeoNav {
     pub controller: Mlp,
     pub collision: Option<Mlp>,
     pub target_check: Option<Mlp>,
+    /// The recurrent state's cell over [xx, one-hot previous action] (`Memory::Gru`); the
+    /// controller reads its state after its other inputs.
+    pub memory: Option<GruCell>,
     #[module(skip)]
     pub variant: Variant,
     #[module(skip)]
@@ -132,6 +137,26 @@ pub struct Outputs {
     pub neo_prior: Option<Tensor<2>>,
     pub mu_p: Option<Tensor<2>>,
     pub s_p: Option<Tensor<2>>,
+    /// The recurrent state after this step, [B, F], for a network with memory.
+    pub memory: Option<Tensor<2>>,
+}
+
+/// What the heads read for a batch (see `NeoNav::forward_heads`).
+struct HeadInputs {
+    /// φ of the current view, [B, F].
+    current: Tensor<2>,
+    /// The fused feature, [B, 4F].
+    xx: Tensor<2>,
+    /// φ of the four views side by side, [B, 4F], when the collision head is to run.
+    all_views: Option<Tensor<2>>,
+    /// One-hot previous action, [B, 7].
+    previous: Tensor<2>,
+    /// The posterior's noise, [B, F].
+    eps: Tensor<2>,
+    /// One-hot label action and the prior's noise, when the prior branch is to run.
+    label: Option<(Tensor<2>, Tensor<2>)>,
+    /// The recurrent state after each row's step, [B, F], for a network with memory.
+    memory: Option<Tensor<2>>,
 }
 
 impl NetworkConfig {
@@ -140,10 +165,11 @@ impl NetworkConfig {
         let f = self.feature;
         let v = self.variant;
         let generative = v.generative();
+        let recurrent = self.memory().is_recurrent();
         let controller_in = match v {
             Variant::TdA3cIl => 4 * f,
             _ => 3 * f,
-        };
+        } + if recurrent { f } else { 0 };
         Ok(NeoNav {
             phi: EncoderConfig::new(self.in_channels(), self.downsamplings()?, self.cnn_width, f)
                 .with_image_size(self.image_size)
@@ -173,6 +199,7 @@ impl NetworkConfig {
             target_check: v
                 .target_checker()
                 .then(|| MlpConfig::new(vec![4 * f, 2 * f, f, 2]).init(device)),
+            memory: recurrent.then(|| gru_cell(4 * f + NUM_ACTIONS, f, device)),
             variant: v,
             feature: f,
             latent_std: self.latent_std.unwrap_or_default(),
@@ -252,11 +279,63 @@ impl NeoNav {
         eps: Tensor<2>,
         label: Option<(Tensor<2>, Tensor<2>)>,
     ) -> Outputs {
+        self.heads_with_state(views, target, previous, eps, label, None)
+    }
+
+    /// `heads` over a batch whose rows form `sequences` of consecutive steps: the recurrent
+    /// state is unrolled through each segment (see `crate::memory`). A network without
+    /// memory ignores them.
+    pub fn heads_in_sequence(
+        &self,
+        views: Tensor<3>,
+        target: Tensor<2>,
+        previous: Tensor<2>,
+        eps: Tensor<2>,
+        label: Option<(Tensor<2>, Tensor<2>)>,
+        sequences: &Sequences,
+    ) -> Result<Outputs> {
+        let b = views.dims()[0];
+        if sequences.rows() != b {
+            return Err(ModelError::Data(format!(
+                "the batch has {b} rows but its sequences cover {}",
+                sequences.rows()
+            )));
+        }
+        Ok(self.heads_with_state(views, target, previous, eps, label, Some(sequences)))
+    }
+
+    /// The heads; with memory, its state unrolled through `sequences` or, without them,
+    /// one step from zeros for every row (each an episode's first step). `sequences` must
+    /// cover the batch's rows.
+    pub(crate) fn heads_with_state(
+        &self,
+        views: Tensor<3>,
+        target: Tensor<2>,
+        previous: Tensor<2>,
+        eps: Tensor<2>,
+        label: Option<(Tensor<2>, Tensor<2>)>,
+        sequences: Option<&Sequences>,
+    ) -> Outputs {
         let [b, n, f] = views.dims();
         let xx = self.fuse(views.clone(), target);
         let current = views.clone().narrow(1, 0, 1).reshape([b, f]);
         let all_views = views.reshape([b, n * f]);
-        self.forward_heads(current, xx, Some(all_views), previous, eps, label)
+        let memory = self.memory.as_ref().map(|cell| {
+            let inputs = Tensor::cat(vec![xx.clone(), previous.clone()], 1);
+            match sequences {
+                Some(sequences) => unroll(cell, inputs, sequences),
+                None => cell.forward(inputs, Tensor::zeros([b, cell.size], &xx.device())),
+            }
+        });
+        self.forward_heads(HeadInputs {
+            current,
+            xx,
+            all_views: Some(all_views),
+            previous,
+            eps,
+            label,
+            memory,
+        })
     }
 
     /// What a decision needs, from an agent's cached parts: controller logits and the
@@ -271,22 +350,50 @@ impl NeoNav {
         previous: Tensor<2>,
         eps: Tensor<2>,
     ) -> (Tensor<2>, Option<Tensor<2>>) {
-        let xx = self.fuse_after_first_layer(fuse_first_layer);
-        let out = self.forward_heads(current, xx, None, previous, eps, None);
+        let out = self.step_from_parts(current, fuse_first_layer, previous, eps, None);
         (out.logits, out.target_check)
+    }
+
+    /// `act_from_parts` for one step of an episode: with memory, the cell steps from
+    /// `state` [B, F] (`None`: an episode's first step, zeros) and `Outputs::memory` holds
+    /// the state after it.
+    pub fn step_from_parts(
+        &self,
+        current: Tensor<2>,
+        fuse_first_layer: Tensor<3>,
+        previous: Tensor<2>,
+        eps: Tensor<2>,
+        state: Option<Tensor<2>>,
+    ) -> Outputs {
+        let xx = self.fuse_after_first_layer(fuse_first_layer);
+        let memory = self.memory.as_ref().map(|cell| {
+            let [b, _] = current.dims();
+            let state = state.unwrap_or_else(|| Tensor::zeros([b, cell.size], &current.device()));
+            cell.forward(Tensor::cat(vec![xx.clone(), previous.clone()], 1), state)
+        });
+        self.forward_heads(HeadInputs {
+            current,
+            xx,
+            all_views: None,
+            previous,
+            eps,
+            label: None,
+            memory,
+        })
     }
 
     /// The heads from the current view's φ, the fused feature xx and, when the collision
     /// head is to run, the four views' φ side by side.
-    fn forward_heads(
-        &self,
-        current: Tensor<2>,
-        xx: Tensor<2>,
-        all_views: Option<Tensor<2>>,
-        previous: Tensor<2>,
-        eps: Tensor<2>,
-        label: Option<(Tensor<2>, Tensor<2>)>,
-    ) -> Outputs {
+    fn forward_heads(&self, inputs: HeadInputs) -> Outputs {
+        let HeadInputs {
+            current,
+            xx,
+            all_views,
+            previous,
+            eps,
+            label,
+            memory,
+        } = inputs;
         let b = current.dims()[0];
         let mut out = Outputs {
             logits: Tensor::zeros([b, NUM_ACTIONS], &xx.device()),
@@ -302,6 +409,7 @@ impl NeoNav {
             neo_prior: None,
             mu_p: None,
             s_p: None,
+            memory: None,
         };
         let previous = self
             .previous_embedding
@@ -346,6 +454,13 @@ impl NeoNav {
                 1,
             ),
             _ => xx,
+        };
+        let controller_input = match memory {
+            Some(state) => {
+                out.memory = Some(state.clone());
+                Tensor::cat(vec![controller_input, state], 1)
+            }
+            None => controller_input,
         };
         out.logits = self.controller.forward(controller_input);
         out

@@ -12,7 +12,7 @@ use std::str::FromStr;
 use neonav_env::Modality;
 use serde::{Deserialize, Serialize};
 
-use crate::config::{Fusion, LatentStd, LossConfig, NetworkConfig, POOLED_GRID, Variant};
+use crate::config::{Fusion, LatentStd, LossConfig, Memory, NetworkConfig, POOLED_GRID, Variant};
 use crate::error::{ModelError, Result};
 use crate::training::rollouts::RolloutConfig;
 use crate::training::trainer::OptimConfig;
@@ -126,6 +126,17 @@ impl Named for LatentStd {
     }
 }
 
+impl Named for Memory {
+    const ALL: &'static [Self] = &[Self::None, Self::Gru];
+    const WHAT: &'static str = "memory";
+    fn name(self) -> &'static str {
+        match self {
+            Self::None => "none",
+            Self::Gru => "gru",
+        }
+    }
+}
+
 /// `FromStr` (what clap parses with) and `name` for each closed set.
 macro_rules! named_from_str {
     ($($t:ty),*) => {$(
@@ -143,7 +154,7 @@ macro_rules! named_from_str {
         }
     )*};
 }
-named_from_str!(Preset, LossWeights, Fusion, LatentStd);
+named_from_str!(Preset, LossWeights, Fusion, LatentStd, Memory);
 
 impl Preset {
     /// The network sizes of this preset.
@@ -195,6 +206,8 @@ pub struct Recipe {
     pub modality: Modality,
     /// How each view meets the goal in the fusion.
     pub fusion: Fusion,
+    /// A recurrent state carried through each episode (`gru`), or none.
+    pub memory: Memory,
     pub loss: LossWeights,
     /// Overrides the loss weights' stop-class weight in the target checker's BCE.
     pub stop_weight: Option<f64>,
@@ -216,6 +229,7 @@ impl Default for Recipe {
             variant: Variant::Ours,
             modality: Modality::Depth,
             fusion: Fusion::Concat,
+            memory: Memory::None,
             loss: LossWeights::Reference,
             stop_weight: None,
             detach_neo_target: false,
@@ -275,6 +289,12 @@ impl Recipe {
                 r.expert_mix
             )));
         }
+        if self.memory.is_recurrent() && r.expert_states {
+            return Err(ModelError::Config(format!(
+                "memory {} needs trajectories, but rollout.expert_states trains on independent states; set rollout.expert_states to false",
+                self.memory.as_str()
+            )));
+        }
         if let Some(p) = r.near_probability
             && !(0.0..=1.0).contains(&p)
         {
@@ -294,6 +314,7 @@ impl Recipe {
             .with_latent_std(LatentStd::recorded(Some(self.latent_std)))
             .with_center_input(NetworkConfig::recorded_centering(self.center_input))
             .with_fusion(Fusion::recorded(self.fusion))
+            .with_memory(Memory::recorded(self.memory))
     }
 
     /// The named loss weights with the recipe's overrides.

@@ -39,6 +39,7 @@ fn a_segment_survives_the_wire() {
         max_payload_bytes: 1 << 20,
         max_steps: 64,
         max_observations: 400,
+        memory_width: 0,
     };
     for (i, segment) in segments.iter().enumerate() {
         for (_, steps) in split_by_scene(segment) {
@@ -77,4 +78,56 @@ fn a_segment_survives_the_wire() {
             }
         }
     }
+}
+
+#[test]
+fn a_recurrent_state_survives_the_wire_and_a_wrong_width_is_refused_by_name() {
+    let scene = corridor_with_images(12, 16);
+    let experts = SceneExperts::new(&scene, SuccessCriterion::default());
+    let config = RolloutConfig {
+        segments: 1,
+        segment_len: 6,
+        expert_mix: 1.0,
+        ..RolloutConfig::default()
+    };
+    let mut collector = Collector::new(
+        vec![(&scene, &experts)],
+        SamplerConfig::default(),
+        config,
+        3,
+    )
+    .unwrap();
+    struct Expert;
+    impl neonav_env::episode::Policy for Expert {
+        fn act(&mut self, _: &neonav_env::episode::StepInput<'_>) -> neonav_env::Action {
+            unreachable!("expert rollouts never ask a policy without memory")
+        }
+    }
+    let mut steps = collector.collect(&mut Expert).unwrap().remove(0).steps;
+    // What a recurrent worker records: no state where an episode begins, a state elsewhere.
+    for (i, s) in steps.iter_mut().enumerate() {
+        s.memory = (!s.episode_start).then(|| vec![i as f32 * 0.25, -1.5, 0.0, 3.0]);
+    }
+    assert!(steps[0].episode_start && steps.iter().any(|s| s.memory.is_some()));
+    let shard = seal(
+        &Sender::new("w-2"),
+        1,
+        &shard_data(&scene, &steps, 9, false),
+    );
+    let limits = |memory_width| Limits {
+        image_size: 16,
+        modality: Modality::Depth,
+        max_payload_bytes: 1 << 20,
+        max_steps: 64,
+        max_observations: 400,
+        memory_width,
+    };
+    let valid = validate(&shard, &limits(4)).unwrap();
+    for (got, want) in valid.steps.iter().zip(&steps) {
+        assert_eq!(got.memory, want.memory);
+        assert_eq!(got.episode_start, want.episode_start);
+    }
+    let err = validate(&shard, &limits(8)).unwrap_err();
+    assert!(err.field.ends_with("].memory"), "{err}");
+    assert!(err.message.contains("8"), "{err}");
 }

@@ -94,12 +94,14 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
             .await?;
         bar.finish_and_clear();
         println!(
-            "trained {} updates: {} shards from {} workers, {:.0} samples/s, starved {:.1}%",
+            "trained {} updates: {} shards from {} workers, {:.0} samples/s, starved {:.1}%, policy lag {:.1} versions (at most {})",
             st.step,
             st.shards_accepted,
             args.workers,
             st.samples_per_s,
-            100.0 * st.starved_fraction
+            100.0 * st.starved_fraction,
+            st.policy_lag,
+            st.policy_lag_max
         );
         let mut client = evaluator_client(&cluster.evaluator_url, &args.auth).await?;
         let job = answered(

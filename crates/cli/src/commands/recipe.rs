@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use clap::Args;
 use neonav_env::Modality;
-use neonav_model::config::{Fusion, LatentStd, Variant};
+use neonav_model::config::{Fusion, LatentStd, Memory, Variant};
 use neonav_model::recipe::{LossWeights, Preset, Recipe, parse_modality, parse_variant};
 
 /// The part of a recipe that shapes collection: what workers need.
@@ -31,6 +31,14 @@ pub struct RolloutArgs {
     /// view) instead of rollouts: segments × segment-len states per update.
     #[arg(long)]
     expert_states: bool,
+    /// Go on with each rollout stream's episode from one update to the next instead of
+    /// starting a fresh task for every segment (what a recurrent policy trains on).
+    #[arg(long)]
+    continue_episodes: bool,
+    /// Beside the rollout segments, this many expert-labelled states sampled around the
+    /// goals per update (each a segment of one step; default 0).
+    #[arg(long)]
+    sampled_states: Option<usize>,
 }
 
 impl RolloutArgs {
@@ -49,6 +57,10 @@ impl RolloutArgs {
             r.near_probability = Some(v);
         }
         r.expert_states |= self.expert_states;
+        r.continue_episodes |= self.continue_episodes;
+        if let Some(v) = self.sampled_states {
+            r.sampled_states = v;
+        }
     }
 }
 
@@ -93,6 +105,12 @@ pub struct RecipeArgs {
     /// resumed run must say the same.
     #[arg(long)]
     fusion: Option<Fusion>,
+    /// A recurrent state carried through each episode: `none` (the paper's reactive
+    /// policy, the default) or `gru` (a GRU cell over the fused feature and the previous
+    /// action, read by the controller). Needs rollouts, not --expert-states. Part of the
+    /// network: a resumed run must say the same.
+    #[arg(long)]
+    memory: Option<Memory>,
     /// Loss weights: `reference` (reconstruction 0.1, the default), `paper` (0.01) or
     /// `balanced` (reference, with the target checker's classes balanced). A resumed run
     /// keeps its checkpoint's.
@@ -147,6 +165,9 @@ impl RecipeArgs {
         }
         if let Some(v) = self.fusion {
             recipe.fusion = v;
+        }
+        if let Some(v) = self.memory {
+            recipe.memory = v;
         }
         if let Some(v) = self.loss {
             recipe.loss = v;

@@ -202,6 +202,7 @@ pub fn run_status(args: StatusArgs) -> Result<()> {
                     "policy_version": s.policy_version, "starved_fraction": s.starved_fraction,
                     "latest_checkpoint": s.latest_checkpoint, "variant": s.variant,
                     "preset": s.preset, "loss": loss,
+                    "policy_lag": s.policy_lag, "policy_lag_max": s.policy_lag_max,
                 })
             );
         } else {
@@ -224,8 +225,10 @@ pub fn run_status(args: StatusArgs) -> Result<()> {
                 s.replay_capacity_bytes as f64 / 1048576.0
             );
             println!(
-                "policy version {}, latest checkpoint {}",
+                "policy version {}, lag {:.1} versions (at most {}), latest checkpoint {}",
                 s.policy_version,
+                s.policy_lag,
+                s.policy_lag_max,
                 if s.latest_checkpoint.is_empty() {
                     "none"
                 } else {

@@ -18,7 +18,7 @@ use serde_json::json;
 use crate::commands::device::{DeviceKind, device};
 use crate::commands::recipe::RecipeArgs;
 use crate::progress;
-use crate::results::{EpisodeRow, metrics_table, write_episodes_csv};
+use crate::results::{EpisodeRow, metrics_table, path_table, write_episodes_csv};
 
 #[derive(Args)]
 pub struct TrainArgs {
@@ -284,6 +284,7 @@ fn report_evaluation(args: &EvalArgs, label: &str, results: &[EpisodeResult]) ->
         );
         let per_scene = summary.per_scene.iter().map(|(s, m)| (s.as_str(), m));
         println!("{}", metrics_table(per_scene, &summary.overall));
+        println!("{}", path_table(&summary));
     }
     Ok(())
 }

@@ -23,7 +23,8 @@ use crate::acting::decision::DecisionPlan;
 use crate::config::Fusion;
 use crate::error::{ModelError, Result};
 use crate::network::NeoNav;
-use crate::training::batch::one_hot;
+use crate::training::batch::{ImageSource, one_hot};
+use crate::training::pooled::PooledImages;
 
 /// The target checker's probability above which an agent stops, unless set otherwise.
 pub const DEFAULT_STOP_THRESHOLD: f32 = 0.5;
@@ -63,6 +64,12 @@ pub struct Agent<'m> {
     stop_threshold: f32,
     /// The packed heads, on flex; `None` runs decisions through the tensor operations.
     plan: Option<Arc<DecisionPlan>>,
+    /// The recurrent state the next decision continues from (`None`: an episode's first
+    /// step), for a network with memory.
+    memory: Option<Vec<f32>>,
+    /// Per scene name, pooled images to read instead of the scene's own (a pooled
+    /// encoder's training homes keep only those).
+    pooled: HashMap<String, &'m PooledImages>,
 }
 
 impl<'m> Agent<'m> {
@@ -108,7 +115,28 @@ impl<'m> Agent<'m> {
             greedy,
             stop_threshold: DEFAULT_STOP_THRESHOLD,
             plan,
+            memory: None,
+            pooled: HashMap::new(),
         }
+    }
+
+    /// Reads each scene's views from its pooled images in `pooled` (matched by name)
+    /// instead of the scene's own images: for homes whose images were dropped after
+    /// pooling. Only a pooled encoder of the same grid reads them right.
+    pub fn with_pooled_images(
+        mut self,
+        pooled: impl IntoIterator<Item = &'m PooledImages>,
+    ) -> Self {
+        self.pooled = pooled
+            .into_iter()
+            .map(|p| (ImageSource::name(p).to_string(), p))
+            .collect();
+        self
+    }
+
+    /// Forgets the recurrent state: the next decision is an episode's first.
+    pub fn reset_memory(&mut self) {
+        self.memory = None;
     }
 
     /// The target checker's probability above which the agent stops, in [0, 1).
@@ -133,13 +161,16 @@ impl<'m> Agent<'m> {
             .collect();
         missing.sort_unstable();
         missing.dedup();
-        let res = scene.observations.resolution;
-        let side = res.width as usize;
+        let source: &dyn ImageSource = match self.pooled.get(scene.name()) {
+            Some(pooled) => *pooled,
+            None => scene,
+        };
+        let side = source.resolution().width as usize;
         let c = self.modality.channels();
         for chunk in missing.chunks(FEATURE_BATCH) {
             let mut pixels = Vec::with_capacity(chunk.len() * c * side * side);
             for &v in chunk {
-                scene
+                source
                     .model_input_into(v, self.modality, &mut pixels)
                     .ok_or_else(|| {
                         ModelError::Data(format!(
@@ -206,7 +237,8 @@ impl<'m> Agent<'m> {
         views.iter().map(|v| entry[v].phi.clone()).collect()
     }
 
-    /// Controller logits and the target checker's stop probability for one decision.
+    /// Controller logits and the target checker's stop probability for one decision, from
+    /// the current recurrent state (which stays as it is: `decide` moves it on).
     pub fn evaluate(
         &mut self,
         scene: &Scene,
@@ -214,6 +246,32 @@ impl<'m> Agent<'m> {
         target_view: u32,
         previous: Option<Action>,
     ) -> Result<(Vec<f32>, Option<f32>)> {
+        let out = self.evaluate_step(scene, panorama, target_view, previous)?;
+        Ok((out.logits, out.stop))
+    }
+
+    /// `evaluate` for a step that is taken: the recurrent state moves on past it (as
+    /// `decide` moves it), for a caller that picks the action itself.
+    pub fn observe(
+        &mut self,
+        scene: &Scene,
+        panorama: [u32; 4],
+        target_view: u32,
+        previous: Option<Action>,
+    ) -> Result<(Vec<f32>, Option<f32>)> {
+        let out = self.evaluate_step(scene, panorama, target_view, previous)?;
+        self.memory = out.memory;
+        Ok((out.logits, out.stop))
+    }
+
+    /// `evaluate`, and the recurrent state after the step.
+    fn evaluate_step(
+        &mut self,
+        scene: &Scene,
+        panorama: [u32; 4],
+        target_view: u32,
+        previous: Option<Action>,
+    ) -> Result<StepOutcome> {
         let mut needed = panorama.to_vec();
         needed.push(target_view);
         self.cache_views(scene, &needed)?;
@@ -228,9 +286,18 @@ impl<'m> Agent<'m> {
         };
         if let Some(plan) = &self.plan {
             let current = &entry[&panorama[0]].controller_part;
-            let decision = plan.decide(&first_layer, current, previous.map(|a| a.id()), &eps)?;
-            let stop = decision.target_check.map(|t| stop_probability(&t));
-            return Ok((decision.logits, stop));
+            let decision = plan.step(
+                &first_layer,
+                current,
+                previous.map(|a| a.id()),
+                &eps,
+                self.memory.as_deref(),
+            )?;
+            return Ok(StepOutcome {
+                stop: decision.target_check.map(|t| stop_probability(&t)),
+                logits: decision.logits,
+                memory: decision.memory,
+            });
         }
         let first_layer =
             Tensor::<3>::from_data(TensorData::new(first_layer, [1, 4, f]), &self.device);
@@ -240,18 +307,38 @@ impl<'m> Agent<'m> {
         );
         let prev = one_hot(std::iter::once(previous.map(|a| a.id())), &self.device);
         let eps = Tensor::<2>::from_data(TensorData::new(eps, [1, f]), &self.device);
-        let (logits, target_check) = self.model.act_from_parts(current, first_layer, prev, eps);
+        let state = match &self.memory {
+            Some(state) if state.len() == f => Some(Tensor::<2>::from_data(
+                TensorData::new(state.clone(), [1, f]),
+                &self.device,
+            )),
+            Some(state) => {
+                return Err(ModelError::Data(format!(
+                    "a recurrent state of {} values for a memory of {f}",
+                    state.len()
+                )));
+            }
+            None => None,
+        };
+        let out = self
+            .model
+            .step_from_parts(current, first_layer, prev, eps, state);
         let read = |t: Tensor<2>| {
             t.into_data()
                 .try_into_vec::<f32>()
                 .map_err(|e| ModelError::Data(format!("{e:?}")))
         };
-        let logits = read(logits)?;
-        let stop = match target_check {
+        let logits = read(out.logits)?;
+        let stop = match out.target_check {
             Some(t) => Some(stop_probability(&read(t)?)),
             None => None,
         };
-        Ok((logits, stop))
+        let memory = out.memory.map(read).transpose()?;
+        Ok(StepOutcome {
+            logits,
+            stop,
+            memory,
+        })
     }
 
     /// fc1's output for the four views against the target [4F]: the sum of cached parts
@@ -300,7 +387,12 @@ impl<'m> Agent<'m> {
         target_view: u32,
         previous: Option<Action>,
     ) -> Result<Action> {
-        let (logits, stop) = self.evaluate(scene, panorama, target_view, previous)?;
+        let StepOutcome {
+            logits,
+            stop,
+            memory,
+        } = self.evaluate_step(scene, panorama, target_view, previous)?;
+        self.memory = memory;
         if let Some(p) = stop
             && p > self.stop_threshold
         {
@@ -320,6 +412,14 @@ impl<'m> Agent<'m> {
         };
         Ok(Action::from_id(choice).unwrap_or(Action::Stop))
     }
+}
+
+/// What one step's evaluation gives: controller logits, the target checker's stop
+/// probability, and the recurrent state after the step.
+struct StepOutcome {
+    logits: Vec<f32>,
+    stop: Option<f32>,
+    memory: Option<Vec<f32>>,
 }
 
 /// σ of the target checker's "reached" logit (its second).
@@ -345,6 +445,9 @@ pub fn sample_softmax(logits: &[f32], rng: &mut Rng) -> usize {
 
 impl Policy for Agent<'_> {
     fn act(&mut self, input: &StepInput<'_>) -> Action {
+        if input.step == 0 {
+            self.reset_memory();
+        }
         // A failure here means the scene lost its images mid-run; stopping ends the episode.
         self.decide(
             input.scene,
@@ -353,5 +456,17 @@ impl Policy for Agent<'_> {
             input.previous,
         )
         .unwrap_or(Action::Stop)
+    }
+
+    fn recurrent_state(&self) -> Option<Vec<f32>> {
+        self.memory.clone()
+    }
+
+    fn set_recurrent_state(&mut self, state: Option<Vec<f32>>) {
+        self.memory = state;
+    }
+
+    fn has_memory(&self) -> bool {
+        self.model.memory.is_some()
     }
 }

@@ -160,6 +160,72 @@ enum ControllerInput {
     Fused,
 }
 
+/// The recurrent cell packed for one step at a time (see `crate::layers::gru`).
+#[derive(Debug, Clone)]
+struct MemoryPlan {
+    /// [xx, one-hot previous] → the gates' input parts [r, z, n].
+    input: Dense,
+    /// h → the gates' hidden parts [r, z, n].
+    hidden: Dense,
+    /// The controller's first-layer rows that read the state (none for `td-a3c-il`, whose
+    /// controller takes [xx, h] whole).
+    controller_rows: Option<Dense>,
+}
+
+impl MemoryPlan {
+    fn of(model: &NeoNav) -> Result<Option<Self>> {
+        let Some(cell) = &model.memory else {
+            return Ok(None);
+        };
+        let f = model.feature;
+        let controller_rows = match model.variant {
+            Variant::TdA3cIl => None,
+            _ => Some(Dense::from_linear_rows(
+                first_controller_layer(model)?,
+                3 * f..4 * f,
+                false,
+            )?),
+        };
+        Ok(Some(Self {
+            input: Dense::from_linear(&cell.input)?,
+            hidden: Dense::from_linear(&cell.hidden)?,
+            controller_rows,
+        }))
+    }
+
+    fn size(&self) -> usize {
+        self.hidden.inputs
+    }
+
+    /// The state after a step from `state` (`None`: zeros) with fused feature `xx` and the
+    /// previous action.
+    fn step(&self, xx: &[f32], previous: Option<usize>, state: Option<&[f32]>) -> Vec<f32> {
+        let n = self.size();
+        let zeros;
+        let h = match state {
+            Some(h) => h,
+            None => {
+                zeros = vec![0.0f32; n];
+                &zeros
+            }
+        };
+        let mut x = Vec::with_capacity(xx.len() + NUM_ACTIONS);
+        x.extend_from_slice(xx);
+        x.extend((0..NUM_ACTIONS).map(|a| (Some(a) == previous) as u8 as f32));
+        let gi = self.input.forward(&x, false);
+        let gh = self.hidden.forward(h, false);
+        let sigmoid = |v: f32| 1.0 / (1.0 + (-v).exp());
+        (0..n)
+            .map(|k| {
+                let r = sigmoid(gi[k] + gh[k]);
+                let z = sigmoid(gi[n + k] + gh[n + k]);
+                let candidate = (gi[2 * n + k] + r * gh[2 * n + k]).tanh();
+                candidate + z * (h[k] - candidate)
+            })
+            .collect()
+    }
+}
+
 /// The heads of one network, packed for decisions on the CPU.
 #[derive(Debug, Clone)]
 pub struct DecisionPlan {
@@ -175,6 +241,8 @@ pub struct DecisionPlan {
     /// The fusion's whole first layer, for `Fusion::Compare`, which cannot be split into
     /// cached view and target parts (see `NeoNav::fuse_view_part`).
     compare_fuse1: Option<Dense>,
+    /// The recurrent cell, for a network with memory.
+    memory: Option<MemoryPlan>,
 }
 
 /// The fusion's first-layer input for each of `views` (φ, `feature` values each) against
@@ -198,6 +266,8 @@ pub fn fusion_input(fusion: Fusion, views: &[f32], target: &[f32]) -> Vec<f32> {
 pub struct Decision {
     pub logits: Vec<f32>,
     pub target_check: Option<Vec<f32>>,
+    /// The recurrent state after this step, for a network with memory.
+    pub memory: Option<Vec<f32>>,
 }
 
 /// The controller's first layer, which the plans split by the part of the input each
@@ -305,6 +375,11 @@ impl DecisionPlan {
             .then(|| Dense::from_linear(&model.fuse1))
             .transpose()?;
         layers.extend(&compare_fuse1);
+        let memory = MemoryPlan::of(model)?;
+        if let Some(m) = &memory {
+            layers.extend([&m.input, &m.hidden]);
+            layers.extend(&m.controller_rows);
+        }
         let largest_layer = layers.iter().map(|l| l.weight.len()).max().unwrap_or(0);
         Ok(Self {
             feature: f,
@@ -314,7 +389,13 @@ impl DecisionPlan {
             controller,
             target_check,
             compare_fuse1,
+            memory,
         })
+    }
+
+    /// The width of the recurrent state a step takes and gives (`None`: no memory).
+    pub fn memory_size(&self) -> Option<usize> {
+        self.memory.as_ref().map(MemoryPlan::size)
     }
 
     /// fc1's output for the four views [4F] against the target [F] (before its ReLU), for a
@@ -340,12 +421,35 @@ impl DecisionPlan {
         previous: Option<usize>,
         eps: &[f32],
     ) -> Result<Decision> {
+        self.step(fuse_first_layer, controller_view_part, previous, eps, None)
+    }
+
+    /// `decide` for one step of an episode, the recurrent state continuing from `state`
+    /// (`None`: an episode's first step, zeros); `Decision::memory` is the state after it.
+    /// A plan without memory ignores `state`.
+    pub fn step(
+        &self,
+        fuse_first_layer: &[f32],
+        controller_view_part: &[f32],
+        previous: Option<usize>,
+        eps: &[f32],
+        state: Option<&[f32]>,
+    ) -> Result<Decision> {
         let f = self.feature;
         if fuse_first_layer.len() != 4 * f || eps.len() != f {
             return Err(ModelError::Data(format!(
                 "a decision takes 4×{f} fusion values and {f} noise values, got {} and {}",
                 fuse_first_layer.len(),
                 eps.len()
+            )));
+        }
+        if let (Some(memory), Some(state)) = (&self.memory, state)
+            && state.len() != memory.size()
+        {
+            return Err(ModelError::Data(format!(
+                "a recurrent state of {} values for a memory of {}",
+                state.len(),
+                memory.size()
             )));
         }
         let body = || {
@@ -360,11 +464,15 @@ impl DecisionPlan {
                     .as_ref()
                     .map(|chain| chain.forward(xx.clone()))
             };
-            let logits = || self.controller_logits(&xx, controller_view_part, previous, eps);
+            let memory = self.memory.as_ref().map(|m| m.step(&xx, previous, state));
+            let logits = || {
+                self.controller_logits(&xx, controller_view_part, previous, eps, memory.as_deref())
+            };
             let (target_check, logits) = both(self.parallel(), target_check, logits);
             Ok(Decision {
                 logits: logits?,
                 target_check,
+                memory,
             })
         };
         // With threads the whole decision runs on the pool: a caller outside it hands over
@@ -387,6 +495,7 @@ impl DecisionPlan {
         view_part: &[f32],
         previous: Option<usize>,
         eps: &[f32],
+        memory: Option<&[f32]>,
     ) -> Result<Vec<f32>> {
         let ControllerInput::Split {
             middle,
@@ -394,7 +503,9 @@ impl DecisionPlan {
             previous_rows,
         } = &self.input
         else {
-            return Ok(self.controller.forward(xx.to_vec()));
+            let mut input = xx.to_vec();
+            input.extend_from_slice(memory.unwrap_or_default());
+            return Ok(self.controller.forward(input));
         };
         let middle = match middle.as_ref() {
             ControllerMiddle::Imagined(im) => {
@@ -423,6 +534,17 @@ impl DecisionPlan {
             )));
         }
         let mut first = middle_weights.forward(&middle, false);
+        let memory_part = self
+            .memory
+            .as_ref()
+            .and_then(|m| m.controller_rows.as_ref())
+            .zip(memory)
+            .map(|(rows, state)| rows.forward(state, false));
+        if let Some(part) = &memory_part {
+            for (v, m) in first.iter_mut().zip(part) {
+                *v += m;
+            }
+        }
         for ((v, c), p) in first.iter_mut().zip(view_part).zip(previous_part) {
             *v = (*v + c + p).max(0.0);
         }

@@ -52,6 +52,8 @@ pub fn diagnose(
     stride: usize,
 ) -> Result<Diagnosis> {
     let stride = stride.max(1);
+    // Each (view, target) pair is probed as an episode's first step.
+    agent.reset_memory();
     let mut d = Diagnosis::default();
     let mut feats: Vec<Vec<f32>> = Vec::new();
     let (mut p_in, mut p_out, mut optimal, mut blind_optimal) = (0.0, 0.0, 0usize, 0usize);
@@ -194,6 +196,7 @@ pub fn probe_rollouts(
         let target_view = scene.target(task.target).view;
         // Per-task seeds (for the latent noise too), as in evaluation.
         agent.reseed(mix_seed(&[seed, task.id as u64]));
+        agent.reset_memory();
         let mut rng = Rng::new(mix_seed(&[seed, task.id as u64, 2]));
         // The walk goes on past its first entry, so that the target checker is scored on
         // steps inside the region too. Returns the number of moves before the first entry.
@@ -216,7 +219,7 @@ pub fn probe_rollouts(
             let panorama = scene
                 .panorama(view)
                 .ok_or_else(|| ModelError::Data(format!("view {view} has no panorama")))?;
-            let (logits, stop) = agent.evaluate(scene, panorama, target_view, previous)?;
+            let (logits, stop) = agent.observe(scene, panorama, target_view, previous)?;
             if let Some(p) = stop {
                 stop_scores.push((expert.in_success_region(view), p));
             }

@@ -3,6 +3,7 @@
 
 pub mod conv;
 pub mod encoder;
+pub mod gru;
 pub mod im2col;
 pub mod init;
 pub mod linear;

@@ -9,6 +9,7 @@ use neonav_env::scene::{Modality, Resolution, Scene};
 
 use crate::config::NetworkConfig;
 use crate::error::{ModelError, Result};
+use crate::memory::{SegmentRows, Sequences};
 use crate::training::loss::Labels;
 use crate::training::rollouts::Step;
 
@@ -27,6 +28,47 @@ pub struct Batch {
     pub label_onehot: Tensor<2>,
     pub labels: Labels,
     pub size: usize,
+    /// How the rows form segments of consecutive steps, for a network with memory
+    /// (`None`: every row stands alone). Set only by `in_segments`, which checks that
+    /// they cover the batch's rows.
+    sequences: Option<Sequences>,
+}
+
+impl Batch {
+    /// The segments the rows form, when read as segments.
+    pub fn sequences(&self) -> Option<&Sequences> {
+        self.sequences.as_ref()
+    }
+
+    /// The batch with its rows read as segments of `lengths` consecutive steps (in row
+    /// order, as `steps` are), each unrolled from its first step's stored state.
+    pub fn in_segments(
+        mut self,
+        steps: &[&Step],
+        lengths: &[usize],
+        width: usize,
+        device: &Device,
+    ) -> Result<Self> {
+        if lengths.iter().sum::<usize>() != steps.len() {
+            return Err(ModelError::Data(format!(
+                "segments of {} steps in all for a batch of {}",
+                lengths.iter().sum::<usize>(),
+                steps.len()
+            )));
+        }
+        let starts: Vec<bool> = steps.iter().map(|s| s.episode_start).collect();
+        let mut segments = Vec::with_capacity(lengths.len());
+        let mut first = 0;
+        for &len in lengths {
+            segments.push(SegmentRows {
+                initial: steps.get(first).and_then(|s| s.memory.as_deref()),
+                episode_starts: &starts[first..first + len],
+            });
+            first += len;
+        }
+        self.sequences = Some(Sequences::new(&segments, width, device)?);
+        Ok(self)
+    }
 }
 
 pub fn one_hot(actions: impl Iterator<Item = Option<usize>>, device: &Device) -> Tensor<2> {
@@ -162,6 +204,7 @@ pub fn make_batch<S: ImageSource>(
             ),
         },
         size: b,
+        sequences: None,
     })
 }
 
@@ -200,5 +243,6 @@ pub fn random_batch(cfg: &NetworkConfig, b: usize, device: &Device) -> Batch {
             ),
         },
         size: b,
+        sequences: None,
     }
 }

@@ -41,6 +41,13 @@ pub struct Step {
     pub distance: u32,
     /// The action that was executed.
     pub executed: Action,
+    /// An episode begins at this step (a recurrent state is zeroed before it).
+    #[serde(default)]
+    pub episode_start: bool,
+    /// The acting policy's recurrent state before this step, when it has one: where a
+    /// segment that begins here starts its unroll in training.
+    #[serde(default)]
+    pub memory: Option<Vec<f32>>,
 }
 
 /// Consecutive steps of one trajectory (a new one begins inside it when the first ends
@@ -69,6 +76,18 @@ pub struct RolloutConfig {
     /// success region, the rest uniform within `MAX_STATE_ACTIONS`.
     #[serde(default)]
     pub expert_states: bool,
+    /// Go on with each stream's episode from one update's segment to the next, instead of
+    /// starting a fresh task for every segment: a recurrent policy then trains on the
+    /// states of long episodes (where it has wandered, and must remember it), each segment
+    /// from the state it was acted with.
+    #[serde(default)]
+    pub continue_episodes: bool,
+    /// Beside the rollout segments, this many expert-labelled states sampled around the
+    /// goals (as `expert_states` draws them), each a segment of one step that begins an
+    /// episode: the breadth of sampled states (every one a new home, goal and view) with the
+    /// trajectories a recurrent policy needs.
+    #[serde(default)]
+    pub sampled_states: usize,
 }
 
 /// Sampled states lie at most this many actions from the success region (the test tasks'
@@ -88,6 +107,8 @@ impl Default for RolloutConfig {
             max_episode_actions: neonav_env::episode::MAX_ACTIONS,
             near_probability: None,
             expert_states: false,
+            continue_episodes: false,
+            sampled_states: 0,
         }
     }
 }
@@ -99,6 +120,8 @@ struct Stream {
     view: u32,
     previous: Option<Action>,
     actions: usize,
+    /// The policy's recurrent state before the stream's next step.
+    memory: Option<Vec<f32>>,
 }
 
 /// Relabels one executed step (the rule in the module doc).
@@ -157,6 +180,8 @@ pub fn relabel(
         stop: distance == 0,
         distance,
         executed,
+        episode_start: previous.is_none(),
+        memory: None,
     })
 }
 
@@ -252,7 +277,7 @@ impl<'a> Collector<'a> {
             .rng
             .chance(6.0 / 7.0)
             .then(|| Action::MOVES[self.rng.below(Action::MOVES.len())]);
-        relabel(
+        let mut step = relabel(
             scene,
             experts,
             scene_index,
@@ -260,7 +285,10 @@ impl<'a> Collector<'a> {
             view,
             previous,
             executed,
-        )
+        )?;
+        // A sampled state stands alone: nothing was remembered before it.
+        step.episode_start = true;
+        Ok(step)
     }
 
     fn fresh(sampler: &TaskSampler<'_>, rng: &mut Rng) -> Stream {
@@ -271,6 +299,7 @@ impl<'a> Collector<'a> {
             view: start,
             previous: None,
             actions: 0,
+            memory: None,
         }
     }
 
@@ -281,13 +310,20 @@ impl<'a> Collector<'a> {
     /// One segment per stream, `segment_len` steps each. Every segment starts a freshly
     /// sampled task, as the reference trains on short trajectories from new starts: so the
     /// sampler's share of near-goal starts (and with it of stop labels) reaches the batches.
+    /// With `continue_episodes` each stream goes on where its last segment ended instead.
+    ///
+    /// A policy with memory acts at every step, also where the expert's action is
+    /// executed, so that its state has seen the whole episode; each stream keeps its own
+    /// state, and each step records the state it was acted from.
     pub fn collect(&mut self, policy: &mut dyn Policy) -> Result<Vec<Segment>> {
         if self.config.expert_states {
             return self.collect_states();
         }
         let mut segments = Vec::with_capacity(self.streams.len());
         for s in 0..self.streams.len() {
-            self.streams[s] = Self::fresh(&self.sampler, &mut self.rng);
+            if !self.config.continue_episodes {
+                self.streams[s] = Self::fresh(&self.sampler, &mut self.rng);
+            }
             let mut steps = Vec::with_capacity(self.config.segment_len);
             for _ in 0..self.config.segment_len {
                 let st = self.streams[s].clone();
@@ -298,12 +334,8 @@ impl<'a> Collector<'a> {
                 let target_view = scene.target(st.target).view;
                 let use_expert =
                     self.config.expert_mix > 0.0 && self.rng.chance(self.config.expert_mix);
-                let executed = if use_expert {
-                    let set = experts.target(st.target).optimal_actions(st.view);
-                    set.iter()
-                        .nth(self.rng.below(set.len().max(1)))
-                        .unwrap_or(Action::Stop)
-                } else {
+                let policy_action = (!use_expert || policy.has_memory()).then(|| {
+                    policy.set_recurrent_state(st.memory.clone());
                     policy.act(&StepInput {
                         scene,
                         panorama,
@@ -311,8 +343,17 @@ impl<'a> Collector<'a> {
                         previous: st.previous,
                         step: st.actions,
                     })
+                });
+                let executed = match policy_action {
+                    Some(action) if !use_expert => action,
+                    _ => {
+                        let set = experts.target(st.target).optimal_actions(st.view);
+                        set.iter()
+                            .nth(self.rng.below(set.len().max(1)))
+                            .unwrap_or(Action::Stop)
+                    }
                 };
-                let step = relabel(
+                let mut step = relabel(
                     scene,
                     experts,
                     st.scene,
@@ -321,8 +362,11 @@ impl<'a> Collector<'a> {
                     st.previous,
                     executed,
                 )?;
+                step.episode_start = st.actions == 0;
+                step.memory = st.memory;
                 steps.push(step);
                 let stream = &mut self.streams[s];
+                stream.memory = policy_action.and_then(|_| policy.recurrent_state());
                 stream.actions += 1;
                 if executed == Action::Stop || stream.actions >= self.config.max_episode_actions {
                     *stream = Self::fresh(&self.sampler, &mut self.rng);
@@ -334,6 +378,11 @@ impl<'a> Collector<'a> {
                 }
             }
             segments.push(Segment { steps });
+        }
+        for _ in 0..self.config.sampled_states {
+            segments.push(Segment {
+                steps: vec![self.sample_state()?],
+            });
         }
         Ok(segments)
     }

@@ -197,9 +197,14 @@ pub fn train(
         let span = tracing::info_span!("step", step = trainer.step + 1);
         let _guard = span.enter();
         let started = Instant::now();
-        let segments = collect_segments(&mut collector, &trainer, &plain, opts)?;
+        let segments = collect_segments(&mut collector, &trainer, &plain, opts, &data.pooled)?;
         let steps: Vec<&Step> = segments.iter().flat_map(|s| s.steps.iter()).collect();
-        let stats = trainer.update(&images.batch(&steps, device)?);
+        let mut batch = images.batch(&steps, device)?;
+        if network.memory().is_recurrent() {
+            let lengths: Vec<usize> = segments.iter().map(|s| s.steps.len()).collect();
+            batch = batch.in_segments(&steps, &lengths, network.feature, device)?;
+        }
+        let stats = trainer.update(&batch);
         let samples_per_s = steps.len() as f64 / started.elapsed().as_secs_f64();
         if !stats.loss.total.is_finite() {
             return Err(ModelError::Data(format!(
@@ -250,12 +255,14 @@ pub fn train(
 }
 
 /// One update's states: expert-labelled states sampled around the goals, or rollouts of
-/// the current policy (an inference copy, on `plain`) relabelled by the expert.
+/// the current policy (an inference copy, on `plain`, reading the homes' pooled images
+/// where the run keeps only those) relabelled by the expert.
 fn collect_segments(
     collector: &mut Collector,
     trainer: &Trainer,
     plain: &Device,
     opts: &TrainOptions,
+    pooled: &[PooledImages],
 ) -> Result<Vec<Segment>> {
     if opts.recipe.rollout.expert_states {
         return collector.collect_states();
@@ -263,7 +270,8 @@ fn collect_segments(
     let inference = trainer.model.valid();
     let modality = trainer.network.modality;
     let seed = mix_seed(&[opts.seed, trainer.step, 2]);
-    let mut agent = Agent::new(&inference, plain, modality, seed, false)?;
+    let mut agent =
+        Agent::new(&inference, plain, modality, seed, false)?.with_pooled_images(pooled);
     collector.collect(&mut agent)
 }
 

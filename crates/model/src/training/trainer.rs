@@ -85,7 +85,8 @@ pub fn rmsprop(cfg: &OptimConfig) -> ModuleOptimizer {
         .init()
 }
 
-/// Forward pass of a training batch; returns the outputs and φ(x_{t+1}).
+/// Forward pass of a training batch; returns the outputs and φ(x_{t+1}). A batch read as
+/// segments unrolls a recurrent state through them.
 pub fn forward_batch(model: &NeoNav, batch: &Batch) -> (Outputs, Tensor<2>) {
     let feats = model.phi.forward(batch.images.clone());
     let f = model.feature;
@@ -99,12 +100,15 @@ pub fn forward_batch(model: &NeoNav, batch: &Batch) -> (Outputs, Tensor<2>) {
     let device = views.device();
     let eps = Tensor::random([b, f], Distribution::Normal(0.0, 1.0), &device);
     let eps_prior = Tensor::random([b, f], Distribution::Normal(0.0, 1.0), &device);
-    let out = model.heads(
+    let label = Some((batch.label_onehot.clone(), eps_prior));
+    // `Batch::in_segments` made the sequences for exactly this batch's rows.
+    let out = model.heads_with_state(
         views,
         target,
         batch.previous.clone(),
         eps,
-        Some((batch.label_onehot.clone(), eps_prior)),
+        label,
+        batch.sequences(),
     );
     (out, next)
 }

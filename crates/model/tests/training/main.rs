@@ -17,8 +17,13 @@ use neonav_model::training::rollouts::relabel;
 use neonav_model::training::run::{TrainOptions, checkpoints_dir, train};
 use neonav_model::training::trainer::{OptimConfig, Trainer};
 
+#[path = "../common/mod.rs"]
+mod common;
+use common::Perturb;
+
 mod acting;
 mod checkpoints;
+mod memory;
 mod rollouts;
 mod runs;
 

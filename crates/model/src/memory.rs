@@ -1,0 +1,155 @@
+//! The recurrent state unrolled over a training batch.
+//!
+//! A batch of a recurrent model is made of segments: runs of consecutive steps of one
+//! trajectory, laid one after the other in the batch's rows. Each segment starts from the
+//! state the acting policy carried into its first step (stored with the step by whoever
+//! acted: the collector, a worker), so that a segment taken from the middle of an episode
+//! is trained from where the episode was, and gradients stop there (truncated
+//! back-propagation through time). Inside a segment a new episode may begin; the state is
+//! zeroed before such a step.
+//!
+//! The unroll runs time-major: at step t, one GRU call for every segment still running.
+//! Segments are sorted longest first, so those still running are a prefix of the state
+//! tensor and each step narrows and concatenates instead of scattering.
+
+use burn::tensor::{Device, Int, Tensor, TensorData};
+
+use crate::error::{ModelError, Result};
+use crate::layers::gru::GruCell;
+
+/// One segment of a batch, in row order.
+#[derive(Debug, Clone, Copy)]
+pub struct SegmentRows<'a> {
+    /// The state before the first step (`None`: zeros).
+    pub initial: Option<&'a [f32]>,
+    /// Per step, whether an episode begins there (the state is zeroed before it).
+    pub episode_starts: &'a [bool],
+}
+
+/// How a batch's rows form segments, ready for [`unroll`].
+#[derive(Debug, Clone)]
+pub struct Sequences {
+    /// The state before each segment's first step, longest segment first, [S, H].
+    initial: Tensor<2>,
+    /// Per time step: the batch rows of the segments still running, and 1 (carry) or 0
+    /// (an episode begins: reset) for each of them as a column [n_t, 1].
+    steps: Vec<(Tensor<1, Int>, Tensor<2>)>,
+    /// For each batch row, its place in the outputs concatenated time step by time step.
+    order: Tensor<1, Int>,
+    rows: usize,
+}
+
+impl Sequences {
+    /// The layout of `segments` (rows consecutive, in order) with states of `width`.
+    pub fn new(segments: &[SegmentRows<'_>], width: usize, device: &Device) -> Result<Self> {
+        if segments.is_empty() {
+            return Err(ModelError::Data(
+                "a recurrent batch needs at least one segment".into(),
+            ));
+        }
+        let mut first_row = Vec::with_capacity(segments.len());
+        let mut rows = 0usize;
+        for segment in segments {
+            if segment.episode_starts.is_empty() {
+                return Err(ModelError::Data(
+                    "a segment of the batch has no steps".into(),
+                ));
+            }
+            if let Some(state) = segment.initial
+                && state.len() != width
+            {
+                return Err(ModelError::Data(format!(
+                    "a segment's recurrent state has {} values, the network's has {width}",
+                    state.len()
+                )));
+            }
+            first_row.push(rows);
+            rows += segment.episode_starts.len();
+        }
+        let mut by_length: Vec<usize> = (0..segments.len()).collect();
+        by_length.sort_by_key(|&s| std::cmp::Reverse(segments[s].episode_starts.len()));
+        let mut initial = Vec::with_capacity(segments.len() * width);
+        for &s in &by_length {
+            let seg = &segments[s];
+            match seg.initial {
+                Some(state) if !seg.episode_starts[0] => initial.extend_from_slice(state),
+                _ => initial.extend(std::iter::repeat_n(0.0, width)),
+            }
+        }
+        let longest = by_length
+            .first()
+            .map_or(0, |&s| segments[s].episode_starts.len());
+        let mut order = vec![0i64; rows];
+        let mut placed = 0i64;
+        let mut steps = Vec::with_capacity(longest);
+        for t in 0..longest {
+            let running: Vec<usize> = by_length
+                .iter()
+                .copied()
+                .take_while(|&s| segments[s].episode_starts.len() > t)
+                .collect();
+            let mut batch_rows = Vec::with_capacity(running.len());
+            let mut keep = Vec::with_capacity(running.len());
+            for &s in &running {
+                let row = first_row[s] + t;
+                batch_rows.push(row as i64);
+                keep.push(if segments[s].episode_starts[t] {
+                    0.0
+                } else {
+                    1.0
+                });
+                order[row] = placed;
+                placed += 1;
+            }
+            let n = running.len();
+            steps.push((
+                Tensor::<1, Int>::from_data(TensorData::new(batch_rows, [n]), device),
+                Tensor::<2>::from_data(TensorData::new(keep, [n, 1]), device),
+            ));
+        }
+        Ok(Self {
+            initial: Tensor::from_data(TensorData::new(initial, [segments.len(), width]), device),
+            steps,
+            order: Tensor::from_data(TensorData::new(order, [rows]), device),
+            rows,
+        })
+    }
+
+    /// Each row a segment of its own that begins an episode: the state is zero everywhere.
+    pub fn independent(rows: usize, width: usize, device: &Device) -> Result<Self> {
+        let starts = vec![true; rows];
+        let segments: Vec<SegmentRows<'_>> = starts
+            .chunks(1)
+            .map(|s| SegmentRows {
+                initial: None,
+                episode_starts: s,
+            })
+            .collect();
+        Self::new(&segments, width, device)
+    }
+
+    /// Rows of the batch this layout covers.
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+}
+
+/// The state after every row's step, [N, H], from the cell's inputs per row [N, I].
+pub fn unroll(cell: &GruCell, inputs: Tensor<2>, sequences: &Sequences) -> Tensor<2> {
+    let mut state = sequences.initial.clone();
+    let segments = state.dims()[0];
+    let mut outputs = Vec::with_capacity(sequences.steps.len());
+    for (rows, keep) in &sequences.steps {
+        let running = rows.dims()[0];
+        let x = inputs.clone().select(0, rows.clone());
+        let carried = state.clone().narrow(0, 0, running) * keep.clone();
+        let next = cell.forward(x, carried);
+        outputs.push(next.clone());
+        state = if running < segments {
+            Tensor::cat(vec![next, state.narrow(0, running, segments - running)], 0)
+        } else {
+            next
+        };
+    }
+    Tensor::cat(outputs, 0).select(0, sequences.order.clone())
+}
