@@ -181,22 +181,11 @@ fn the_recipe_trains_exports_and_fine_tunes_through_the_learner_and_workers() {
     assert!(out.contains("overall"), "{out}");
     // Without --recipe, cluster local starts from the shipped model's recipe, the flags on
     // top, and hands every process that one file.
-    let handed: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(dir.path().join("cluster/recipe.json")).unwrap())
-            .unwrap();
+    let (handed, meta) = cluster_recipe_and_newest_meta(&dir.path().join("cluster"));
     assert_eq!(handed["stop_weight"], 2.0, "{handed}");
     assert_eq!(handed["optim"]["learning_rate"], 1e-3, "{handed}");
     assert_eq!(handed["rollout"]["segments"], 8, "{handed}");
     assert_eq!(handed["preset"], "tiny-pooled", "{handed}");
-    let checkpoints = dir.path().join("cluster/learner/checkpoints");
-    let newest = std::fs::read_dir(&checkpoints)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.join("meta.json").is_file())
-        .max()
-        .expect("a checkpoint");
-    let meta: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(newest.join("meta.json")).unwrap()).unwrap();
     assert_eq!(meta["network"]["fusion"], "compare");
     assert_eq!(meta["network"]["modality"], "rgb-d");
     assert!(meta["step"].as_u64().unwrap() >= 3, "{meta}");
@@ -238,18 +227,10 @@ fn the_recurrent_recipe_trains_through_the_learner_and_workers() {
         "2",
     ]);
     assert!(out.contains("overall"), "{out}");
-    let handed: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(cluster.join("recipe.json")).unwrap()).unwrap();
+    assert!(out.contains("policy lag"), "{out}");
+    let (handed, meta) = cluster_recipe_and_newest_meta(&cluster);
     assert_eq!(handed["memory"], "gru", "{handed}");
     assert_eq!(handed["rollout"]["continue_episodes"], true, "{handed}");
-    let newest = std::fs::read_dir(cluster.join("learner/checkpoints"))
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.join("meta.json").is_file())
-        .max()
-        .expect("a checkpoint");
-    let meta: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(newest.join("meta.json")).unwrap()).unwrap();
     assert_eq!(meta["network"]["memory"], "gru", "{meta}");
     assert!(meta["step"].as_u64().unwrap() >= 3, "{meta}");
     // Memory cannot train on independent states: refused before anything starts.
@@ -266,4 +247,22 @@ fn the_recurrent_recipe_trains_through_the_learner_and_workers() {
         "--expert-states",
     ]);
     assert!(err.contains("expert_states"), "{err}");
+}
+
+/// The recipe `cluster local` handed its processes in `run`, and the `meta.json` of the
+/// learner's newest checkpoint there.
+fn cluster_recipe_and_newest_meta(run: &Path) -> (serde_json::Value, serde_json::Value) {
+    let read = |path: &Path| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap()
+    };
+    let newest = std::fs::read_dir(run.join("learner/checkpoints"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.join("meta.json").is_file())
+        .max()
+        .expect("a checkpoint");
+    (
+        read(&run.join("recipe.json")),
+        read(&newest.join("meta.json")),
+    )
 }

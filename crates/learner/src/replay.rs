@@ -332,7 +332,7 @@ impl Replay {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     fn replay() -> Replay {
@@ -344,7 +344,8 @@ mod tests {
         )
     }
 
-    fn shard(worker_id: &str, incarnation: u64, sequence: u64) -> ValidShard {
+    /// An empty shard of one 1×1 observation's size from `worker_id`, acted by the expert.
+    pub(crate) fn shard(worker_id: &str, incarnation: u64, sequence: u64) -> ValidShard {
         ValidShard {
             worker_id: worker_id.into(),
             incarnation,

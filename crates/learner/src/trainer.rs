@@ -293,21 +293,9 @@ mod tests {
     use super::*;
 
     fn shard(policy_version: u64) -> Arc<ValidShard> {
-        Arc::new(ValidShard {
-            worker_id: "w".into(),
-            incarnation: 1,
-            sequence: policy_version,
-            policy_version,
-            scene: "s".into(),
-            resolution: neonav_env::scene::Resolution {
-                width: 1,
-                height: 1,
-            },
-            max_depth_m: 1.0,
-            observations: Vec::new(),
-            steps: Vec::new(),
-            bytes: 0,
-        })
+        let mut shard = crate::replay::tests::shard("w", 1, policy_version);
+        shard.policy_version = policy_version;
+        Arc::new(shard)
     }
 
     #[test]

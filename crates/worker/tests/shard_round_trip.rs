@@ -6,16 +6,21 @@ use neonav_env::tasks::SamplerConfig;
 use neonav_env::testing::corridor_with_images;
 use neonav_learner::validate::{Limits, validate};
 use neonav_model::training::batch::ImageSource;
-use neonav_model::training::rollouts::{Collector, RolloutConfig};
+use neonav_model::training::rollouts::{Collector, RolloutConfig, Segment};
 use neonav_worker::shard::{Sender, seal, shard_data, split_by_scene};
 
-#[test]
-fn a_segment_survives_the_wire() {
+/// `segments` expert rollout segments of `segment_len` steps on a corridor of 12 with
+/// 16×16 images, and the corridor.
+fn expert_segments(
+    segments: usize,
+    segment_len: usize,
+    seed: u64,
+) -> (neonav_env::Scene, Vec<Segment>) {
     let scene = corridor_with_images(12, 16);
     let experts = SceneExperts::new(&scene, SuccessCriterion::default());
     let config = RolloutConfig {
-        segments: 3,
-        segment_len: 8,
+        segments,
+        segment_len,
         expert_mix: 1.0,
         ..RolloutConfig::default()
     };
@@ -23,24 +28,35 @@ fn a_segment_survives_the_wire() {
         vec![(&scene, &experts)],
         SamplerConfig::default(),
         config,
-        7,
+        seed,
     )
     .unwrap();
     struct Never;
     impl neonav_env::episode::Policy for Never {
         fn act(&mut self, _: &neonav_env::episode::StepInput<'_>) -> neonav_env::Action {
-            unreachable!("expert rollouts never ask the policy")
+            unreachable!("expert rollouts never ask a policy without memory")
         }
     }
     let segments = collector.collect(&mut Never).unwrap();
-    let limits = Limits {
+    (scene, segments)
+}
+
+/// What a learner of 16×16 depth images with a recurrent state of `memory_width` accepts.
+fn limits(memory_width: usize) -> Limits {
+    Limits {
         image_size: 16,
         modality: Modality::Depth,
         max_payload_bytes: 1 << 20,
         max_steps: 64,
         max_observations: 400,
-        memory_width: 0,
-    };
+        memory_width,
+    }
+}
+
+#[test]
+fn a_segment_survives_the_wire() {
+    let (scene, segments) = expert_segments(3, 8, 7);
+    let limits = limits(0);
     for (i, segment) in segments.iter().enumerate() {
         for (_, steps) in split_by_scene(segment) {
             let data = shard_data(&scene, steps, 4, false);
@@ -82,28 +98,8 @@ fn a_segment_survives_the_wire() {
 
 #[test]
 fn a_recurrent_state_survives_the_wire_and_a_wrong_width_is_refused_by_name() {
-    let scene = corridor_with_images(12, 16);
-    let experts = SceneExperts::new(&scene, SuccessCriterion::default());
-    let config = RolloutConfig {
-        segments: 1,
-        segment_len: 6,
-        expert_mix: 1.0,
-        ..RolloutConfig::default()
-    };
-    let mut collector = Collector::new(
-        vec![(&scene, &experts)],
-        SamplerConfig::default(),
-        config,
-        3,
-    )
-    .unwrap();
-    struct Expert;
-    impl neonav_env::episode::Policy for Expert {
-        fn act(&mut self, _: &neonav_env::episode::StepInput<'_>) -> neonav_env::Action {
-            unreachable!("expert rollouts never ask a policy without memory")
-        }
-    }
-    let mut steps = collector.collect(&mut Expert).unwrap().remove(0).steps;
+    let (scene, mut segments) = expert_segments(1, 6, 3);
+    let mut steps = segments.remove(0).steps;
     // What a recurrent worker records: no state where an episode begins, a state elsewhere.
     for (i, s) in steps.iter_mut().enumerate() {
         s.memory = (!s.episode_start).then(|| vec![i as f32 * 0.25, -1.5, 0.0, 3.0]);
@@ -114,14 +110,6 @@ fn a_recurrent_state_survives_the_wire_and_a_wrong_width_is_refused_by_name() {
         1,
         &shard_data(&scene, &steps, 9, false),
     );
-    let limits = |memory_width| Limits {
-        image_size: 16,
-        modality: Modality::Depth,
-        max_payload_bytes: 1 << 20,
-        max_steps: 64,
-        max_observations: 400,
-        memory_width,
-    };
     let valid = validate(&shard, &limits(4)).unwrap();
     for (got, want) in valid.steps.iter().zip(&steps) {
         assert_eq!(got.memory, want.memory);
