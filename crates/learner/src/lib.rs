@@ -106,13 +106,17 @@ struct Start {
 }
 
 /// The replay's settings with the batch the recipe describes: `segments` segments of
-/// `segment_len` steps, what `neonav train` makes of the same recipe, drawn only once the
-/// replay holds that many shards.
+/// `segment_len` steps and `sampled_states` single states, what `neonav train` makes of
+/// the same recipe, drawn only once the replay holds that many shards. Workers send each
+/// sampled state as a shard of its own and the replay draws shards alike, so a batch draws
+/// one shard per segment or state of an update, and holds as many steps as `train`'s on
+/// average.
 fn batch_shape(replay: ReplayConfig, recipe: &Recipe) -> ReplayConfig {
+    let shards = recipe.rollout.segments + recipe.rollout.sampled_states;
     ReplayConfig {
-        segments_per_batch: recipe.rollout.segments,
+        segments_per_batch: shards,
         steps_per_segment: recipe.rollout.segment_len,
-        min_shards: replay.min_shards.max(recipe.rollout.segments),
+        min_shards: replay.min_shards.max(shards),
         ..replay
     }
 }
@@ -294,4 +298,26 @@ fn join_in_background(
         result
     });
     (done, failed_rx)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_batch_draws_one_shard_per_segment_and_per_sampled_state() {
+        let mut recipe = Recipe::default();
+        recipe.rollout.segments = 8;
+        recipe.rollout.segment_len = 16;
+        recipe.rollout.sampled_states = 128;
+        let shape = batch_shape(ReplayConfig::default(), &recipe);
+        assert_eq!(shape.segments_per_batch, 136);
+        assert_eq!(shape.steps_per_segment, 16);
+        assert!(shape.min_shards >= 136);
+        recipe.rollout.sampled_states = 0;
+        assert_eq!(
+            batch_shape(ReplayConfig::default(), &recipe).segments_per_batch,
+            8
+        );
+    }
 }
