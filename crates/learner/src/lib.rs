@@ -250,11 +250,7 @@ fn shard_limits(config: &LearnerConfig, network: &NetworkConfig) -> Limits {
         max_payload_bytes: config.max_payload_bytes,
         max_steps: config.max_steps_per_shard,
         max_observations: 5 * config.max_steps_per_shard + 1,
-        memory_width: if network.memory().is_recurrent() {
-            network.feature
-        } else {
-            0
-        },
+        memory_width: network.memory_width().unwrap_or(0),
     }
 }
 

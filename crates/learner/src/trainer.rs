@@ -187,8 +187,7 @@ impl TrainerThread {
         };
         self.status.send_replace(status.clone());
         let modality = self.trainer.network.modality;
-        let network = &self.trainer.network;
-        let memory_width = network.memory().is_recurrent().then_some(network.feature);
+        let memory_width = self.trainer.network.memory_width();
         let mut last_checkpoint = Instant::now();
         let (mut updates, mut starved) = (0u64, 0u64);
         let mut window = (Instant::now(), 0usize);

@@ -304,6 +304,11 @@ impl NetworkConfig {
         self.memory.unwrap_or_default()
     }
 
+    /// The width of the recurrent state (F), or `None` for a network without memory.
+    pub fn memory_width(&self) -> Option<usize> {
+        self.memory().is_recurrent().then_some(self.feature)
+    }
+
     /// The side of the grid a pooled encoder averages to, or `None` for the CNN.
     pub fn pooled(&self) -> Option<usize> {
         self.pooled_grid

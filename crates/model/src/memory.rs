@@ -115,19 +115,6 @@ impl Sequences {
         })
     }
 
-    /// Each row a segment of its own that begins an episode: the state is zero everywhere.
-    pub fn independent(rows: usize, width: usize, device: &Device) -> Result<Self> {
-        let starts = vec![true; rows];
-        let segments: Vec<SegmentRows<'_>> = starts
-            .chunks(1)
-            .map(|s| SegmentRows {
-                initial: None,
-                episode_starts: s,
-            })
-            .collect();
-        Self::new(&segments, width, device)
-    }
-
     /// Rows of the batch this layout covers.
     pub fn rows(&self) -> usize {
         self.rows

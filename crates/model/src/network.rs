@@ -11,7 +11,7 @@ use burn::tensor::{Device, Tensor};
 use neonav_env::NUM_ACTIONS;
 
 use crate::config::{Fusion, LatentStd, NetworkConfig, Variant};
-use crate::error::{ModelError, Result};
+use crate::error::Result;
 use crate::layers::encoder::{Encoder, EncoderConfig};
 use crate::layers::gru::{GruCell, gru_cell};
 use crate::memory::{Sequences, unroll};
@@ -280,28 +280,6 @@ impl NeoNav {
         label: Option<(Tensor<2>, Tensor<2>)>,
     ) -> Outputs {
         self.heads_with_state(views, target, previous, eps, label, None)
-    }
-
-    /// `heads` over a batch whose rows form `sequences` of consecutive steps: the recurrent
-    /// state is unrolled through each segment (see `crate::memory`). A network without
-    /// memory ignores them.
-    pub fn heads_in_sequence(
-        &self,
-        views: Tensor<3>,
-        target: Tensor<2>,
-        previous: Tensor<2>,
-        eps: Tensor<2>,
-        label: Option<(Tensor<2>, Tensor<2>)>,
-        sequences: &Sequences,
-    ) -> Result<Outputs> {
-        let b = views.dims()[0];
-        if sequences.rows() != b {
-            return Err(ModelError::Data(format!(
-                "the batch has {b} rows but its sequences cover {}",
-                sequences.rows()
-            )));
-        }
-        Ok(self.heads_with_state(views, target, previous, eps, label, Some(sequences)))
     }
 
     /// The heads; with memory, its state unrolled through `sequences` or, without them,

@@ -118,4 +118,14 @@ fn a_recurrent_state_survives_the_wire_and_a_wrong_width_is_refused_by_name() {
     let err = validate(&shard, &limits(8)).unwrap_err();
     assert!(err.field.ends_with("].memory"), "{err}");
     assert!(err.message.contains("8"), "{err}");
+    let k = steps.iter().position(|s| s.memory.is_some()).unwrap();
+    steps[k].memory.as_mut().unwrap()[1] = f32::NAN;
+    let poisoned = seal(
+        &Sender::new("w-2"),
+        2,
+        &shard_data(&scene, &steps, 9, false),
+    );
+    let err = validate(&poisoned, &limits(4)).unwrap_err();
+    assert_eq!(err.field, format!("payload.steps[{k}].memory"), "{err}");
+    assert!(err.message.contains("finite"), "{err}");
 }

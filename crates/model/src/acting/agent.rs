@@ -276,6 +276,14 @@ impl<'m> Agent<'m> {
         needed.push(target_view);
         self.cache_views(scene, &needed)?;
         let f = self.model.feature;
+        if let Some(state) = &self.memory
+            && state.len() != f
+        {
+            return Err(ModelError::Data(format!(
+                "a recurrent state of {} values for a memory of {f}",
+                state.len()
+            )));
+        }
         let entry = &self.cache[scene.name()];
         let first_layer = self.fuse_first_layer(entry, panorama, target_view)?;
         // Greedy acting uses the posterior mean (ε = 0), so it depends on no seed.
@@ -307,19 +315,9 @@ impl<'m> Agent<'m> {
         );
         let prev = one_hot(std::iter::once(previous.map(|a| a.id())), &self.device);
         let eps = Tensor::<2>::from_data(TensorData::new(eps, [1, f]), &self.device);
-        let state = match &self.memory {
-            Some(state) if state.len() == f => Some(Tensor::<2>::from_data(
-                TensorData::new(state.clone(), [1, f]),
-                &self.device,
-            )),
-            Some(state) => {
-                return Err(ModelError::Data(format!(
-                    "a recurrent state of {} values for a memory of {f}",
-                    state.len()
-                )));
-            }
-            None => None,
-        };
+        let state = self.memory.as_ref().map(|state| {
+            Tensor::<2>::from_data(TensorData::new(state.clone(), [1, f]), &self.device)
+        });
         let out = self
             .model
             .step_from_parts(current, first_layer, prev, eps, state);
@@ -387,12 +385,7 @@ impl<'m> Agent<'m> {
         target_view: u32,
         previous: Option<Action>,
     ) -> Result<Action> {
-        let StepOutcome {
-            logits,
-            stop,
-            memory,
-        } = self.evaluate_step(scene, panorama, target_view, previous)?;
-        self.memory = memory;
+        let (logits, stop) = self.observe(scene, panorama, target_view, previous)?;
         if let Some(p) = stop
             && p > self.stop_threshold
         {

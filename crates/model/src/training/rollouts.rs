@@ -362,7 +362,6 @@ impl<'a> Collector<'a> {
                     st.previous,
                     executed,
                 )?;
-                step.episode_start = st.actions == 0;
                 step.memory = st.memory;
                 steps.push(step);
                 let stream = &mut self.streams[s];

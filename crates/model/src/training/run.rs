@@ -200,9 +200,9 @@ pub fn train(
         let segments = collect_segments(&mut collector, &trainer, &plain, opts, &data.pooled)?;
         let steps: Vec<&Step> = segments.iter().flat_map(|s| s.steps.iter()).collect();
         let mut batch = images.batch(&steps, device)?;
-        if network.memory().is_recurrent() {
+        if let Some(width) = network.memory_width() {
             let lengths: Vec<usize> = segments.iter().map(|s| s.steps.len()).collect();
-            batch = batch.in_segments(&steps, &lengths, network.feature, device)?;
+            batch = batch.in_segments(&steps, &lengths, width, device)?;
         }
         let stats = trainer.update(&batch);
         let samples_per_s = steps.len() as f64 / started.elapsed().as_secs_f64();
