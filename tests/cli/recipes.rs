@@ -202,13 +202,29 @@ fn the_recurrent_recipe_trains_through_the_learner_and_workers() {
     let data = dir.path().to_str().unwrap();
     let cluster = dir.path().join("cluster");
     let recipe = concat!(env!("CARGO_MANIFEST_DIR"), "/../../recipes/memory.json");
-    let out = ok(&[
+    let out = tiny_cluster_of_segments(data, &cluster, recipe, &[]);
+    assert!(out.contains("policy lag"), "{out}");
+    let (handed, meta) = cluster_recipe_and_newest_meta(&cluster);
+    assert_eq!(handed["memory"], "gru", "{handed}");
+    assert_eq!(handed["rollout"]["continue_episodes"], true, "{handed}");
+    assert_eq!(meta["network"]["memory"], "gru", "{meta}");
+    assert!(meta["step"].as_u64().unwrap() >= 3, "{meta}");
+    // Memory cannot train on independent states: refused before anything starts.
+    let err = tiny_train_refused(data, &dir.path().join("x"), recipe, &["--expert-states"]);
+    assert!(err.contains("expert_states"), "{err}");
+}
+
+/// `cluster local` of `recipe` on the tiny pooled preset for 3 updates of 2 rollout segments
+/// of 4 steps and 2 sampled states, with one worker, then `extra`; what it printed, which
+/// ends with the evaluation of its last checkpoint.
+fn tiny_cluster_of_segments(data: &str, run: &Path, recipe: &str, extra: &[&str]) -> String {
+    let mut args = vec![
         "cluster",
         "local",
         "--data",
         data,
         "--run",
-        cluster.to_str().unwrap(),
+        run.to_str().unwrap(),
         "--workers",
         "1",
         "--steps",
@@ -225,28 +241,28 @@ fn the_recurrent_recipe_trains_through_the_learner_and_workers() {
         "4",
         "--sampled-states",
         "2",
-    ]);
+    ];
+    args.extend_from_slice(extra);
+    let out = ok(&args);
     assert!(out.contains("overall"), "{out}");
-    assert!(out.contains("policy lag"), "{out}");
-    let (handed, meta) = cluster_recipe_and_newest_meta(&cluster);
-    assert_eq!(handed["memory"], "gru", "{handed}");
-    assert_eq!(handed["rollout"]["continue_episodes"], true, "{handed}");
-    assert_eq!(meta["network"]["memory"], "gru", "{meta}");
-    assert!(meta["step"].as_u64().unwrap() >= 3, "{meta}");
-    // Memory cannot train on independent states: refused before anything starts.
-    let err = fails(&[
+    out
+}
+
+/// What `train` of `recipe` on the tiny pooled preset, then `extra`, says when it refuses.
+fn tiny_train_refused(data: &str, out: &Path, recipe: &str, extra: &[&str]) -> String {
+    let mut args = vec![
         "train",
         "--data",
         data,
         "--out",
-        dir.path().join("x").to_str().unwrap(),
+        out.to_str().unwrap(),
         "--recipe",
         recipe,
         "--preset",
         "tiny-pooled",
-        "--expert-states",
-    ]);
-    assert!(err.contains("expert_states"), "{err}");
+    ];
+    args.extend_from_slice(extra);
+    fails(&args)
 }
 
 /// The recipe `cluster local` handed its processes in `run`, and the `meta.json` of the
@@ -265,4 +281,118 @@ fn cluster_recipe_and_newest_meta(run: &Path) -> (serde_json::Value, serde_json:
         read(&run.join("recipe.json")),
         read(&newest.join("meta.json")),
     )
+}
+
+/// The actor-critic recipe fine-tunes through the service: workers record each executed
+/// move's behaviour probability, the learner trains the term over the shards' segments and
+/// its checkpoints gain a value head.
+#[test]
+fn the_actor_critic_recipe_trains_through_the_learner_and_workers() {
+    let dir = tempfile::tempdir().unwrap();
+    tiny(dir.path());
+    let data = dir.path().to_str().unwrap();
+    let cluster = dir.path().join("cluster");
+    let recipe = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../recipes/actor-critic.json"
+    );
+    tiny_cluster_of_segments(
+        data,
+        &cluster,
+        recipe,
+        &["--checkpoint-every", "1", "--keep-checkpoints", "10"],
+    );
+    let (handed, meta) = cluster_recipe_and_newest_meta(&cluster);
+    assert_eq!(handed["actor_critic"]["discount"], 0.99, "{handed}");
+    assert_eq!(meta["network"]["value_head"], true, "{meta}");
+    let kept = std::fs::read_dir(cluster.join("learner/checkpoints"))
+        .unwrap()
+        .count();
+    assert!(kept >= 3, "a checkpoint every update, all kept: {kept}");
+    // The term needs a target checker: refused before anything starts, naming it.
+    let err = tiny_train_refused(data, &dir.path().join("x"), recipe, &["--variant", "no-tc"]);
+    assert!(err.contains("actor_critic"), "{err}");
+}
+
+/// The processes a process started, by /proc (Linux).
+fn children_of(pid: u32) -> Vec<u32> {
+    let mut children = Vec::new();
+    for task in std::fs::read_dir(format!("/proc/{pid}/task")).unwrap() {
+        let list = std::fs::read_to_string(task.unwrap().path().join("children")).unwrap();
+        children.extend(list.split_whitespace().map(|p| p.parse::<u32>().unwrap()));
+    }
+    children
+}
+
+/// Whether a process is still running (a zombie waiting for its reaper is not).
+fn running(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .map(|stat| {
+            let state = stat.rsplit(')').next().unwrap_or("").trim_start();
+            !state.starts_with('Z') && !state.starts_with('X')
+        })
+        .unwrap_or(false)
+}
+
+#[test]
+fn sigterm_to_cluster_local_stops_every_process_it_started() {
+    use std::io::{BufRead, BufReader};
+    use std::process::Stdio;
+    let dir = tempfile::tempdir().unwrap();
+    tiny(dir.path());
+    let mut cluster = std::process::Command::new(env!("CARGO_BIN_EXE_neonav"))
+        .args([
+            "cluster",
+            "local",
+            "--data",
+            dir.path().to_str().unwrap(),
+            "--run",
+            dir.path().join("cluster").to_str().unwrap(),
+            "--workers",
+            "1",
+            "--steps",
+            "1000000",
+            "--preset",
+            "tiny-pooled",
+        ])
+        .env("NEONAV_LOG", "warn")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // The worker's line is printed once the learner, the evaluator and the worker run.
+    let stdout = cluster.stdout.take().unwrap();
+    let mut lines = BufReader::new(stdout).lines();
+    for line in lines.by_ref() {
+        if line.unwrap().starts_with("worker-1") {
+            break;
+        }
+    }
+    let children = children_of(cluster.id());
+    assert_eq!(
+        children.len(),
+        3,
+        "learner, evaluator, worker: {children:?}"
+    );
+    let killed = std::process::Command::new("kill")
+        .args(["-TERM", &cluster.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let status = cluster.wait().unwrap();
+    assert!(!status.success(), "a stopped run is not a finished one");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    while children.iter().any(|&c| running(c)) && std::time::Instant::now() < deadline {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let left: Vec<u32> = children.iter().copied().filter(|&c| running(c)).collect();
+    for &c in &left {
+        let _ = std::process::Command::new("kill")
+            .args(["-KILL", &c.to_string()])
+            .status();
+    }
+    assert!(
+        left.is_empty(),
+        "still running after the cluster's exit: {left:?}"
+    );
 }

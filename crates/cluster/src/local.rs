@@ -21,8 +21,13 @@ pub struct LocalSpec {
     /// Run directory: `learner/`, `evaluator/`, `logs/` and `recipe.json`.
     pub run: PathBuf,
     pub workers: usize,
-    /// Training updates; the learner checkpoints every quarter of them.
+    /// Training updates.
     pub steps: u64,
+    /// The learner checkpoints every this many updates (`None`: every quarter of `steps`).
+    pub checkpoint_every: Option<u64>,
+    /// Checkpoints the learner keeps (`None`: its default), so that a run can be chosen
+    /// from on validation homes afterwards.
+    pub keep_checkpoints: Option<usize>,
     pub recipe: Recipe,
     /// Start the learner from this checkpoint's weights (fine-tuning).
     pub init_from: Option<PathBuf>,
@@ -85,8 +90,11 @@ impl LocalCluster {
             s("--steps"),
             s(spec.steps),
             s("--checkpoint-every"),
-            s((spec.steps / 4).max(1)),
+            s(spec.checkpoint_every.unwrap_or(spec.steps / 4).max(1)),
         ];
+        if let Some(keep) = spec.keep_checkpoints {
+            learner_args.extend([s("--keep-checkpoints"), s(keep)]);
+        }
         learner_args.extend(recipe_file_args(&recipe_file));
         if let Some(dir) = &spec.init_from {
             learner_args.extend([s("--init-from"), s(dir.display())]);

@@ -10,7 +10,7 @@
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::action::Action;
+use crate::action::{Action, NUM_MOVES};
 use crate::expert::{Expert, SceneExperts, SplPath};
 use crate::graph;
 use crate::rng::{Rng, mix_seed};
@@ -55,6 +55,13 @@ pub trait Policy {
     /// episode, also those whose action someone else chose.
     fn has_memory(&self) -> bool {
         false
+    }
+
+    /// The distribution over the six moves that the last `act` drew its move from (or
+    /// would have, where it stopped), indexed by action id: what an off-policy correction
+    /// divides by. `None` for a policy that does not sample its moves.
+    fn move_probabilities(&self) -> Option<[f32; NUM_MOVES]> {
+        None
     }
 }
 

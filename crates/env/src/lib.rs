@@ -22,6 +22,7 @@ pub mod io;
 pub mod metrics;
 pub mod picture;
 pub mod render;
+pub mod reward;
 pub mod rng;
 pub mod scene;
 pub mod stats;

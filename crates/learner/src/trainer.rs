@@ -203,7 +203,7 @@ impl TrainerThread {
             // The weights about to be updated are what a snapshot now would hold.
             (status.policy_lag, status.policy_lag_max) =
                 policy_lag(&draw, PolicySnapshot::version_at(self.trainer.step));
-            let stats = self.trainer.update(&batch);
+            let stats = self.trainer.update(&batch)?;
             if !stats.loss.total.is_finite() {
                 tracing::error!(loss = stats.loss.total, "the loss is not finite; stopping");
                 return Err(LearnerError::Config(format!(
@@ -278,12 +278,11 @@ fn batch_of(
     let refs: Vec<&Step> = steps.iter().collect();
     let sources: Vec<&ValidShard> = draw.shards.iter().map(|s| s.as_ref()).collect();
     let mut batch = make_batch(&refs, &sources, modality, device)?;
-    // A recurrent network unrolls its state through each drawn range, from the state its
-    // first step was acted with.
-    if let Some(width) = memory_width {
-        let lengths: Vec<usize> = draw.ranges.iter().map(|r| r.len()).collect();
-        batch = batch.in_segments(&refs, &lengths, width, device)?;
-    }
+    // Each drawn range is a segment: a recurrent network unrolls its state through it,
+    // from the state its first step was acted with, and an actor-critic term bootstraps
+    // from its last step.
+    let lengths: Vec<usize> = draw.ranges.iter().map(|r| r.len()).collect();
+    batch = batch.in_segments(&refs, &lengths, memory_width, device)?;
     Ok((batch, steps.len()))
 }
 

@@ -356,6 +356,24 @@ fn validate_step(
         }
         _ => Some(s.memory.clone()),
     };
+    let blocked_or_still = !executed.is_move() || collision[executed.id()];
+    if (blocked_or_still && s.progress != 0) || s.progress > s.distance as i32 {
+        return Err(Rejection::new(
+            at("progress"),
+            format!(
+                "is {} for executed {executed:?} at distance {} (a stop or a blocked move makes none, and no step more than the distance)",
+                s.progress, s.distance
+            ),
+        ));
+    }
+    if let Some(p) = s.behaviour
+        && !(executed.is_move() && p > 0.0 && p <= 1.0)
+    {
+        return Err(Rejection::new(
+            at("behaviour"),
+            format!("is {p} for executed {executed:?} (a probability in (0, 1] of a move)"),
+        ));
+    }
     Ok(Step {
         scene: 0,
         panorama,
@@ -369,5 +387,7 @@ fn validate_step(
         executed,
         episode_start: s.episode_start,
         memory,
+        progress: s.progress,
+        behaviour: s.behaviour,
     })
 }

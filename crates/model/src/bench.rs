@@ -62,12 +62,12 @@ pub fn training_speed(
         device,
     )?;
     let samples = random_batch(cfg, batch, device);
-    trainer.update(&samples);
+    trainer.update(&samples)?;
     let mut times = Vec::with_capacity(iters);
     for _ in 0..iters {
         let t = Instant::now();
         // The step reads its loss terms back, so it has finished when it returns.
-        trainer.update(&samples);
+        trainer.update(&samples)?;
         times.push(t.elapsed().as_secs_f64());
     }
     let step = median(times);

@@ -430,15 +430,25 @@ pub fn init_from(
     device: &Device,
 ) -> Result<Trainer> {
     let mut checkpoint = read_verified(dir)?;
-    if &checkpoint.meta.network != network {
+    // A run may add a value head to a network trained without one (imitation first, then
+    // an actor-critic term): the head starts fresh, every other weight is the checkpoint's.
+    let stored = &checkpoint.meta.network;
+    let adds_value_head = !stored.has_value_head()
+        && network.has_value_head()
+        && stored.clone().with_value_head(network.value_head) == *network;
+    if stored != network && !adds_value_head {
         return Err(ModelError::Config(format!(
             "{} holds another network than this run's: {}",
             dir.display(),
-            network_difference(&checkpoint.meta.network, network)
+            network_difference(stored, network)
         )));
     }
-    let model = model_of(&mut checkpoint, dir, device)?;
+    let mut model = model_of(&mut checkpoint, dir, device)?;
     let mut trainer = Trainer::new(network.clone(), loss, optim, device)?;
+    if adds_value_head {
+        model.value = trainer.model.value.take();
+        tracing::info!("the value head starts fresh");
+    }
     trainer.model = model;
     tracing::info!(checkpoint = %dir.display(), step = checkpoint.meta.step, "starting from its weights");
     Ok(trainer)

@@ -3,6 +3,7 @@
 
 use burn::config::Config;
 use neonav_env::Modality;
+use neonav_env::reward::RewardConfig;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{ModelError, Result};
@@ -115,6 +116,84 @@ pub struct LossConfig {
     /// balances the two classes.
     #[config(default = 1.0)]
     pub stop_weight: f64,
+    /// An actor-critic term beside imitation (absent: imitation alone). See
+    /// `ActorCriticConfig`.
+    pub actor_critic: Option<ActorCriticConfig>,
+}
+
+/// The weights of an actor-critic term (IMPALA's: a V-trace-corrected policy gradient, a
+/// value regression and an entropy bonus) and the reward it maximises.
+///
+/// Imitation teaches the expert's action in the states the data holds; what it cannot
+/// teach is what to do where the expert's choice is not what helps a policy that cannot
+/// see the goal (where to look next). The reward pays for getting there, in whatever way
+/// the policy finds. The policy gradient acts on the six moves; stopping stays the target
+/// checker's, trained on the expert's exact labels.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ActorCriticConfig {
+    /// Weight of the policy-gradient term.
+    pub policy: f64,
+    /// Weight of the value regression (½ squared error to the V-trace target).
+    pub value: f64,
+    /// Weight of the entropy bonus over the moves.
+    pub entropy: f64,
+    /// γ per step.
+    pub discount: f32,
+    /// V-trace's truncation of the importance weights, ρ̄ and c̄.
+    pub rho_bar: f32,
+    pub c_bar: f32,
+    pub reward: RewardConfig,
+}
+
+impl Default for ActorCriticConfig {
+    fn default() -> Self {
+        Self {
+            policy: 1.0,
+            value: 0.5,
+            entropy: 0.01,
+            discount: 0.99,
+            rho_bar: 1.0,
+            c_bar: 1.0,
+            reward: RewardConfig::default(),
+        }
+    }
+}
+
+impl ActorCriticConfig {
+    /// Refuses weights no run can train with, naming the field.
+    pub fn check(&self) -> Result<()> {
+        for (name, value) in [
+            ("policy", self.policy),
+            ("value", self.value),
+            ("entropy", self.entropy),
+        ] {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(ModelError::Config(format!(
+                    "actor_critic.{name} must be a number of at least 0, got {value}"
+                )));
+            }
+        }
+        if !(0.0..=1.0).contains(&self.discount) {
+            return Err(ModelError::Config(format!(
+                "actor_critic.discount {} is outside [0, 1]",
+                self.discount
+            )));
+        }
+        for (name, value) in [("rho_bar", self.rho_bar), ("c_bar", self.c_bar)] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(ModelError::Config(format!(
+                    "actor_critic.{name} must be a positive number, got {value}"
+                )));
+            }
+        }
+        self.reward.check().map_err(|e| match e {
+            neonav_env::EnvError::Config { what, reason } => {
+                ModelError::Config(format!("actor_critic.{what} {reason}"))
+            }
+            other => ModelError::Config(format!("actor_critic.reward: {other}")),
+        })
+    }
 }
 
 /// The grid side of the `pooled` preset.
@@ -178,6 +257,9 @@ pub struct NetworkConfig {
     /// A recurrent state carried through each episode (absent: none, the paper's reactive
     /// policy). See `Memory`.
     pub memory: Option<Memory>,
+    /// A value head V(x) beside the controller, reading what the controller reads (absent:
+    /// none), for an actor-critic term.
+    pub value_head: Option<bool>,
 }
 
 /// A recurrent state that an agent carries from step to step of an episode.
@@ -307,6 +389,10 @@ impl NetworkConfig {
     /// The width of the recurrent state (F), or `None` for a network without memory.
     pub fn memory_width(&self) -> Option<usize> {
         self.memory().is_recurrent().then_some(self.feature)
+    }
+
+    pub fn has_value_head(&self) -> bool {
+        self.value_head.unwrap_or(false)
     }
 
     /// The side of the grid a pooled encoder averages to, or `None` for the CNN.

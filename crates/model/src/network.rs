@@ -83,6 +83,17 @@ impl GaussianHead {
     }
 }
 
+/// The value head: an MLP whose last layer starts at zero, so that V(x) = 0 everywhere
+/// until the returns teach it otherwise (a critic added to a trained policy then starts
+/// with no opinion, instead of a random one that bootstrapping would spread).
+fn value_head(input: usize, f: usize, device: &Device) -> Mlp {
+    let mut mlp = MlpConfig::new(vec![input, f, 1]).init(device);
+    if let Some(last) = mlp.layers.last_mut() {
+        last.weight = last.weight.clone().map(|w| w.zeros_like());
+    }
+    mlp
+}
+
 /// Reparameterised sample z = μ + σ·ε, with σ from s as `latent_std` says.
 fn sample(latent_std: LatentStd, mu: Tensor<2>, s: Tensor<2>, eps: Tensor<2>) -> Tensor<2> {
     let std = match latent_std {
@@ -110,6 +121,10 @@ pub struct NeoNav {
     /// The recurrent state's cell over [xx, one-hot previous action] (`Memory::Gru`); the
     /// controller reads its state after its other inputs.
     pub memory: Option<GruCell>,
+    /// V(x) from what the controller reads, for an actor-critic term. It reads a detached
+    /// copy: the critic learns on the policy's features without reshaping them, so that its
+    /// early errors (a fresh critic on a trained policy) cannot undo what imitation taught.
+    pub value: Option<Mlp>,
     #[module(skip)]
     pub variant: Variant,
     #[module(skip)]
@@ -139,6 +154,8 @@ pub struct Outputs {
     pub s_p: Option<Tensor<2>>,
     /// The recurrent state after this step, [B, F], for a network with memory.
     pub memory: Option<Tensor<2>>,
+    /// V(x), [B, 1], for a network with a value head.
+    pub value: Option<Tensor<2>>,
 }
 
 /// What the heads read for a batch (see `NeoNav::forward_heads`).
@@ -200,6 +217,9 @@ impl NetworkConfig {
                 .target_checker()
                 .then(|| MlpConfig::new(vec![4 * f, 2 * f, f, 2]).init(device)),
             memory: recurrent.then(|| gru_cell(4 * f + NUM_ACTIONS, f, device)),
+            value: self
+                .has_value_head()
+                .then(|| value_head(controller_in, f, device)),
             variant: v,
             feature: f,
             latent_std: self.latent_std.unwrap_or_default(),
@@ -388,6 +408,7 @@ impl NeoNav {
             mu_p: None,
             s_p: None,
             memory: None,
+            value: None,
         };
         let previous = self
             .previous_embedding
@@ -440,6 +461,10 @@ impl NeoNav {
             }
             None => controller_input,
         };
+        out.value = self
+            .value
+            .as_ref()
+            .map(|v| v.forward(controller_input.clone().detach()));
         out.logits = self.controller.forward(controller_input);
         out
     }

@@ -12,7 +12,9 @@ use std::str::FromStr;
 use neonav_env::Modality;
 use serde::{Deserialize, Serialize};
 
-use crate::config::{Fusion, LatentStd, LossConfig, Memory, NetworkConfig, POOLED_GRID, Variant};
+use crate::config::{
+    ActorCriticConfig, Fusion, LatentStd, LossConfig, Memory, NetworkConfig, POOLED_GRID, Variant,
+};
 use crate::error::{ModelError, Result};
 use crate::training::rollouts::RolloutConfig;
 use crate::training::trainer::OptimConfig;
@@ -220,6 +222,9 @@ pub struct Recipe {
     pub optim: OptimConfig,
     /// What each update is made of: rollout segments or sampled expert states.
     pub rollout: RolloutConfig,
+    /// An actor-critic term beside imitation (IMPALA's V-trace), with its reward; the
+    /// network then has a value head.
+    pub actor_critic: Option<ActorCriticConfig>,
 }
 
 impl Default for Recipe {
@@ -237,6 +242,7 @@ impl Default for Recipe {
             center_input: false,
             optim: OptimConfig::default(),
             rollout: RolloutConfig::default(),
+            actor_critic: None,
         }
     }
 }
@@ -278,29 +284,26 @@ impl Recipe {
         self.optim.check()?;
         self.loss_config()?;
         let r = &self.rollout;
-        if r.segments == 0 || r.segment_len == 0 {
-            return Err(ModelError::Config(
-                "rollout.segments and rollout.segment_len must be at least 1".into(),
-            ));
-        }
-        if !(0.0..=1.0).contains(&r.expert_mix) {
-            return Err(ModelError::Config(format!(
-                "rollout.expert_mix {} is outside [0, 1]",
-                r.expert_mix
-            )));
-        }
+        r.check()?;
         if self.memory.is_recurrent() && r.expert_states {
             return Err(ModelError::Config(format!(
                 "memory {} needs trajectories, but rollout.expert_states trains on independent states; set rollout.expert_states to false",
                 self.memory.as_str()
             )));
         }
-        if let Some(p) = r.near_probability
-            && !(0.0..=1.0).contains(&p)
-        {
-            return Err(ModelError::Config(format!(
-                "rollout.near_probability {p} is outside [0, 1]"
-            )));
+        if let Some(ac) = &self.actor_critic {
+            ac.check()?;
+            if !self.variant.target_checker() {
+                return Err(ModelError::Config(format!(
+                    "actor_critic trains the moves and leaves stopping to the target checker, which variant {} has not",
+                    self.variant
+                )));
+            }
+            if r.expert_states || r.segment_len < 2 {
+                return Err(ModelError::Config(
+                    "actor_critic needs trajectories of at least 2 steps: set rollout.expert_states to false and rollout.segment_len to 2 or more".into(),
+                ));
+            }
         }
         Ok(())
     }
@@ -315,6 +318,7 @@ impl Recipe {
             .with_center_input(NetworkConfig::recorded_centering(self.center_input))
             .with_fusion(Fusion::recorded(self.fusion))
             .with_memory(Memory::recorded(self.memory))
+            .with_value_head(self.actor_critic.is_some().then_some(true))
     }
 
     /// The named loss weights with the recipe's overrides.
@@ -322,7 +326,8 @@ impl Recipe {
         let mut weights = self
             .loss
             .config()
-            .with_detach_neo_target(self.detach_neo_target);
+            .with_detach_neo_target(self.detach_neo_target)
+            .with_actor_critic(self.actor_critic);
         if let Some(w) = self.stop_weight {
             if !(w.is_finite() && w > 0.0) {
                 return Err(ModelError::Config(format!(

@@ -338,10 +338,10 @@ fn a_gradient_step_lowers_the_loss_on_a_fixed_batch() {
     };
     let mut trainer = Trainer::new(cfg, LossConfig::reference(), optim, &dev).unwrap();
     let batch = random_batch(&trainer.network, 12, &dev);
-    let first = trainer.update(&batch).loss.total;
+    let first = trainer.update(&batch).unwrap().loss.total;
     let mut last = first;
     for _ in 0..30 {
-        last = trainer.update(&batch).loss.total;
+        last = trainer.update(&batch).unwrap().loss.total;
     }
     assert!(last < first * 0.8, "loss went from {first} to {last}");
     assert_eq!(trainer.step, 31);
@@ -389,7 +389,7 @@ fn a_tight_gradient_clip_shrinks_an_update_and_no_clip_leaves_it_whole() {
         let mut trainer = fresh(max_grad_norm);
         trainer.model = start.model.clone();
         let before = flat_weights(&trainer.model);
-        let norm = trainer.update(&batch).grad_norm;
+        let norm = trainer.update(&batch).unwrap().grad_norm;
         let after = flat_weights(&trainer.model);
         assert_eq!(before.len(), after.len());
         let moved = before
@@ -507,7 +507,7 @@ fn a_fresh_trainer_takes_its_mean_image_from_the_first_batch_and_never_trains_it
     let first = random_batch(&trainer.network, 4, &dev);
     let mean_of = |t: &Trainer| values(t.model.phi.input_mean.as_ref().unwrap().val());
     assert!(mean_of(&trainer).iter().all(|&v| v == 0.0));
-    trainer.update(&first);
+    trainer.update(&first).unwrap();
     let [n, _, _, _] = first.images.dims();
     let expected = pixel_mean(&values(first.images.clone()), n, 2 * 16 * 16);
     let set = mean_of(&trainer);
@@ -517,7 +517,7 @@ fn a_fresh_trainer_takes_its_mean_image_from_the_first_batch_and_never_trains_it
     // Later batches and the optimiser leave it alone.
     for _ in 0..3 {
         let batch = random_batch(&trainer.network, 4, &dev);
-        trainer.update(&batch);
+        trainer.update(&batch).unwrap();
     }
     assert_eq!(mean_of(&trainer), set);
 }

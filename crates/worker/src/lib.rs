@@ -122,6 +122,11 @@ fn rollout_thread(
             false,
         )?;
         tracing::debug!(thread, version = policy.version, "acting with a new policy");
+        // A network with a value head trains an actor-critic term, which divides by the
+        // probability each executed move was chosen with; the expert's share decays with
+        // the updates the policy has had.
+        collector.record_behaviour(policy.network.has_value_head());
+        collector.set_update(policy.version.saturating_sub(1));
         while !shared.stop.load(Ordering::Relaxed) {
             round += 1;
             let segments = collector.collect(&mut agent)?;

@@ -94,6 +94,8 @@ pub fn shard_data(scene: &Scene, steps: &[Step], policy_version: u64, with_rgb: 
             executed: s.executed.id() as u32,
             memory: s.memory.clone().unwrap_or_default(),
             episode_start: s.episode_start,
+            progress: s.progress,
+            behaviour: s.behaviour,
         })
         .collect();
     let res = scene.observations.resolution;

@@ -129,3 +129,35 @@ fn a_recurrent_state_survives_the_wire_and_a_wrong_width_is_refused_by_name() {
     assert_eq!(err.field, format!("payload.steps[{k}].memory"), "{err}");
     assert!(err.message.contains("finite"), "{err}");
 }
+
+#[test]
+fn progress_and_behaviour_survive_the_wire_and_impossible_ones_are_refused_by_name() {
+    let (scene, mut segments) = expert_segments(1, 8, 5);
+    let mut steps = segments.remove(0).steps;
+    // What an actor-critic worker records: the behaviour's probability of each move.
+    for (i, s) in steps.iter_mut().enumerate() {
+        s.behaviour = s.executed.is_move().then_some(0.1 + 0.1 * i as f32);
+    }
+    assert!(steps.iter().any(|s| s.progress != 0));
+    let seal_steps = |steps: &[neonav_model::training::rollouts::Step], sequence| {
+        seal(
+            &Sender::new("w-3"),
+            sequence,
+            &shard_data(&scene, steps, 2, false),
+        )
+    };
+    let valid = validate(&seal_steps(&steps, 1), &limits(0)).unwrap();
+    for (got, want) in valid.steps.iter().zip(&steps) {
+        assert_eq!(got.progress, want.progress);
+        assert_eq!(got.behaviour, want.behaviour);
+    }
+    let k = steps.iter().position(|s| s.executed.is_move()).unwrap();
+    let mut bad = steps.clone();
+    bad[k].behaviour = Some(1.5);
+    let err = validate(&seal_steps(&bad, 2), &limits(0)).unwrap_err();
+    assert_eq!(err.field, format!("payload.steps[{k}].behaviour"), "{err}");
+    let mut bad = steps.clone();
+    bad[k].progress = bad[k].distance as i32 + 1;
+    let err = validate(&seal_steps(&bad, 3), &limits(0)).unwrap_err();
+    assert_eq!(err.field, format!("payload.steps[{k}].progress"), "{err}");
+}

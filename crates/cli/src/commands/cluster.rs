@@ -11,7 +11,7 @@ use neonav_cluster::{LocalCluster, LocalSpec};
 use neonav_proto::v1::RequestEvaluationRequest;
 
 use crate::commands::evaluation::{evaluator_client, print_evaluation, wait_for};
-use crate::commands::plumbing::{Auth, answered, runtime};
+use crate::commands::plumbing::{Auth, answered, runtime, shutdown_signal};
 use crate::commands::recipe::RecipeArgs;
 use crate::progress;
 
@@ -34,6 +34,13 @@ pub struct LocalArgs {
     /// Training updates (a run directory with checkpoints continues from them).
     #[arg(long, default_value_t = 300)]
     steps: u64,
+    /// The learner checkpoints every this many updates (default: a quarter of --steps).
+    #[arg(long)]
+    checkpoint_every: Option<u64>,
+    /// Checkpoints the learner keeps (default 3), for choosing one on validation homes
+    /// afterwards (`neonav eval --checkpoint …` on each).
+    #[arg(long)]
+    keep_checkpoints: Option<usize>,
     #[command(flatten)]
     recipe: RecipeArgs,
     /// Start the learner from this checkpoint's weights (fine-tuning).
@@ -65,6 +72,8 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
         run: args.run.clone(),
         workers: args.workers,
         steps: args.steps,
+        checkpoint_every: args.checkpoint_every,
+        keep_checkpoints: args.keep_checkpoints,
         recipe,
         init_from: args.init_from.clone(),
         token: args.auth.token.clone(),
@@ -79,45 +88,58 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
             None => println!("{:<10} (log {})", service.name(), service.log().display()),
         }
     }
+    // A stop signal ends the command like an error would: the cluster is dropped on the
+    // way out, which stops every process it started (without this, SIGTERM would end this
+    // process at once and leave its learner, workers and evaluator running).
     runtime()?.block_on(async {
-        let bar = progress::bar(args.steps, "train");
-        let st = cluster
-            .train(|st| {
-                bar.set_position(st.step.min(args.steps));
-                bar.set_message(format!(
-                    "loss {:.3}, {:.0} samples/s, {} shards",
-                    st.loss.get("total").copied().unwrap_or(0.0),
-                    st.samples_per_s,
-                    st.shards_accepted
-                ));
-            })
-            .await?;
-        bar.finish_and_clear();
-        println!(
-            "trained {} updates: {} shards from {} workers, {:.0} samples/s, starved {:.1}%, policy lag {:.1} versions (at most {})",
-            st.step,
-            st.shards_accepted,
-            args.workers,
-            st.samples_per_s,
-            100.0 * st.starved_fraction,
-            st.policy_lag,
-            st.policy_lag_max
-        );
-        let mut client = evaluator_client(&cluster.evaluator_url, &args.auth).await?;
-        let job = answered(
-            "requesting the final evaluation",
-            client.request_evaluation(RequestEvaluationRequest {
-                checkpoint: "latest".into(),
-                split: "test".into(),
-                tasks: args.eval_tasks,
-                seed: 0,
-                greedy: false,
-                stop_threshold: None,
-            }),
-        )
-        .await?;
-        let e = wait_for(&mut client, &job.job_id).await?;
-        print_evaluation(&e);
-        anyhow::Ok(())
+        tokio::select! {
+            done = train_and_evaluate(&mut cluster, &args) => done,
+            () = shutdown_signal() => {
+                anyhow::bail!("stopped by a signal; stopping the learner, the workers and the evaluator")
+            }
+        }
     })
+}
+
+/// Trains to the last step, then has the evaluator evaluate the final checkpoint.
+async fn train_and_evaluate(cluster: &mut LocalCluster, args: &LocalArgs) -> Result<()> {
+    let bar = progress::bar(args.steps, "train");
+    let st = cluster
+        .train(|st| {
+            bar.set_position(st.step.min(args.steps));
+            bar.set_message(format!(
+                "loss {:.3}, {:.0} samples/s, {} shards",
+                st.loss.get("total").copied().unwrap_or(0.0),
+                st.samples_per_s,
+                st.shards_accepted
+            ));
+        })
+        .await?;
+    bar.finish_and_clear();
+    println!(
+        "trained {} updates: {} shards from {} workers, {:.0} samples/s, starved {:.1}%, policy lag {:.1} versions (at most {})",
+        st.step,
+        st.shards_accepted,
+        args.workers,
+        st.samples_per_s,
+        100.0 * st.starved_fraction,
+        st.policy_lag,
+        st.policy_lag_max
+    );
+    let mut client = evaluator_client(&cluster.evaluator_url, &args.auth).await?;
+    let job = answered(
+        "requesting the final evaluation",
+        client.request_evaluation(RequestEvaluationRequest {
+            checkpoint: "latest".into(),
+            split: "test".into(),
+            tasks: args.eval_tasks,
+            seed: 0,
+            greedy: false,
+            stop_threshold: None,
+        }),
+    )
+    .await?;
+    let e = wait_for(&mut client, &job.job_id).await?;
+    print_evaluation(&e);
+    Ok(())
 }

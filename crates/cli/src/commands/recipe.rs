@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use clap::Args;
 use neonav_env::Modality;
-use neonav_model::config::{Fusion, LatentStd, Memory, Variant};
+use neonav_model::config::{ActorCriticConfig, Fusion, LatentStd, Memory, Variant};
 use neonav_model::recipe::{LossWeights, Preset, Recipe, parse_modality, parse_variant};
 
 /// The part of a recipe that shapes collection: what workers need.
@@ -18,6 +18,13 @@ pub struct RolloutArgs {
     /// behaviour cloning).
     #[arg(long)]
     expert_mix: Option<f64>,
+    /// Where the expert's share ends: it falls linearly from --expert-mix to this over
+    /// --expert-mix-updates updates (DAgger's decaying β; default: it stays).
+    #[arg(long)]
+    expert_mix_final: Option<f64>,
+    /// Updates over which the expert's share falls to --expert-mix-final.
+    #[arg(long)]
+    expert_mix_updates: Option<u64>,
     /// Trajectory segments per update and steps per segment (the paper's 6 × 10).
     #[arg(long)]
     segments: Option<usize>,
@@ -46,6 +53,12 @@ impl RolloutArgs {
         let r = &mut recipe.rollout;
         if let Some(v) = self.expert_mix {
             r.expert_mix = v;
+        }
+        if let Some(v) = self.expert_mix_final {
+            r.expert_mix_final = Some(v);
+        }
+        if let Some(v) = self.expert_mix_updates {
+            r.expert_mix_updates = v;
         }
         if let Some(v) = self.segments {
             r.segments = v;
@@ -138,6 +151,12 @@ pub struct RecipeArgs {
     /// Global gradient-norm clip (the default 0.5), or `none` to leave gradients unclipped.
     #[arg(long, value_parser = parse_max_grad_norm)]
     max_grad_norm: Option<MaxGradNorm>,
+    /// Add an actor-critic term (IMPALA's V-trace policy gradient, value regression and
+    /// entropy bonus, over habitat's image-goal reward) with its default weights, unless
+    /// the recipe file sets `actor_critic`. Needs rollouts of at least 2 steps and a
+    /// variant with a target checker; the network gains a value head.
+    #[arg(long)]
+    actor_critic: bool,
     #[command(flatten)]
     rollout: RolloutArgs,
 }
@@ -185,6 +204,9 @@ impl RecipeArgs {
         }
         if let Some(MaxGradNorm(v)) = self.max_grad_norm {
             recipe.optim.max_grad_norm = v;
+        }
+        if self.actor_critic && recipe.actor_critic.is_none() {
+            recipe.actor_critic = Some(ActorCriticConfig::default());
         }
         self.rollout.apply(&mut recipe);
         recipe.check().context("the recipe")?;

@@ -70,6 +70,9 @@ pub struct Agent<'m> {
     /// Per scene name, pooled images to read instead of the scene's own (a pooled
     /// encoder's training homes keep only those).
     pooled: HashMap<String, &'m PooledImages>,
+    /// The softmax over the moves that the last decision sampled from (with a target
+    /// checker and not greedy).
+    move_probabilities: Option<[f32; NUM_MOVES]>,
 }
 
 impl<'m> Agent<'m> {
@@ -117,6 +120,7 @@ impl<'m> Agent<'m> {
             plan,
             memory: None,
             pooled: HashMap::new(),
+            move_probabilities: None,
         }
     }
 
@@ -386,6 +390,9 @@ impl<'m> Agent<'m> {
         previous: Option<Action>,
     ) -> Result<Action> {
         let (logits, stop) = self.observe(scene, panorama, target_view, previous)?;
+        self.move_probabilities = (stop.is_some() && !self.greedy)
+            .then(|| softmax_moves(&logits))
+            .flatten();
         if let Some(p) = stop
             && p > self.stop_threshold
         {
@@ -419,6 +426,22 @@ struct StepOutcome {
 fn stop_probability(target_check: &[f32]) -> f32 {
     let reached = target_check.get(1).copied().unwrap_or(f32::NEG_INFINITY);
     1.0 / (1.0 + (-reached).exp())
+}
+
+/// The softmax over the first `NUM_MOVES` logits (the moves'), as `sample_softmax` draws.
+pub fn softmax_moves(logits: &[f32]) -> Option<[f32; NUM_MOVES]> {
+    let moves = logits.get(..NUM_MOVES)?;
+    let max = moves.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let mut out = [0f32; NUM_MOVES];
+    for (o, &l) in out.iter_mut().zip(moves) {
+        *o = (l - max).exp();
+    }
+    let total: f32 = out.iter().sum();
+    if !(total.is_finite() && total > 0.0) {
+        return None;
+    }
+    out.iter_mut().for_each(|o| *o /= total);
+    Some(out)
 }
 
 /// An index drawn from the softmax over `logits`.
@@ -461,5 +484,9 @@ impl Policy for Agent<'_> {
 
     fn has_memory(&self) -> bool {
         self.model.memory.is_some()
+    }
+
+    fn move_probabilities(&self) -> Option<[f32; NUM_MOVES]> {
+        self.move_probabilities
     }
 }

@@ -5,6 +5,7 @@ use std::collections::HashMap;
 
 use burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
 use neonav_env::NUM_ACTIONS;
+use neonav_env::reward::StepOutcome;
 use neonav_env::scene::{Modality, Resolution, Scene};
 
 use crate::config::NetworkConfig;
@@ -32,6 +33,22 @@ pub struct Batch {
     /// (`None`: every row stands alone). Set only by `in_segments`, which checks that
     /// they cover the batch's rows.
     sequences: Option<Sequences>,
+    /// What an actor-critic term reads of the segments (set with `sequences`).
+    layout: Option<SegmentLayout>,
+}
+
+/// The rows of a batch read as segments of consecutive steps, with what an actor-critic
+/// term needs of each step: how it turned out (for its reward), whether its episode goes
+/// on to the next row, and the behaviour's probability of its executed move.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SegmentLayout {
+    pub lengths: Vec<usize>,
+    pub outcomes: Vec<StepOutcome>,
+    /// The next row continues this row's episode (false at a segment's last row).
+    pub continues: Vec<bool>,
+    pub behaviour: Vec<Option<f32>>,
+    /// Executed action ids.
+    pub executed: Vec<usize>,
 }
 
 impl Batch {
@@ -40,13 +57,19 @@ impl Batch {
         self.sequences.as_ref()
     }
 
+    /// The segments' steps, when read as segments.
+    pub fn layout(&self) -> Option<&SegmentLayout> {
+        self.layout.as_ref()
+    }
+
     /// The batch with its rows read as segments of `lengths` consecutive steps (in row
-    /// order, as `steps` are), each unrolled from its first step's stored state.
+    /// order, as `steps` are); with a recurrent state's `memory_width`, each unrolled from
+    /// its first step's stored state.
     pub fn in_segments(
         mut self,
         steps: &[&Step],
         lengths: &[usize],
-        width: usize,
+        memory_width: Option<usize>,
         device: &Device,
     ) -> Result<Self> {
         if lengths.iter().sum::<usize>() != steps.len() {
@@ -57,6 +80,7 @@ impl Batch {
             )));
         }
         let starts: Vec<bool> = steps.iter().map(|s| s.episode_start).collect();
+        let mut continues = Vec::with_capacity(steps.len());
         let mut segments = Vec::with_capacity(lengths.len());
         let mut first = 0;
         for &len in lengths {
@@ -64,9 +88,20 @@ impl Batch {
                 initial: steps.get(first).and_then(|s| s.memory.as_deref()),
                 episode_starts: &starts[first..first + len],
             });
+            continues
+                .extend((first..first + len).map(|row| row + 1 < first + len && !starts[row + 1]));
             first += len;
         }
-        self.sequences = Some(Sequences::new(&segments, width, device)?);
+        if let Some(width) = memory_width {
+            self.sequences = Some(Sequences::new(&segments, width, device)?);
+        }
+        self.layout = Some(SegmentLayout {
+            lengths: lengths.to_vec(),
+            outcomes: steps.iter().map(|s| s.outcome()).collect(),
+            continues,
+            behaviour: steps.iter().map(|s| s.behaviour).collect(),
+            executed: steps.iter().map(|s| s.executed.id()).collect(),
+        });
         Ok(self)
     }
 }
@@ -205,6 +240,7 @@ pub fn make_batch<S: ImageSource>(
         },
         size: b,
         sequences: None,
+        layout: None,
     })
 }
 
@@ -244,5 +280,6 @@ pub fn random_batch(cfg: &NetworkConfig, b: usize, device: &Device) -> Batch {
         },
         size: b,
         sequences: None,
+        layout: None,
     }
 }

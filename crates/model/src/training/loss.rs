@@ -2,6 +2,9 @@
 //! CE(controller, label) + 0.4·BCE(CPM, collision labels) + 0.4·BCE(TCM, [not-stop, stop])
 //! + 0.1·(MSE(φ(x_{t+1}), x̂) + MSE(φ(x_{t+1}), x̂_p)) + 1e-4·KL(prior ∥ posterior).
 //!
+//! With `LossConfig::actor_critic`, IMPALA's actor-critic term is added (see
+//! `actor_critic`).
+//!
 //! The KL term is the reference code's formula, which treats s as a standard deviation
 //! while the sample z = μ + exp(s/2)·ε treats it as a log-variance; both are kept as the
 //! reference has them so that results compare.
@@ -10,10 +13,14 @@ use burn::tensor::activation::log_softmax;
 use burn::tensor::{Int, Tensor};
 
 use crate::config::LossConfig;
+use crate::error::{ModelError, Result};
 use crate::network::Outputs;
+use crate::training::actor_critic::actor_critic_loss;
+use crate::training::batch::SegmentLayout;
 
 /// Scalar values of every term, for logs and metrics.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
 pub struct LossTerms {
     pub total: f64,
     pub action: f64,
@@ -21,11 +28,17 @@ pub struct LossTerms {
     pub target_check: f64,
     pub reconstruction: f64,
     pub kl: f64,
+    /// The actor-critic term's parts (0 without one): the policy gradient, the value
+    /// regression, the moves' entropy and the mean V-trace target.
+    pub policy_gradient: f64,
+    pub value: f64,
+    pub entropy: f64,
+    pub value_target: f64,
 }
 
 impl LossTerms {
     /// Every term with its name, for status reports and metrics.
-    pub fn named(&self) -> [(&'static str, f64); 6] {
+    pub fn named(&self) -> [(&'static str, f64); 10] {
         [
             ("total", self.total),
             ("action", self.action),
@@ -33,6 +46,10 @@ impl LossTerms {
             ("target_check", self.target_check),
             ("reconstruction", self.reconstruction),
             ("kl", self.kl),
+            ("policy_gradient", self.policy_gradient),
+            ("value", self.value),
+            ("entropy", self.entropy),
+            ("value_target", self.value_target),
         ]
     }
 }
@@ -101,13 +118,15 @@ fn scalar(t: &Tensor<1>) -> f64 {
 }
 
 /// The weighted total (differentiable) and each term's value. `next_feature` is
-/// φ(x_{t+1}), the feature the generative module should imagine.
+/// φ(x_{t+1}), the feature the generative module should imagine; `layout`, the batch's
+/// segments, which an actor-critic term needs.
 pub fn loss(
     weights: &LossConfig,
     out: &Outputs,
     next_feature: Option<Tensor<2>>,
     labels: &Labels,
-) -> (Tensor<1>, LossTerms) {
+    layout: Option<&SegmentLayout>,
+) -> Result<(Tensor<1>, LossTerms)> {
     let mut terms = LossTerms::default();
     let action = cross_entropy(out.logits.clone(), labels.action.clone());
     terms.action = scalar(&action);
@@ -142,6 +161,19 @@ pub fn loss(
         terms.kl = scalar(&l);
         total = total + l * weights.kl;
     }
+    if let Some(config) = &weights.actor_critic {
+        let (Some(layout), Some(value)) = (layout, &out.value) else {
+            return Err(ModelError::Config(
+                "an actor-critic term needs a network with a value head and a batch read as segments".into(),
+            ));
+        };
+        let ac = actor_critic_loss(config, layout, out.logits.clone(), value.clone())?;
+        terms.policy_gradient = ac.policy_gradient;
+        terms.value = ac.value;
+        terms.entropy = ac.entropy;
+        terms.value_target = ac.mean_target;
+        total = total + ac.total;
+    }
     terms.total = scalar(&total);
-    (total, terms)
+    Ok((total, terms))
 }

@@ -15,6 +15,7 @@
 
 use neonav_env::episode::{Policy, StepInput};
 use neonav_env::expert::SceneExperts;
+use neonav_env::reward::StepOutcome;
 use neonav_env::rng::Rng;
 use neonav_env::scene::Scene;
 use neonav_env::tasks::{SamplerConfig, TaskSampler};
@@ -48,6 +49,27 @@ pub struct Step {
     /// segment that begins here starts its unroll in training.
     #[serde(default)]
     pub memory: Option<Vec<f32>>,
+    /// Actions to the success region before this step minus after it (0 for a stop or a
+    /// blocked move): what the reward pays for.
+    #[serde(default)]
+    pub progress: i32,
+    /// The probability with which the acting behaviour (the policy, mixed with the expert
+    /// as `expert_mix` says) chose the executed move, for the off-policy correction of an
+    /// actor-critic update; `None` where it is not known (a stop, a greedy or expert-only
+    /// collector).
+    #[serde(default)]
+    pub behaviour: Option<f32>,
+}
+
+impl Step {
+    /// What the reward of this step is computed from.
+    pub fn outcome(&self) -> StepOutcome {
+        StepOutcome {
+            progress: self.progress,
+            succeeded: self.executed == Action::Stop && self.stop,
+            collided: self.executed.is_move() && self.collision[self.executed.id()],
+        }
+    }
 }
 
 /// Consecutive steps of one trajectory (a new one begins inside it when the first ends
@@ -66,6 +88,15 @@ pub struct RolloutConfig {
     /// Probability that a step executes the expert's action instead of the policy's
     /// (0: on-policy, 1: behaviour cloning).
     pub expert_mix: f64,
+    /// Where the expert's share ends (absent: it stays `expert_mix`): DAgger's decaying β.
+    /// It falls linearly from `expert_mix` to this over `expert_mix_updates` updates, so
+    /// that the policy first sees the states of good trajectories and then, more and more,
+    /// the states its own choices lead to.
+    #[serde(default)]
+    pub expert_mix_final: Option<f64>,
+    /// Updates over which the expert's share falls to `expert_mix_final`.
+    #[serde(default)]
+    pub expert_mix_updates: u64,
     pub max_episode_actions: usize,
     /// Share of training starts near the goal, instead of the dataset's own (1/7 by
     /// default). Near starts are where the stop label and the final approach are learnt.
@@ -109,7 +140,46 @@ impl Default for RolloutConfig {
             expert_states: false,
             continue_episodes: false,
             sampled_states: 0,
+            expert_mix_final: None,
+            expert_mix_updates: 0,
         }
+    }
+}
+
+impl RolloutConfig {
+    /// The expert's share of executed actions for data collected at `update`.
+    pub fn expert_mix_at(&self, update: u64) -> f64 {
+        match self.expert_mix_final {
+            Some(last) if self.expert_mix_updates > 0 => {
+                let done = (update as f64 / self.expert_mix_updates as f64).min(1.0);
+                self.expert_mix + (last - self.expert_mix) * done
+            }
+            Some(last) => last,
+            None => self.expert_mix,
+        }
+    }
+
+    /// Refuses shares outside [0, 1], naming the field.
+    pub fn check(&self) -> Result<()> {
+        if self.segments == 0 || self.segment_len == 0 {
+            return Err(ModelError::Config(
+                "rollout.segments and rollout.segment_len must be at least 1".into(),
+            ));
+        }
+        for (name, value) in [
+            ("expert_mix", Some(self.expert_mix)),
+            ("expert_mix_final", self.expert_mix_final),
+            ("near_probability", self.near_probability),
+        ] {
+            if let Some(v) = value
+                && !(0.0..=1.0).contains(&v)
+            {
+                return Err(ModelError::Config(format!(
+                    "rollout.{name} {v} is outside [0, 1]"
+                )));
+            }
+        }
+        Ok(())
     }
 }
 
@@ -169,6 +239,14 @@ pub fn relabel(
     for a in Action::MOVES {
         collision[a.id()] = scene.next(view, a).is_none();
     }
+    let progress = if executed.is_move() {
+        scene
+            .next(view, executed)
+            .and_then(|w| expert.distance(w))
+            .map_or(0, |after| distance as i32 - after as i32)
+    } else {
+        0
+    };
     Ok(Step {
         scene: scene_index,
         panorama,
@@ -182,6 +260,8 @@ pub fn relabel(
         executed,
         episode_start: previous.is_none(),
         memory: None,
+        progress,
+        behaviour: None,
     })
 }
 
@@ -192,6 +272,11 @@ pub struct Collector<'a> {
     streams: Vec<Stream>,
     config: RolloutConfig,
     rng: Rng,
+    /// The update the collected data is for: where the expert's share has decayed to.
+    update: u64,
+    /// Record each executed move's behaviour probability (`Step::behaviour`): then the
+    /// policy acts at every step, also where the expert's action is executed.
+    record_behaviour: bool,
 }
 
 impl<'a> Collector<'a> {
@@ -201,21 +286,9 @@ impl<'a> Collector<'a> {
         config: RolloutConfig,
         seed: u64,
     ) -> Result<Self> {
-        if config.segments == 0 || config.segment_len == 0 {
-            return Err(ModelError::Config(
-                "segments and segment_len must be positive".into(),
-            ));
-        }
-        if !(0.0..=1.0).contains(&config.expert_mix) {
-            return Err(ModelError::Config("expert_mix must be in [0, 1]".into()));
-        }
+        config.check()?;
         let mut sampler = sampler;
         if let Some(p) = config.near_probability {
-            if !(0.0..=1.0).contains(&p) {
-                return Err(ModelError::Config(
-                    "near_probability must be in [0, 1]".into(),
-                ));
-            }
             sampler.near_probability = p;
         }
         let sampler = TaskSampler::new(scenes.clone(), sampler)?;
@@ -229,7 +302,19 @@ impl<'a> Collector<'a> {
             streams,
             config,
             rng,
+            update: 0,
+            record_behaviour: false,
         })
+    }
+
+    /// Collects for update `update` from now on (the expert's share decays with it).
+    pub fn set_update(&mut self, update: u64) {
+        self.update = update;
+    }
+
+    /// Records behaviour probabilities from now on (see `Step::behaviour`).
+    pub fn record_behaviour(&mut self, record: bool) {
+        self.record_behaviour = record;
     }
 
     /// `segments` segments of `segment_len` independent expert-labelled states: what
@@ -319,6 +404,7 @@ impl<'a> Collector<'a> {
         if self.config.expert_states {
             return self.collect_states();
         }
+        let expert_mix = self.config.expert_mix_at(self.update);
         let mut segments = Vec::with_capacity(self.streams.len());
         for s in 0..self.streams.len() {
             if !self.config.continue_episodes {
@@ -332,9 +418,9 @@ impl<'a> Collector<'a> {
                     .panorama(st.view)
                     .ok_or_else(|| ModelError::Data(format!("view {} has no panorama", st.view)))?;
                 let target_view = scene.target(st.target).view;
-                let use_expert =
-                    self.config.expert_mix > 0.0 && self.rng.chance(self.config.expert_mix);
-                let policy_action = (!use_expert || policy.has_memory()).then(|| {
+                let use_expert = expert_mix > 0.0 && self.rng.chance(expert_mix);
+                let acts = !use_expert || policy.has_memory() || self.record_behaviour;
+                let policy_action = acts.then(|| {
                     policy.set_recurrent_state(st.memory.clone());
                     policy.act(&StepInput {
                         scene,
@@ -344,14 +430,33 @@ impl<'a> Collector<'a> {
                         step: st.actions,
                     })
                 });
+                let optimal = experts.target(st.target).optimal_actions(st.view);
                 let executed = match policy_action {
                     Some(action) if !use_expert => action,
-                    _ => {
-                        let set = experts.target(st.target).optimal_actions(st.view);
-                        set.iter()
-                            .nth(self.rng.below(set.len().max(1)))
-                            .unwrap_or(Action::Stop)
-                    }
+                    _ => optimal
+                        .iter()
+                        .nth(self.rng.below(optimal.len().max(1)))
+                        .unwrap_or(Action::Stop),
+                };
+                let behaviour = if self.record_behaviour && executed.is_move() {
+                    policy_action.and_then(|chosen| {
+                        let probabilities = policy.move_probabilities()?;
+                        let from_policy = if chosen == Action::Stop {
+                            0.0
+                        } else {
+                            probabilities[executed.id()]
+                        };
+                        let from_expert = if optimal.contains(executed) {
+                            1.0 / optimal.len() as f32
+                        } else {
+                            0.0
+                        };
+                        let mix = expert_mix as f32;
+                        let p = (1.0 - mix) * from_policy + mix * from_expert;
+                        (p > 0.0).then_some(p.min(1.0))
+                    })
+                } else {
+                    None
                 };
                 let mut step = relabel(
                     scene,
@@ -363,6 +468,7 @@ impl<'a> Collector<'a> {
                     executed,
                 )?;
                 step.memory = st.memory;
+                step.behaviour = behaviour;
                 steps.push(step);
                 let stream = &mut self.streams[s];
                 stream.memory = policy_action.and_then(|_| policy.recurrent_state());

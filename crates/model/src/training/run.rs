@@ -189,6 +189,7 @@ pub fn train(
         recipe.rollout,
         mix_seed(&[opts.seed, trainer.step, 1]),
     )?;
+    collector.record_behaviour(recipe.actor_critic.is_some());
     let plain = device.clone().without_autodiff();
     let images = BatchImages::of(&data, network.modality);
     let mut metrics = MetricsFile::open(&opts.run)?;
@@ -197,14 +198,17 @@ pub fn train(
         let span = tracing::info_span!("step", step = trainer.step + 1);
         let _guard = span.enter();
         let started = Instant::now();
+        collector.set_update(trainer.step);
         let segments = collect_segments(&mut collector, &trainer, &plain, opts, &data.pooled)?;
         let steps: Vec<&Step> = segments.iter().flat_map(|s| s.steps.iter()).collect();
-        let mut batch = images.batch(&steps, device)?;
-        if let Some(width) = network.memory_width() {
-            let lengths: Vec<usize> = segments.iter().map(|s| s.steps.len()).collect();
-            batch = batch.in_segments(&steps, &lengths, width, device)?;
-        }
-        let stats = trainer.update(&batch);
+        let lengths: Vec<usize> = segments.iter().map(|s| s.steps.len()).collect();
+        let batch = images.batch(&steps, device)?.in_segments(
+            &steps,
+            &lengths,
+            network.memory_width(),
+            device,
+        )?;
+        let stats = trainer.update(&batch)?;
         let samples_per_s = steps.len() as f64 / started.elapsed().as_secs_f64();
         if !stats.loss.total.is_finite() {
             return Err(ModelError::Data(format!(

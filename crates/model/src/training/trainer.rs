@@ -217,7 +217,9 @@ impl Trainer {
         Self::new(network, loss, optim_config, device)
     }
 
-    pub fn update(&mut self, batch: &Batch) -> UpdateStats {
+    /// One update on `batch`; fails only where the loss cannot be formed from it (an
+    /// actor-critic term over a batch not read as segments).
+    pub fn update(&mut self, batch: &Batch) -> Result<UpdateStats> {
         if self.step == 0 && self.model.phi.set_input_mean(&batch.images) {
             tracing::info!(
                 images = batch.images.dims()[0],
@@ -232,7 +234,7 @@ impl Trainer {
             next
         };
         let next = self.model.variant.generative().then_some(next);
-        let (total, terms) = loss(&self.loss, &out, next, &batch.labels);
+        let (total, terms) = loss(&self.loss, &out, next, &batch.labels, batch.layout())?;
         let grads = total.backward();
         let mut grads = GradientsParams::from_grads(grads, &self.model);
         let max_norm = self.optim_config.max_grad_norm.unwrap_or(f64::INFINITY);
@@ -241,9 +243,9 @@ impl Trainer {
             .optim
             .step(self.optim_config.learning_rate, self.model.clone(), grads);
         self.step += 1;
-        UpdateStats {
+        Ok(UpdateStats {
             loss: terms,
             grad_norm,
-        }
+        })
     }
 }

@@ -22,6 +22,7 @@ mod common;
 use common::Perturb;
 
 mod acting;
+mod actor_critic;
 mod checkpoints;
 mod memory;
 mod rollouts;
@@ -95,6 +96,22 @@ fn evaluate_depth(
         acting,
         |_, _| {},
     )
+}
+
+/// A collector of `config` on one scene with the default sampler.
+fn collector_on<'a>(
+    scene: &'a neonav_env::scene::Scene,
+    experts: &'a SceneExperts,
+    config: neonav_model::training::rollouts::RolloutConfig,
+    seed: u64,
+) -> neonav_model::training::rollouts::Collector<'a> {
+    neonav_model::training::rollouts::Collector::new(
+        vec![(scene, experts)],
+        SamplerConfig::default(),
+        config,
+        seed,
+    )
+    .unwrap()
 }
 
 /// Always moves forward.

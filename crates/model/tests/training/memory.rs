@@ -8,7 +8,7 @@ use neonav_env::episode::{Policy, StepInput};
 use neonav_model::acting::agent::Agent;
 use neonav_model::config::Memory;
 use neonav_model::memory::{SegmentRows, Sequences, unroll};
-use neonav_model::training::rollouts::{Collector, RolloutConfig};
+use neonav_model::training::rollouts::RolloutConfig;
 
 use super::*;
 
@@ -187,13 +187,7 @@ fn the_collector_carries_each_streams_state_across_segments() {
         sampled_states: 2,
         ..RolloutConfig::default()
     };
-    let mut collector = Collector::new(
-        vec![(&scene, &experts)],
-        SamplerConfig::default(),
-        config,
-        5,
-    )
-    .unwrap();
+    let mut collector = collector_on(&scene, &experts, config, 5);
     let first = collector.collect(&mut agent).unwrap();
     let second = collector.collect(&mut agent).unwrap();
     assert_eq!(first.len(), 5, "3 rollout segments and 2 sampled states");

@@ -53,7 +53,7 @@ fn relabelling_keeps_shortening_actions_and_otherwise_takes_the_expert() {
 
 #[test]
 fn every_segment_is_a_fresh_trajectory_with_the_samplers_near_starts() {
-    use neonav_model::training::rollouts::{Collector, RolloutConfig};
+    use neonav_model::training::rollouts::RolloutConfig;
     let scene = corridor_with_images(12, 16);
     let experts = SceneExperts::new(&scene, SuccessCriterion::default());
     let config = RolloutConfig {
@@ -61,13 +61,7 @@ fn every_segment_is_a_fresh_trajectory_with_the_samplers_near_starts() {
         segment_len: 5,
         ..RolloutConfig::default()
     };
-    let mut collector = Collector::new(
-        vec![(&scene, &experts)],
-        SamplerConfig::default(),
-        config,
-        4,
-    )
-    .unwrap();
+    let mut collector = collector_on(&scene, &experts, config, 4);
     let mut near = 0;
     let mut total = 0;
     for _ in 0..200 {

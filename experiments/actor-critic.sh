@@ -1,0 +1,125 @@
+#!/usr/bin/env bash
+# On-policy fine-tuning through the service, with and without the actor-critic term.
+#
+# Both arms start from the shipped imitation model (models/navigator, made by
+# experiments/transfer.sh) and train through `neonav cluster local`: a learner, WORKERS
+# workers acting with the newest policy on HOMES training homes, and an evaluator. Each
+# update is 8 rollout segments of 16 steps (episodes continued across updates), labelled
+# by the expert (DAgger; the expert's share of executed actions falls from 0.25 to 0 over
+# 1,500 updates), beside 128 expert-labelled sampled states. The `actor-critic` arm adds
+# IMPALA's V-trace policy gradient, value regression and entropy bonus over habitat's
+# image-goal reward (recipes/actor-critic.json); the `dagger` arm is the same recipe
+# without it.
+#
+# Every kept checkpoint (each CHECKPOINT_EVERY updates) is evaluated on VAL_TASKS tasks of
+# the validation homes (data/validation, seed 1); the best by validation SR of each arm is
+# evaluated once on the default benchmark's test split (TEST_TASKS tasks) and on homes of a
+# third seed with and without depth noise. The test split plays no part in the choice.
+# Results go to DOC (docs/actor-critic.md) and OUT/*.json.
+#   experiments/actor-critic.sh              # about 35 minutes per arm on 2 cores
+#   STEPS=200 CHECKPOINT_EVERY=100 ARMS=actor-critic OUT=/tmp/ac DOC=/tmp/ac/page.md experiments/actor-critic.sh
+# STAGES picks what to do (default "train page": `page` alone rewrites DOC from OUT's
+# results). BIN and COMMIT as experiments/common.sh says.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+HOMES=${HOMES:-200}
+STEPS=${STEPS:-2000}
+CHECKPOINT_EVERY=${CHECKPOINT_EVERY:-400}
+WORKERS=${WORKERS:-2}
+VAL_TASKS=${VAL_TASKS:-300}
+TEST_TASKS=${TEST_TASKS:-1000}
+FRESH_TASKS=${FRESH_TASKS:-500}
+ARMS=${ARMS:-actor-critic dagger}
+START=${START:-models/navigator}
+OUT=${OUT:-runs/actor-critic}
+DOC=${DOC:-docs/actor-critic.md}
+FRESH_DATA=${FRESH_DATA:-data/fresh}
+NOISY_DATA=${NOISY_DATA:-data/fresh-noise}
+STAGES=${STAGES:-train page}
+source experiments/common.sh
+case " $STAGES " in *" train "*)
+use_binary
+ensure_datasets "$HOMES"
+[ -f "$FRESH_DATA/dataset.json" ] || "$BIN" scenes generate --out "$FRESH_DATA" --seed 2 --train 1 --test 6 --tasks 500
+[ -f "$NOISY_DATA/dataset.json" ] || "$BIN" scenes generate --out "$NOISY_DATA" --seed 2 --train 1 --test 6 --tasks 500 --noise
+mkdir -p "$OUT"
+
+# The recipe of an arm: the actor-critic file, or the same without its term.
+recipe_of() {
+  case $1 in
+    actor-critic) echo recipes/actor-critic.json ;;
+    dagger)
+      python3 -c 'import json,sys; r=json.load(open("recipes/actor-critic.json")); r.pop("actor_critic"); json.dump(r, sys.stdout, indent=2)' > "$OUT/dagger.json"
+      echo "$OUT/dagger.json" ;;
+    *) echo "unknown arm $1" >&2; return 1 ;;
+  esac
+}
+
+evaluate() { # CHECKPOINT DATA TASKS FILE
+  "$BIN" eval --checkpoint "$1" --data "$2" --split test --tasks "$3" --json > "$4"
+}
+
+for arm in $ARMS; do
+  run="$OUT/$arm"
+  recipe=$(recipe_of "$arm")
+  rm -rf "${run:?}"
+  start=$(date +%s)
+  "$BIN" cluster local --data "data/homes$HOMES" --run "$run" --recipe "$recipe" \
+    --init-from "$START" --steps "$STEPS" --workers "$WORKERS" \
+    --checkpoint-every "$CHECKPOINT_EVERY" --keep-checkpoints 1000 --eval-tasks 100 \
+    | tee "$run.out"
+  echo $(( $(date +%s) - start )) > "$run.seconds"
+  for ckpt in "$run"/learner/checkpoints/step-*; do
+    evaluate "$ckpt" data/validation "$VAL_TASKS" "$run.val-$(basename "$ckpt").json"
+  done
+  evaluate "$START" data/validation "$VAL_TASKS" "$OUT/start.val.json"
+  best=$(python3 - "$run" <<'PY'
+import glob, json, sys
+run = sys.argv[1]
+scores = []
+for f in sorted(glob.glob(f"{run}.val-step-*.json")):
+    d = json.load(open(f))
+    scores.append((d["success"], d["spl"], -int(f.rsplit("-", 1)[1].split(".")[0]), f))
+print(max(scores)[3].split(".val-")[1][: -len(".json")])
+PY
+)
+  echo "$best" > "$run.best"
+  evaluate "$run/learner/checkpoints/$best" data/benchmark "$TEST_TASKS" "$run.test.json"
+  evaluate "$run/learner/checkpoints/$best" "$FRESH_DATA" "$FRESH_TASKS" "$run.fresh.json"
+  evaluate "$run/learner/checkpoints/$best" "$NOISY_DATA" "$FRESH_TASKS" "$run.noisy.json"
+done
+evaluate "$START" data/benchmark "$TEST_TASKS" "$OUT/start.test.json"
+evaluate "$START" "$FRESH_DATA" "$FRESH_TASKS" "$OUT/start.fresh.json"
+evaluate "$START" "$NOISY_DATA" "$FRESH_TASKS" "$OUT/start.noisy.json"
+esac
+
+case " $STAGES " in *" page "*)
+use_commit
+
+python3 - "$OUT" "$COMMIT" "$STEPS" "$WORKERS" "$ARMS" <<'PY' > "$DOC.part.$$"
+import glob, json, os, sys
+out, commit, steps, workers, arms = sys.argv[1:6]
+def row(name, f):
+    d = json.load(open(f))
+    paths = {g["actions"]: g["success"] for g in d["by_shortest_path"]}
+    cells = [f"{paths.get(k, 0):.3f}" for k in ("1-4", "5-9", "10-19", "20+")]
+    return f"| {name} | {d['episodes']} | {d['success']:.3f} | {d['spl']:.3f} | {d['collisions']:.2f} | " + " | ".join(cells) + " |"
+head = "| model | episodes | SR | SPL | collisions | SR 1-4 | SR 5-9 | SR 10-19 | SR 20+ |\n|---|---|---|---|---|---|---|---|---|"
+print("# On-policy fine-tuning, with and without the actor-critic term\n")
+print(f"Written by `experiments/actor-critic.sh` (commit {commit}): {steps} updates through `cluster local` with {workers} workers per arm, from models/navigator; the best checkpoint of each arm by validation SR goes on to the other tables. Seconds are the arm's `cluster local` wall-clock on the machine that ran it. docs/learning.md, \"On-policy fine-tuning\", reads them.\n")
+for split, what in (("val", "validation homes (seed 1), the choice"), ("test", "default test split"), ("fresh", "homes of seed 2"), ("noisy", "homes of seed 2 with depth noise")):
+    print(f"\n### {what}\n\n{head}")
+    print(row("start (models/navigator)", f"{out}/start.{split}.json"))
+    for arm in arms.split():
+        best = open(f"{out}/{arm}.best").read().strip()
+        if split == "val":
+            for f in sorted(glob.glob(f"{out}/{arm}.val-step-*.json")):
+                print(row(f"{arm} {f.split('.val-')[1][:-5]}", f))
+        else:
+            seconds = open(f"{out}/{arm}.seconds").read().strip()
+            print(row(f"{arm} {best} ({seconds} s)", f"{out}/{arm}.{split}.json"))
+PY
+mv "$DOC.part.$$" "$DOC"
+echo "wrote $DOC"
+esac
