@@ -117,6 +117,7 @@ fn batch_shape(replay: ReplayConfig, recipe: &Recipe) -> ReplayConfig {
         segments_per_batch: shards,
         steps_per_segment: recipe.rollout.segment_len,
         min_shards: replay.min_shards.max(shards),
+        rate_limit: recipe.rate_limit,
         ..replay
     }
 }
@@ -203,13 +204,14 @@ pub async fn serve(
         recipe: recipe.clone(),
         checkpoints,
         settings: config.trainer,
-        replay,
+        replay: replay.clone(),
         policy: policy_tx,
         status: status_tx,
         stop: stop.clone(),
     }
     .spawn()?;
-    let (trainer_done, failed_rx) = join_in_background(thread);
+    let replay_for_release = replay;
+    let (trainer_done, failed_rx) = join_in_background(thread, replay_for_release);
 
     let learner = LearnerServer::new(service)
         .max_decoding_message_size(MAX_MESSAGE_BYTES)
@@ -277,8 +279,11 @@ fn prepare(config: &LearnerConfig, device: &Device) -> Result<(NetworkConfig, St
 
 /// Joins the trainer thread on a blocking task: its result, and its error message as soon
 /// as it fails, so that serving stops then rather than at the next signal.
+/// Waits for the trainer thread without blocking the runtime; once it has stopped, however
+/// it stopped, the replay's rate limiter holds no worker any more (nothing will draw).
 fn join_in_background(
     thread: std::thread::JoinHandle<Result<()>>,
+    replay: ReplayHandle,
 ) -> (
     tokio::task::JoinHandle<Result<()>>,
     oneshot::Receiver<String>,
@@ -288,6 +293,7 @@ fn join_in_background(
         let result = thread
             .join()
             .unwrap_or(Err(LearnerError::Stopped("trainer thread (it panicked)")));
+        replay.release();
         if let Err(e) = &result {
             let _ = failed_tx.send(e.to_string());
         }

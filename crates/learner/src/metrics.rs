@@ -27,6 +27,9 @@ pub async fn sample_forever(
             metrics::counter!("neonav_learner_shards_total", "outcome" => outcome).absolute(n);
         }
         metrics::counter!("neonav_learner_steps_received_total").absolute(r.steps_received);
+        metrics::counter!("neonav_learner_steps_trained_total").absolute(r.steps_drawn);
+        metrics::counter!("neonav_learner_ingest_holds_total").absolute(r.ingest_holds);
+        metrics::gauge!("neonav_learner_ingest_held_seconds").set(r.ingest_held_s);
         metrics::counter!("neonav_learner_worker_id_conflicts_total")
             .absolute(r.worker_id_conflicts);
         metrics::gauge!("neonav_learner_replay_steps").set(r.steps_held as f64);

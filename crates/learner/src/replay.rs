@@ -19,12 +19,23 @@
 //! Memory is capped: the oldest shards leave first. Reuse is capped as well: the trainer
 //! may draw at most `max_reuse` times as many steps as have arrived, which keeps training
 //! close to on-policy and makes a trainer that outruns its workers wait (and count it).
+//!
+//! With a rate limit (`RateLimit`, Reverb's `SampleToInsertRatio`) the ratio of steps drawn
+//! to steps received is held within a band both ways: a draw that would run more than the
+//! band ahead of `samples_per_insert` × received waits for fresh steps, and an ingest
+//! stream waits before reading its next shard while received steps run more than the band
+//! ahead of what was drawn, so the worker's window of unacked shards fills and it blocks.
+//! Nothing is dropped: a held shard is read once the trainer has drawn. Every draw wakes
+//! the held streams, and `release` (the trainer has stopped) lets them all through for good.
 
 use std::collections::{BTreeMap, BTreeSet, HashMap, VecDeque};
 use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::Instant;
 
 use neonav_env::rng::Rng;
+use neonav_model::recipe::RateLimit;
 use serde::{Deserialize, Serialize};
+use tokio::sync::Notify;
 
 use crate::validate::ValidShard;
 
@@ -49,6 +60,10 @@ pub struct ReplayConfig {
     pub min_shards: usize,
     /// Steps drawn for training per step received, at most.
     pub max_reuse: f64,
+    /// Holds the ratio of steps drawn to steps received within a band (none: intake is
+    /// not held back).
+    #[serde(default)]
+    pub rate_limit: Option<RateLimit>,
 }
 
 impl Default for ReplayConfig {
@@ -59,6 +74,7 @@ impl Default for ReplayConfig {
             steps_per_segment: 10,
             min_shards: 6,
             max_reuse: 4.0,
+            rate_limit: None,
         }
     }
 }
@@ -84,6 +100,12 @@ pub struct ReplayCounters {
     /// Shards from an incarnation of a worker id after another incarnation of that id had
     /// begun sending: two live processes share the id.
     pub worker_id_conflicts: u64,
+    /// Times an ingest stream waited for the trainer before reading a shard, and the
+    /// seconds all of them waited (the rate limiter holding workers).
+    #[serde(default)]
+    pub ingest_holds: u64,
+    #[serde(default)]
+    pub ingest_held_s: f64,
 }
 
 /// Per sender: the highest sequence seen and the recent ones.
@@ -148,6 +170,8 @@ pub struct Draw {
 #[derive(Clone)]
 pub struct ReplayHandle {
     replay: Arc<Mutex<Replay>>,
+    /// Woken at every draw and at `release`: what held ingest streams wait on.
+    room: Arc<Notify>,
 }
 
 impl ReplayHandle {
@@ -158,7 +182,42 @@ impl ReplayHandle {
         };
         Self {
             replay: Arc::new(Mutex::new(Replay::new(config, dedup, seed, counters))),
+            room: Arc::new(Notify::new()),
         }
+    }
+
+    /// Whether an ingest stream may read its next shard now.
+    pub fn has_room(&self) -> bool {
+        self.lock().has_room()
+    }
+
+    /// Waits until an ingest stream may read its next shard (at once without a rate
+    /// limit), counting the wait.
+    pub async fn wait_for_room(&self) {
+        let mut started: Option<Instant> = None;
+        loop {
+            // Registered before the check, so a draw between the two is not missed.
+            let woken = self.room.notified();
+            tokio::pin!(woken);
+            woken.as_mut().enable();
+            if self.has_room() {
+                break;
+            }
+            started.get_or_insert_with(Instant::now);
+            woken.await;
+        }
+        if let Some(started) = started {
+            let mut replay = self.lock();
+            replay.counters.ingest_holds += 1;
+            replay.counters.ingest_held_s += started.elapsed().as_secs_f64();
+        }
+    }
+
+    /// Lets every ingest stream through from now on: the trainer has stopped, and nothing
+    /// will draw again.
+    pub fn release(&self) {
+        self.lock().released = true;
+        self.room.notify_waiters();
     }
 
     fn lock(&self) -> MutexGuard<'_, Replay> {
@@ -184,7 +243,11 @@ impl ReplayHandle {
 
     /// The next batch's segments, or `None` while there is not enough fresh data.
     pub fn draw(&self) -> Option<Draw> {
-        self.lock().draw()
+        let draw = self.lock().draw();
+        if draw.is_some() {
+            self.room.notify_waiters();
+        }
+        draw
     }
 
     /// The de-duplication table, for checkpoints.
@@ -211,6 +274,8 @@ struct Replay {
     inserts: u64,
     counters: ReplayCounters,
     rng: Rng,
+    /// The trainer has stopped: the rate limiter holds no one.
+    released: bool,
 }
 
 impl Replay {
@@ -232,6 +297,26 @@ impl Replay {
             inserts: 0,
             counters,
             rng: Rng::new(seed),
+            released: false,
+        }
+    }
+
+    /// Steps received beyond what the rate limit's target ratio has had drawn (negative
+    /// when training runs ahead); `None` without a limit.
+    fn intake_lead(&self) -> Option<(f64, RateLimit)> {
+        let limit = self.config.rate_limit?;
+        let c = &self.counters;
+        let lead = limit.samples_per_insert * c.steps_received as f64 - c.steps_drawn as f64;
+        Some((lead, limit))
+    }
+
+    /// Intake waits while it runs more than the band ahead, except until the replay holds
+    /// enough to train from at all, and once the trainer has stopped.
+    fn has_room(&self) -> bool {
+        match self.intake_lead() {
+            None => true,
+            Some(_) if self.released || self.shards.len() < self.config.min_shards.max(1) => true,
+            Some((lead, limit)) => lead <= limit.tolerance_steps,
         }
     }
 
@@ -326,6 +411,12 @@ impl Replay {
         if (self.counters.steps_drawn + steps) as f64 > budget {
             return None;
         }
+        // With a rate limit a draw may not run more than the band ahead of the target.
+        if let Some((lead, limit)) = self.intake_lead()
+            && lead - (steps as f64) < -limit.tolerance_steps
+        {
+            return None;
+        }
         self.counters.steps_drawn += steps;
         Some(Draw { shards, ranges })
     }
@@ -361,6 +452,135 @@ pub(crate) mod tests {
             steps: Vec::new(),
             bytes: 0,
         }
+    }
+
+    /// `shard` holding `steps` steps (all alike; the replay reads only their count).
+    fn shard_of_steps(worker_id: &str, sequence: u64, steps: usize) -> ValidShard {
+        let step = neonav_model::training::rollouts::Step {
+            scene: 0,
+            panorama: [0; 4],
+            target_view: 0,
+            next_view: 0,
+            label: neonav_env::Action::Forward,
+            previous: None,
+            collision: [false; neonav_env::NUM_ACTIONS],
+            stop: false,
+            distance: 3,
+            executed: neonav_env::Action::Forward,
+            episode_start: true,
+            memory: None,
+            progress: 1,
+            behaviour: None,
+        };
+        ValidShard {
+            steps: vec![step; steps],
+            ..shard(worker_id, 1, sequence)
+        }
+    }
+
+    /// A limit of `samples_per_insert` within `tolerance_steps`, on batches of 4 shards of
+    /// up to 2 steps each.
+    fn limited(samples_per_insert: f64, tolerance_steps: f64) -> ReplayConfig {
+        ReplayConfig {
+            segments_per_batch: 4,
+            steps_per_segment: 2,
+            min_shards: 4,
+            max_reuse: 100.0,
+            rate_limit: Some(RateLimit {
+                samples_per_insert,
+                tolerance_steps,
+            }),
+            ..ReplayConfig::default()
+        }
+    }
+
+    #[test]
+    fn the_rate_limit_holds_the_ratio_within_its_band_whichever_side_is_faster() {
+        // Shards of 3 steps (1.5 of target each), batches of 8 steps: 10 shards a draw is
+        // intake faster than training, 5 draws a shard training faster than intake.
+        let (tolerance, shard_steps, batch_steps) = (20.0, 3.0, 8.0);
+        for (inserts_per_draw, draws_per_insert) in [(10, 1), (1, 5)] {
+            let mut r = Replay::new(
+                limited(0.5, tolerance),
+                DedupTable::new(),
+                3,
+                ReplayCounters::default(),
+            );
+            let mut sequence = 0;
+            let (mut held, mut refused) = (0, 0);
+            for _ in 0..2_000 {
+                for _ in 0..inserts_per_draw {
+                    if r.has_room() {
+                        sequence += 1;
+                        r.insert(shard_of_steps("w", sequence, 3));
+                    } else {
+                        held += 1;
+                    }
+                }
+                for _ in 0..draws_per_insert {
+                    if r.draw().is_none() {
+                        refused += 1;
+                    }
+                }
+                if r.shards.len() >= 4 {
+                    let (lead, _) = r.intake_lead().unwrap();
+                    // A shard read just inside the band, or a draw just inside it, may end
+                    // up to its own size beyond it.
+                    assert!(
+                        lead <= tolerance + 0.5 * shard_steps && lead >= -tolerance - batch_steps,
+                        "lead {lead} outside the band ({inserts_per_draw}:{draws_per_insert})"
+                    );
+                }
+            }
+            let c = r.counters;
+            let ratio = c.steps_drawn as f64 / c.steps_received as f64;
+            assert!((ratio - 0.5).abs() < 0.05, "ratio {ratio}");
+            if inserts_per_draw > 1 {
+                assert!(held > 5_000, "fast intake is held: {held}");
+            } else {
+                assert!(refused > 1_000, "a fast trainer waits: {refused}");
+            }
+        }
+    }
+
+    #[tokio::test]
+    async fn a_held_stream_waits_for_a_draw_and_a_stopped_trainer_releases_it() {
+        let replay = ReplayHandle::new(limited(1.0, 4.0), DedupTable::new(), 0);
+        let mut sequence = 0;
+        let mut fill = |replay: &ReplayHandle| {
+            while replay.has_room() {
+                sequence += 1;
+                replay.insert(shard_of_steps("w", sequence, 2));
+            }
+        };
+        fill(&replay);
+        let waiting = tokio::spawn({
+            let replay = replay.clone();
+            async move { replay.wait_for_room().await }
+        });
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+        assert!(!waiting.is_finished(), "held while intake runs ahead");
+        assert!(replay.draw().is_some());
+        tokio::time::timeout(std::time::Duration::from_secs(5), waiting)
+            .await
+            .expect("a draw lets it read on")
+            .unwrap();
+        fill(&replay);
+        let waiting = tokio::spawn({
+            let replay = replay.clone();
+            async move { replay.wait_for_room().await }
+        });
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+        assert!(!waiting.is_finished());
+        replay.release();
+        tokio::time::timeout(std::time::Duration::from_secs(5), waiting)
+            .await
+            .expect("a stopped trainer releases it")
+            .unwrap();
+        assert!(replay.has_room(), "and every later one");
+        let c = replay.counters();
+        assert_eq!(c.ingest_holds, 2);
+        assert!(c.ingest_held_s >= 0.09, "{}", c.ingest_held_s);
     }
 
     #[test]

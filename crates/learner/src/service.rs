@@ -132,6 +132,15 @@ impl AckStream {
         if self.ended {
             return None;
         }
+        // The rate limiter: the next shard is read (and acked) only once the trainer has
+        // drawn enough, so a worker whose window is full waits.
+        tokio::select! {
+            () = self.service.replay.wait_for_room() => {}
+            _ = &mut self.closing => {
+                self.ended = true;
+                return Some(Err(shutting_down()));
+            }
+        }
         let next = tokio::select! {
             next = self.incoming.next() => next,
             _ = &mut self.closing => {
@@ -174,6 +183,10 @@ impl Learner for LearnerService {
     }
 
     async fn push_shard(&self, request: Request<Shard>) -> Result<Response<ShardAck>, Status> {
+        tokio::select! {
+            () = self.replay.wait_for_room() => {}
+            () = until_closing(self.closing.clone()) => return Err(shutting_down()),
+        }
         let ack = self.ingest(&request.into_inner());
         if ack.status == AckStatus::Rejected as i32 {
             return Err(Status::invalid_argument(format!(
@@ -367,6 +380,9 @@ impl Learner for LearnerService {
             starved_fraction: t.starved_fraction,
             latest_checkpoint: t.latest_checkpoint.unwrap_or_default(),
             steps_received: r.steps_received,
+            steps_trained: r.steps_drawn,
+            ingest_holds: r.ingest_holds,
+            ingest_held_s: r.ingest_held_s,
             variant: self.variant.clone(),
             preset: self.preset.clone(),
             policy_lag: t.policy_lag,

@@ -225,6 +225,51 @@ pub struct Recipe {
     /// An actor-critic term beside imitation (IMPALA's V-trace), with its reward; the
     /// network then has a value head.
     pub actor_critic: Option<ActorCriticConfig>,
+    /// How many steps a learner trains per step its workers send (absent: workers send as
+    /// fast as acks come back). `neonav train` makes exactly what it trains and ignores it.
+    pub rate_limit: Option<RateLimit>,
+}
+
+/// A learner's rate limiter, in the spirit of Reverb's `SampleToInsertRatio`: the steps
+/// drawn for training per step received are held near `samples_per_insert`. When intake
+/// runs more than `tolerance_steps` ahead of that, the learner holds its acks, so that
+/// workers wait (and leave the cores to the trainer) instead of making steps nobody trains
+/// on; when training runs ahead, the trainer waits for fresh steps. A trainer that stops
+/// releases the workers.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RateLimit {
+    pub samples_per_insert: f64,
+    /// The band around the target, in steps, either way.
+    pub tolerance_steps: f64,
+}
+
+impl Default for RateLimit {
+    fn default() -> Self {
+        Self {
+            samples_per_insert: 1.0,
+            tolerance_steps: 1024.0,
+        }
+    }
+}
+
+impl RateLimit {
+    /// Refuses a ratio or band no learner can hold, naming the field.
+    pub fn check(&self) -> Result<()> {
+        if !(self.samples_per_insert.is_finite() && self.samples_per_insert > 0.0) {
+            return Err(ModelError::Config(format!(
+                "rate_limit.samples_per_insert must be a positive number, got {}",
+                self.samples_per_insert
+            )));
+        }
+        if !(self.tolerance_steps.is_finite() && self.tolerance_steps >= 0.0) {
+            return Err(ModelError::Config(format!(
+                "rate_limit.tolerance_steps must be a number of at least 0, got {}",
+                self.tolerance_steps
+            )));
+        }
+        Ok(())
+    }
 }
 
 impl Default for Recipe {
@@ -243,6 +288,7 @@ impl Default for Recipe {
             optim: OptimConfig::default(),
             rollout: RolloutConfig::default(),
             actor_critic: None,
+            rate_limit: None,
         }
     }
 }
@@ -290,6 +336,9 @@ impl Recipe {
                 "memory {} needs trajectories, but rollout.expert_states trains on independent states; set rollout.expert_states to false",
                 self.memory.as_str()
             )));
+        }
+        if let Some(limit) = &self.rate_limit {
+            limit.check()?;
         }
         if let Some(ac) = &self.actor_critic {
             ac.check()?;

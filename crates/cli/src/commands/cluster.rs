@@ -13,6 +13,7 @@ use neonav_proto::v1::RequestEvaluationRequest;
 use crate::commands::evaluation::{evaluator_client, print_evaluation, wait_for};
 use crate::commands::plumbing::{Auth, answered, runtime, shutdown_signal};
 use crate::commands::recipe::RecipeArgs;
+use crate::commands::service::intake_summary;
 use crate::progress;
 
 #[derive(Subcommand)]
@@ -126,6 +127,7 @@ async fn train_and_evaluate(cluster: &mut LocalCluster, args: &LocalArgs) -> Res
         st.policy_lag,
         st.policy_lag_max
     );
+    println!("steps: {}", intake_summary(&st));
     let mut client = evaluator_client(&cluster.evaluator_url, &args.auth).await?;
     let job = answered(
         "requesting the final evaluation",

@@ -203,6 +203,8 @@ pub fn run_status(args: StatusArgs) -> Result<()> {
                     "latest_checkpoint": s.latest_checkpoint, "variant": s.variant,
                     "preset": s.preset, "loss": loss,
                     "policy_lag": s.policy_lag, "policy_lag_max": s.policy_lag_max,
+                    "steps_trained": s.steps_trained, "ingest_holds": s.ingest_holds,
+                    "ingest_held_s": s.ingest_held_s,
                 })
             );
         } else {
@@ -215,9 +217,10 @@ pub fn run_status(args: StatusArgs) -> Result<()> {
                 100.0 * s.starved_fraction
             );
             println!(
-                "shards: {} accepted, {} rejected, {} duplicate; {} steps received",
-                s.shards_accepted, s.shards_rejected, s.shards_duplicate, s.steps_received
+                "shards: {} accepted, {} rejected, {} duplicate",
+                s.shards_accepted, s.shards_rejected, s.shards_duplicate
             );
+            println!("steps: {}", intake_summary(&s));
             println!(
                 "replay: {} steps, {:.1} of {:.0} MiB",
                 s.replay_steps,
@@ -335,4 +338,21 @@ pub fn run_checkpoint(cmd: CheckpointCommand) -> Result<()> {
             }
         }
     })
+}
+
+/// Steps received against steps trained, and how long the rate limiter held intake: what
+/// the workers made against what the learner used.
+pub fn intake_summary(s: &neonav_proto::v1::LearnerStatus) -> String {
+    let per_trained = if s.steps_trained == 0 {
+        "none trained yet".to_string()
+    } else {
+        format!(
+            "{:.2} received per step trained",
+            s.steps_received as f64 / s.steps_trained as f64
+        )
+    };
+    format!(
+        "{} received, {} trained ({per_trained}); intake held {} times, {:.1} s in all",
+        s.steps_received, s.steps_trained, s.ingest_holds, s.ingest_held_s
+    )
 }
