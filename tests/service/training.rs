@@ -371,3 +371,47 @@ fn two_live_workers_under_one_id_lose_nothing_and_are_reported() {
         "two processes sending under one id are reported"
     );
 }
+
+/// The rate limiter through the real processes: while the learner trains, what it receives
+/// stays within the band of what it trains (the worker is held, not dropped); once its
+/// trainer has stopped, intake is released; and the worker, stopped, has every shard it
+/// made acked.
+#[test]
+fn a_rate_limited_learner_holds_its_worker_and_releases_it_when_training_ends() {
+    let (tmp, data, run) = fixture();
+    let recipe = tmp.path().join("limited.json");
+    std::fs::write(
+        &recipe,
+        r#"{"preset": "tiny", "rollout": {"segments": 2, "segment_len": 4},
+            "rate_limit": {"samples_per_insert": 1.0, "tolerance_steps": 40}}"#,
+    )
+    .unwrap();
+    let recipe = recipe.to_str().unwrap();
+    let (_learner, url) = learner(&data, &run, &["--recipe", recipe, "--steps", "300"]);
+    let w = worker(&url, &data, "w", &["--recipe", recipe, "--window", "4"]);
+    let mut checked = 0;
+    wait_for("training to end", Duration::from_secs(120), || {
+        let s = status(&url);
+        if s.step < 300 {
+            // One shard (4 steps) may be read just inside the band.
+            assert!(
+                s.steps_received <= s.steps_trained + 40 + 4,
+                "intake ran past the band: {} received, {} trained",
+                s.steps_received,
+                s.steps_trained
+            );
+            checked += 1;
+        }
+        s.step >= 300
+    });
+    assert!(checked > 0, "the band was checked while training");
+    let trained = status(&url);
+    assert!(trained.ingest_holds > 0, "the worker was held: {trained:?}");
+    wait_for("intake to be released", Duration::from_secs(60), || {
+        status(&url).steps_received > trained.steps_trained + 200
+    });
+    term(w.0.id());
+    let c = worker_counters(w);
+    assert_eq!(c["pending"], 0, "{c}");
+    assert_eq!(c["accepted"], c["queued"], "nothing held was dropped: {c}");
+}

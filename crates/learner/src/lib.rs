@@ -210,8 +210,7 @@ pub async fn serve(
         stop: stop.clone(),
     }
     .spawn()?;
-    let replay_for_release = replay;
-    let (trainer_done, failed_rx) = join_in_background(thread, replay_for_release);
+    let (trainer_done, failed_rx) = join_in_background(thread, replay);
 
     let learner = LearnerServer::new(service)
         .max_decoding_message_size(MAX_MESSAGE_BYTES)
@@ -278,9 +277,9 @@ fn prepare(config: &LearnerConfig, device: &Device) -> Result<(NetworkConfig, St
 }
 
 /// Joins the trainer thread on a blocking task: its result, and its error message as soon
-/// as it fails, so that serving stops then rather than at the next signal.
-/// Waits for the trainer thread without blocking the runtime; once it has stopped, however
-/// it stopped, the replay's rate limiter holds no worker any more (nothing will draw).
+/// as it fails, so that serving stops then rather than at the next signal. Once it has
+/// stopped, however it stopped, the replay's rate limiter holds no worker any more
+/// (nothing will draw).
 fn join_in_background(
     thread: std::thread::JoinHandle<Result<()>>,
     replay: ReplayHandle,

@@ -172,6 +172,9 @@ pub struct ReplayHandle {
     replay: Arc<Mutex<Replay>>,
     /// Woken at every draw and at `release`: what held ingest streams wait on.
     room: Arc<Notify>,
+    /// The config has a rate limit (fixed at construction): without one an ingest stream
+    /// never takes the lock to ask for room.
+    limited: bool,
 }
 
 impl ReplayHandle {
@@ -183,17 +186,21 @@ impl ReplayHandle {
         Self {
             replay: Arc::new(Mutex::new(Replay::new(config, dedup, seed, counters))),
             room: Arc::new(Notify::new()),
+            limited: config.rate_limit.is_some(),
         }
     }
 
     /// Whether an ingest stream may read its next shard now.
     pub fn has_room(&self) -> bool {
-        self.lock().has_room()
+        !self.limited || self.lock().has_room()
     }
 
     /// Waits until an ingest stream may read its next shard (at once without a rate
     /// limit), counting the wait.
     pub async fn wait_for_room(&self) {
+        if !self.limited {
+            return;
+        }
         let mut started: Option<Instant> = None;
         loop {
             // Registered before the check, so a draw between the two is not missed.

@@ -70,9 +70,9 @@ pub struct Agent<'m> {
     /// Per scene name, pooled images to read instead of the scene's own (a pooled
     /// encoder's training homes keep only those).
     pooled: HashMap<String, &'m PooledImages>,
-    /// The softmax over the moves that the last decision sampled from (with a target
-    /// checker and not greedy).
-    move_probabilities: Option<[f32; NUM_MOVES]>,
+    /// The move logits the last decision sampled from (with a target checker and not
+    /// greedy); their softmax is computed only when a collector asks for it.
+    move_logits: Option<[f32; NUM_MOVES]>,
 }
 
 impl<'m> Agent<'m> {
@@ -120,7 +120,7 @@ impl<'m> Agent<'m> {
             plan,
             memory: None,
             pooled: HashMap::new(),
-            move_probabilities: None,
+            move_logits: None,
         }
     }
 
@@ -389,10 +389,11 @@ impl<'m> Agent<'m> {
         target_view: u32,
         previous: Option<Action>,
     ) -> Result<Action> {
+        self.move_logits = None;
         let (logits, stop) = self.observe(scene, panorama, target_view, previous)?;
-        self.move_probabilities = (stop.is_some() && !self.greedy)
-            .then(|| softmax_moves(&logits))
-            .flatten();
+        if stop.is_some() && !self.greedy {
+            self.move_logits = logits.get(..NUM_MOVES).and_then(|m| m.try_into().ok());
+        }
         if let Some(p) = stop
             && p > self.stop_threshold
         {
@@ -428,9 +429,8 @@ fn stop_probability(target_check: &[f32]) -> f32 {
     1.0 / (1.0 + (-reached).exp())
 }
 
-/// The softmax over the first `NUM_MOVES` logits (the moves'), as `sample_softmax` draws.
-pub fn softmax_moves(logits: &[f32]) -> Option<[f32; NUM_MOVES]> {
-    let moves = logits.get(..NUM_MOVES)?;
+/// The softmax over the moves' logits, as `sample_softmax` draws from them.
+fn softmax_moves(moves: &[f32; NUM_MOVES]) -> Option<[f32; NUM_MOVES]> {
     let max = moves.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     let mut out = [0f32; NUM_MOVES];
     for (o, &l) in out.iter_mut().zip(moves) {
@@ -487,6 +487,6 @@ impl Policy for Agent<'_> {
     }
 
     fn move_probabilities(&self) -> Option<[f32; NUM_MOVES]> {
-        self.move_probabilities
+        self.move_logits.as_ref().and_then(softmax_moves)
     }
 }

@@ -8,13 +8,14 @@
 //! behaviour probability is unknown, still has a value target (with weight 1) but no
 //! policy gradient.
 
-use burn::tensor::activation::{log_softmax, softmax};
+use burn::tensor::activation::log_softmax;
 use burn::tensor::{Int, Tensor, TensorData};
 use neonav_env::NUM_MOVES;
 
 use crate::config::ActorCriticConfig;
 use crate::error::{ModelError, Result};
 use crate::training::batch::SegmentLayout;
+use crate::training::loss::scalar;
 use crate::training::vtrace::{Trajectory, Truncation, vtrace};
 
 /// A behaviour probability is never below this in the importance weight's denominator.
@@ -141,8 +142,8 @@ pub fn actor_critic_loss(
     let [b, _] = logits.dims();
     let device = logits.device();
     let moves = logits.narrow(1, 0, NUM_MOVES);
-    let log_pi = log_softmax(moves.clone(), 1);
-    let pi = softmax(moves, 1);
+    let log_pi = log_softmax(moves, 1);
+    let pi = log_pi.clone().exp();
     // Stops index move 0; their rows have no policy gradient.
     let executed: Vec<i64> = layout
         .executed
@@ -188,7 +189,6 @@ pub fn actor_critic_loss(
         (pi * log_pi).sum_dim(1).reshape([b]).neg(),
         &targets.policy_rows,
     );
-    let scalar = |t: &Tensor<1>| t.clone().into_scalar::<f32>() as f64;
     let (pg, v, h) = (
         scalar(&policy_gradient),
         scalar(&value_loss),

@@ -113,7 +113,7 @@ pub fn kl_prior_posterior(
     (num / den + (s_q + 1e-8).log() - (s_p + 1e-8).log()).mean()
 }
 
-fn scalar(t: &Tensor<1>) -> f64 {
+pub(crate) fn scalar(t: &Tensor<1>) -> f64 {
     t.clone().into_scalar::<f32>() as f64
 }
 

@@ -214,14 +214,16 @@ pub fn relabel(
     let panorama = scene.panorama(view).ok_or_else(|| {
         ModelError::Data(format!("view {view} of {} has no panorama", scene.name()))
     })?;
+    // Actions to the success region after the executed move (none for a stop or a blocked
+    // move): what decides the label and the progress the reward pays for.
+    let after = executed
+        .is_move()
+        .then(|| scene.next(view, executed).and_then(|w| expert.distance(w)))
+        .flatten();
     let label = if distance == 0 {
         Action::Stop
     } else {
-        let shortened = executed.is_move()
-            && scene
-                .next(view, executed)
-                .and_then(|w| expert.distance(w))
-                .is_some_and(|d| d < distance);
+        let shortened = after.is_some_and(|d| d < distance);
         if shortened {
             executed
         } else {
@@ -239,14 +241,7 @@ pub fn relabel(
     for a in Action::MOVES {
         collision[a.id()] = scene.next(view, a).is_none();
     }
-    let progress = if executed.is_move() {
-        scene
-            .next(view, executed)
-            .and_then(|w| expert.distance(w))
-            .map_or(0, |after| distance as i32 - after as i32)
-    } else {
-        0
-    };
+    let progress = after.map_or(0, |after| distance as i32 - after as i32);
     Ok(Step {
         scene: scene_index,
         panorama,
