@@ -41,8 +41,7 @@ source experiments/common.sh
 case " $STAGES " in *" train "*)
 use_binary
 ensure_datasets "$HOMES"
-[ -f "$FRESH_DATA/dataset.json" ] || "$BIN" scenes generate --out "$FRESH_DATA" --seed 2 --train 1 --test 6 --tasks 500
-[ -f "$NOISY_DATA/dataset.json" ] || "$BIN" scenes generate --out "$NOISY_DATA" --seed 2 --train 1 --test 6 --tasks 500 --noise
+ensure_fresh_homes
 mkdir -p "$OUT"
 
 # The recipe of an arm: the actor-critic file, or the same without its term.
@@ -54,10 +53,6 @@ recipe_of() {
       echo "$OUT/dagger.json" ;;
     *) echo "unknown arm $1" >&2; return 1 ;;
   esac
-}
-
-evaluate() { # CHECKPOINT DATA TASKS FILE
-  "$BIN" eval --checkpoint "$1" --data "$2" --split test --tasks "$3" --json > "$4"
 }
 
 for arm in $ARMS; do
@@ -74,16 +69,7 @@ for arm in $ARMS; do
     evaluate "$ckpt" data/validation "$VAL_TASKS" "$run.val-$(basename "$ckpt").json"
   done
   evaluate "$START" data/validation "$VAL_TASKS" "$OUT/start.val.json"
-  best=$(python3 - "$run" <<'PY'
-import glob, json, sys
-run = sys.argv[1]
-scores = []
-for f in sorted(glob.glob(f"{run}.val-step-*.json")):
-    d = json.load(open(f))
-    scores.append((d["success"], d["spl"], -int(f.rsplit("-", 1)[1].split(".")[0]), f))
-print(max(scores)[3].split(".val-")[1][: -len(".json")])
-PY
-)
+  best=$(pages best-checkpoint "$run.val-")
   echo "$best" > "$run.best"
   evaluate "$run/learner/checkpoints/$best" data/benchmark "$TEST_TASKS" "$run.test.json"
   evaluate "$run/learner/checkpoints/$best" "$FRESH_DATA" "$FRESH_TASKS" "$run.fresh.json"
@@ -97,29 +83,7 @@ esac
 case " $STAGES " in *" page "*)
 use_commit
 
-python3 - "$OUT" "$COMMIT" "$STEPS" "$WORKERS" "$ARMS" <<'PY' > "$DOC.part.$$"
-import glob, json, os, sys
-out, commit, steps, workers, arms = sys.argv[1:6]
-def row(name, f):
-    d = json.load(open(f))
-    paths = {g["actions"]: g["success"] for g in d["by_shortest_path"]}
-    cells = [f"{paths.get(k, 0):.3f}" for k in ("1-4", "5-9", "10-19", "20+")]
-    return f"| {name} | {d['episodes']} | {d['success']:.3f} | {d['spl']:.3f} | {d['collisions']:.2f} | " + " | ".join(cells) + " |"
-head = "| model | episodes | SR | SPL | collisions | SR 1-4 | SR 5-9 | SR 10-19 | SR 20+ |\n|---|---|---|---|---|---|---|---|---|"
-print("# On-policy fine-tuning, with and without the actor-critic term\n")
-print(f"Written by `experiments/actor-critic.sh` (commit {commit}): {steps} updates through `cluster local` with {workers} workers per arm, from models/navigator; the best checkpoint of each arm by validation SR goes on to the other tables. Seconds are the arm's `cluster local` wall-clock on the machine that ran it. docs/learning.md, \"On-policy fine-tuning\", reads them.\n")
-for split, what in (("val", "validation homes (seed 1), the choice"), ("test", "default test split"), ("fresh", "homes of seed 2"), ("noisy", "homes of seed 2 with depth noise")):
-    print(f"\n### {what}\n\n{head}")
-    print(row("start (models/navigator)", f"{out}/start.{split}.json"))
-    for arm in arms.split():
-        best = open(f"{out}/{arm}.best").read().strip()
-        if split == "val":
-            for f in sorted(glob.glob(f"{out}/{arm}.val-step-*.json")):
-                print(row(f"{arm} {f.split('.val-')[1][:-5]}", f))
-        else:
-            seconds = open(f"{out}/{arm}.seconds").read().strip()
-            print(row(f"{arm} {best} ({seconds} s)", f"{out}/{arm}.{split}.json"))
-PY
-mv "$DOC.part.$$" "$DOC"
+# shellcheck disable=SC2086 # the arms are words
+write_through "$DOC" pages actor-critic "$OUT" "$COMMIT" "$STEPS" "$WORKERS" $ARMS
 echo "wrote $DOC"
 esac

@@ -63,3 +63,30 @@ ensure_datasets() {
   [ -f "data/homes$homes/dataset.json" ] || "$BIN" scenes generate --out "data/homes$homes" --train "$homes" --test 3 --tasks 200
   [ -f data/validation/dataset.json ] || "$BIN" scenes generate --out data/validation --seed 1 --train 1 --test 6 --tasks 500
 }
+
+# ensure_fresh_homes: homes of a third seed (2) that nobody trains or selects on, in
+# FRESH_DATA, and the same with the generator's depth noise in NOISY_DATA, each generated
+# unless it is there.
+ensure_fresh_homes() {
+  [ -f "$FRESH_DATA/dataset.json" ] || "$BIN" scenes generate --out "$FRESH_DATA" --seed 2 --train 1 --test 6 --tasks 500
+  [ -f "$NOISY_DATA/dataset.json" ] || "$BIN" scenes generate --out "$NOISY_DATA" --seed 2 --train 1 --test 6 --tasks 500 --noise
+}
+
+# evaluate CHECKPOINT DATA TASKS FILE: `neonav eval --json` of DATA's test split into FILE.
+evaluate() {
+  "$BIN" eval --checkpoint "$1" --data "$2" --split test --tasks "$3" --json > "$4"
+}
+
+# pretrain_encoder HOMES ENCODER_HOMES STEPS SEED ENCODER LOG: the learned encoder's CNN
+# (`neonav encoder train`) into ENCODER, scored on the validation homes; its output in LOG
+# and its wall-clock seconds in LOG's folder as encoder.seconds.
+pretrain_encoder() {
+  local homes=$1 encoder_homes=$2 steps=$3 seed=$4 encoder=$5 log=$6
+  rm -rf "${encoder:?}"
+  local start
+  start=$(date +%s)
+  "$BIN" encoder train --data "data/homes$homes" --eval-data data/validation \
+    --homes "$encoder_homes" --steps "$steps" --eval-every 1000 --seed "$seed" \
+    --out "$encoder" | tee "$log"
+  echo $(( $(date +%s) - start )) > "$(dirname "$log")/encoder.seconds"
+}

@@ -3,7 +3,7 @@ Pages go to standard output; the scripts write them through a temporary file."""
 
 import argparse
 
-from . import avd, long_runs, one_home, results, senv3_random, sweep, transfer
+from . import avd, checkpoints, long_runs, one_home, results, senv3_random, sweep, transfer
 
 
 def parser():
@@ -63,6 +63,34 @@ def parser():
     c = sub.add_parser("best-step", help="the step of the checkpoint with the best validation SR")
     c.add_argument("metrics", help="the run's metrics.jsonl")
     c.set_defaults(run=lambda a: print(transfer.best_step(a.metrics)))
+
+    c = sub.add_parser("best-checkpoint", help="the checkpoint with the best validation SR among evaluation files")
+    c.add_argument("prefix", help="the files are PREFIXstep-N.json (`neonav eval --json`)")
+    c.set_defaults(run=lambda a: print(checkpoints.best_checkpoint(a.prefix)))
+
+    c = sub.add_parser("actor-critic", help="docs/actor-critic.md from the runs of experiments/actor-critic.sh")
+    c.add_argument("out")
+    c.add_argument("commit")
+    c.add_argument("steps", type=int)
+    c.add_argument("workers", type=int)
+    c.add_argument("arms", nargs="+")
+    c.set_defaults(run=lambda a: checkpoints.actor_critic_page(a.out, a.commit, a.steps, a.workers, a.arms))
+
+    c = sub.add_parser("encoder", help="docs/encoder.md from the runs of experiments/encoder.sh")
+    c.add_argument("out")
+    c.add_argument("commit")
+    c.add_argument("steps", type=int)
+    c.add_argument("encoder", help="the pre-trained CNN's folder (backbone.json)")
+    c.add_argument("arms", nargs="+")
+    c.set_defaults(run=lambda a: checkpoints.encoder_page(a.out, a.commit, a.steps, a.arms, a.encoder))
+
+    c = sub.add_parser("navigator", help="docs/navigator.md from the run of experiments/navigator.sh")
+    c.add_argument("out")
+    c.add_argument("commit")
+    c.add_argument("steps", type=int)
+    c.add_argument("workers", type=int)
+    c.add_argument("encoder", help="the pre-trained CNN's folder (backbone.json)")
+    c.set_defaults(run=lambda a: checkpoints.navigator_page(a.out, a.commit, a.steps, a.workers, a.encoder))
 
     c = sub.add_parser("avd-random", help="OUT/random.md of experiments/avd.sh")
     c.add_argument("out")

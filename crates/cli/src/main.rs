@@ -33,6 +33,9 @@ enum Command {
     /// Evaluate a checkpoint (or the random baseline) on a split's task file, here; or, with
     /// `request`, `list` and `show`, through an evaluator service.
     Eval(EvalCommand),
+    /// Pre-train a learned encoder's CNN, to be frozen as a recipe's backbone.
+    #[command(subcommand)]
+    Encoder(commands::encoder::EncoderCommand),
     /// Probe what a checkpoint has learned: feature spread, target checker, controller.
     Diagnose(commands::train::DiagnoseArgs),
     /// Redraw RUN/curves.png from RUN/metrics.jsonl.
@@ -109,6 +112,7 @@ fn main() -> std::process::ExitCode {
         }) => commands::evaluation::run_remote(cmd),
         Command::Eval(EvalCommand { local, .. }) => commands::train::run_eval(local),
         Command::Navigate(args) => commands::navigate::run_navigate(args),
+        Command::Encoder(cmd) => commands::encoder::run(cmd),
         Command::Diagnose(args) => commands::train::run_diagnose(args),
         Command::Curves { run } => plot::read_metrics(&run.join("metrics.jsonl"))
             .and_then(|m| plot::plot_curves(&m, &run.join("curves.png")))

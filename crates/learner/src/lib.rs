@@ -9,6 +9,7 @@
 //! `trainer` (the OS thread owning the model), `service` (the gRPC handlers).
 
 pub mod error;
+pub mod frozen;
 pub mod metrics;
 pub mod replay;
 pub mod service;
@@ -20,6 +21,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
+use crate::frozen::FrozenCache;
 use burn::tensor::Device;
 use neonav_env::dataset::Dataset;
 use neonav_model::Recipe;
@@ -149,7 +151,7 @@ fn open_trainer(config: &LearnerConfig, network: &NetworkConfig, device: &Device
                 let loss = config.recipe.loss_config()?;
                 match &config.init_from {
                     Some(dir) => checkpoint::init_from(dir, network, loss, optim, device)?,
-                    None => Trainer::seeded(network.clone(), loss, optim, device, config.seed)?,
+                    None => config.recipe.fresh_trainer(network, device, config.seed)?,
                 }
             },
             dedup: DedupTable::new(),
@@ -179,6 +181,13 @@ pub async fn serve(
         config.seed ^ trainer.step,
     );
     let (policy_tx, policy_rx) = watch::channel(Arc::new(PolicySnapshot::of(&trainer)?));
+    let frozen = FrozenCache::for_model(
+        &trainer.model,
+        network.modality,
+        &device.clone().without_autodiff(),
+    )
+    .map(|cache| Dataset::open(&config.data).map(|dataset| (cache, dataset)))
+    .transpose()?;
     let (status_tx, status_rx) = watch::channel(TrainerStatus::default());
     let stop = Arc::new(AtomicBool::new(false));
     let checkpoints = checkpoints_dir(&config.run);
@@ -208,6 +217,7 @@ pub async fn serve(
         policy: policy_tx,
         status: status_tx,
         stop: stop.clone(),
+        frozen,
     }
     .spawn()?;
     let (trainer_done, failed_rx) = join_in_background(thread, replay);

@@ -10,6 +10,7 @@ use std::time::{Duration, Instant};
 use burn::tensor::Device;
 use bytes::Bytes;
 use neonav_env::Modality;
+use neonav_env::dataset::Dataset;
 use neonav_model::Recipe;
 use neonav_model::checkpoint;
 use neonav_model::training::batch::{Batch, make_batch};
@@ -22,6 +23,7 @@ use sha2::{Digest, Sha256};
 use tokio::sync::watch;
 
 use crate::error::{LearnerError, Result};
+use crate::frozen::{CachedShard, FrozenCache};
 use crate::replay::{DedupTable, Draw, ReplayHandle};
 use crate::validate::ValidShard;
 
@@ -131,6 +133,9 @@ pub struct TrainerThread {
     pub policy: watch::Sender<Arc<PolicySnapshot>>,
     pub status: watch::Sender<TrainerStatus>,
     pub stop: Arc<AtomicBool>,
+    /// A backbone's frozen encoder inputs by image (`None` without a backbone), and the
+    /// dataset whose training homes fill it before the first update.
+    pub frozen: Option<(FrozenCache, Dataset)>,
 }
 
 /// Key under which checkpoints keep the replay's de-duplication table.
@@ -194,12 +199,25 @@ impl TrainerThread {
         let done = |t: &Trainer| self.settings.max_steps.is_some_and(|m| t.step >= m);
         // The step whose weights workers have: `serve` published the starting ones.
         let mut published = self.trainer.step;
+        let mut frozen = match self.frozen.take() {
+            Some((mut cache, dataset)) => {
+                cache.warm_from(&dataset)?;
+                Some(cache)
+            }
+            None => None,
+        };
         while !self.stop.load(Ordering::Relaxed) && !done(&self.trainer) {
             let (draw, waited) = self.next_draw();
             let Some(draw) = draw else { break };
             let span = tracing::info_span!("step", step = self.trainer.step + 1);
             let _guard = span.enter();
-            let (batch, samples) = batch_of(&draw, modality, memory_width, &self.trainer.device)?;
+            let (batch, samples) = batch_of(
+                &draw,
+                modality,
+                memory_width,
+                frozen.as_mut(),
+                &self.trainer.device,
+            )?;
             // The weights about to be updated are what a snapshot now would hold.
             (status.policy_lag, status.policy_lag_max) =
                 policy_lag(&draw, PolicySnapshot::version_at(self.trainer.step));
@@ -240,6 +258,14 @@ impl TrainerThread {
                 last_checkpoint = Instant::now();
             }
         }
+        if let Some(cache) = &frozen {
+            tracing::info!(
+                hits = cache.hits,
+                misses = cache.misses,
+                cached = cache.len(),
+                "frozen encoder inputs: images found in the cache and encoded live"
+            );
+        }
         if status.latest_checkpoint.as_deref() != Some(&checkpoint::dir_name(self.trainer.step)) {
             self.checkpoint(&mut status)?;
         }
@@ -255,12 +281,13 @@ impl TrainerThread {
     }
 }
 
-/// The batch of a draw's steps, each pointing at its own shard's images; and how many
-/// samples it holds.
+/// The batch of a draw's steps, each pointing at its own shard's images (or, with a
+/// backbone, at their frozen encoder inputs from `frozen`); and how many samples it holds.
 fn batch_of(
     draw: &Draw,
     modality: Modality,
     memory_width: Option<usize>,
+    frozen: Option<&mut FrozenCache>,
     device: &Device,
 ) -> Result<(Batch, usize)> {
     let steps: Vec<Step> = draw
@@ -276,8 +303,21 @@ fn batch_of(
         })
         .collect();
     let refs: Vec<&Step> = steps.iter().collect();
-    let sources: Vec<&ValidShard> = draw.shards.iter().map(|s| s.as_ref()).collect();
-    let mut batch = make_batch(&refs, &sources, modality, device)?;
+    let mut batch = match frozen {
+        Some(cache) => {
+            let cached = draw
+                .shards
+                .iter()
+                .map(|s| cache.shard_rows(s))
+                .collect::<Result<Vec<_>>>()?;
+            let sources: Vec<&CachedShard> = cached.iter().collect();
+            make_batch(&refs, &sources, modality, device)?
+        }
+        None => {
+            let sources: Vec<&ValidShard> = draw.shards.iter().map(|s| s.as_ref()).collect();
+            make_batch(&refs, &sources, modality, device)?
+        }
+    };
     // Each drawn range is a segment: a recurrent network unrolls its state through it,
     // from the state its first step was acted with, and an actor-critic term bootstraps
     // from its last step.

@@ -10,7 +10,7 @@ use serde::Serialize;
 use crate::acting::agent::Agent;
 use crate::acting::decision::FeatureHeads;
 use crate::error::{ModelError, Result};
-use crate::training::batch::random_batch;
+use crate::training::batch::{Batch, random_batch, random_batch_of_images};
 use crate::training::trainer::{OptimConfig, Trainer};
 use crate::{LossConfig, NetworkConfig};
 
@@ -42,6 +42,40 @@ pub struct TrainingSpeed {
     pub train_samples_per_s: f64,
 }
 
+/// One update of `recipe` as `neonav train` makes it, timed like `training_speed`: its
+/// network, loss weights and optimiser, a batch of as many samples as an update of it
+/// holds, and for a pooled encoder each image as its cached input (the pooled grid, and the
+/// backbone's features where the recipe has one), which is what a training batch carries.
+/// Sampled-state and rollout recipes without memory or an actor-critic term only.
+pub fn recipe_training_speed(
+    recipe: &crate::Recipe,
+    iters: usize,
+    device: &Device,
+) -> Result<TrainingSpeed> {
+    if recipe.memory.is_recurrent() || recipe.actor_critic.is_some() {
+        return Err(ModelError::Config(
+            "bench train --recipe times recipes without memory or an actor-critic term".into(),
+        ));
+    }
+    if iters == 0 {
+        return Err(ModelError::Config("the iterations must be positive".into()));
+    }
+    let network = recipe.network();
+    let r = &recipe.rollout;
+    let batch = r.segments * r.segment_len + r.sampled_states;
+    if batch == 0 {
+        return Err(ModelError::Config(
+            "the recipe's update holds no sample".into(),
+        ));
+    }
+    let mut trainer = Trainer::new(network.clone(), recipe.loss_config()?, recipe.optim, device)?;
+    let samples = match network.pooled() {
+        Some(_) => random_batch_of_images(trainer.model.phi.frozen_width(), 1, batch, device),
+        None => random_batch(&network, batch, device),
+    };
+    timed_updates(&mut trainer, &samples, iters)
+}
+
 /// Forward, backward and RMSprop over `batch` random samples (each: 4 views, a target and
 /// a next view), `iters` timed updates after one warm-up; `device` must be an autodiff one.
 pub fn training_speed(
@@ -62,19 +96,24 @@ pub fn training_speed(
         device,
     )?;
     let samples = random_batch(cfg, batch, device);
-    trainer.update(&samples)?;
+    timed_updates(&mut trainer, &samples, iters)
+}
+
+/// `iters` timed updates on `samples` after one warm-up, and their median.
+fn timed_updates(trainer: &mut Trainer, samples: &Batch, iters: usize) -> Result<TrainingSpeed> {
+    trainer.update(samples)?;
     let mut times = Vec::with_capacity(iters);
     for _ in 0..iters {
         let t = Instant::now();
         // The step reads its loss terms back, so it has finished when it returns.
-        trainer.update(&samples)?;
+        trainer.update(samples)?;
         times.push(t.elapsed().as_secs_f64());
     }
     let step = median(times);
     Ok(TrainingSpeed {
-        batch,
+        batch: samples.size,
         median_step_s: step,
-        train_samples_per_s: batch as f64 / step,
+        train_samples_per_s: samples.size as f64 / step,
     })
 }
 

@@ -260,6 +260,20 @@ pub struct NetworkConfig {
     /// A value head V(x) beside the controller, reading what the controller reads (absent:
     /// none), for an actor-critic term.
     pub value_head: Option<bool>,
+    /// A pretrained, frozen CNN whose features join a pooled encoder's grid before its
+    /// learned layers (absent: none). See `Encoder::backbone`.
+    pub backbone: Option<BackboneConfig>,
+}
+
+/// The shape of a learned encoder's frozen CNN: `cnn_width` channels in its first
+/// convolution (doubling at each of the stride-2 convolutions down to 4×4), `feature`
+/// outputs. Its weights come from `neonav encoder train` (`crate::backbone`).
+#[derive(Config, Debug, PartialEq, Eq, Copy)]
+pub struct BackboneConfig {
+    #[config(default = 16)]
+    pub cnn_width: usize,
+    #[config(default = 128)]
+    pub feature: usize,
 }
 
 /// A recurrent state that an agent carries from step to step of an episode.
@@ -400,6 +414,11 @@ impl NetworkConfig {
         self.pooled_grid
     }
 
+    /// The learned encoder's frozen CNN, if the network has one.
+    pub fn backbone(&self) -> Option<BackboneConfig> {
+        self.backbone
+    }
+
     pub fn in_channels(&self) -> usize {
         self.modality.channels()
     }
@@ -427,6 +446,18 @@ impl NetworkConfig {
             if self.centers_input() {
                 return Err(ModelError::Config(
                     "center_input applies to the CNN's full-size images; a pooled encoder takes none".into(),
+                ));
+            }
+        }
+        if let Some(backbone) = self.backbone {
+            if self.pooled_grid.is_none() {
+                return Err(ModelError::Config(
+                    "backbone features join a pooled encoder's grid; set pooled_grid (preset pooled)".into(),
+                ));
+            }
+            if backbone.cnn_width == 0 || backbone.feature == 0 {
+                return Err(ModelError::Config(
+                    "backbone.cnn_width and backbone.feature must be positive".into(),
                 ));
             }
         }

@@ -192,6 +192,7 @@ impl NetworkConfig {
                 .with_image_size(self.image_size)
                 .with_center_input(self.centers_input())
                 .with_pooled_grid(self.pooled())
+                .with_backbone(self.backbone())
                 .init(device),
             fuse1: crate::layers::init::linear(self.fusion().width() * f, f, device),
             fuse2: crate::layers::init::linear(f, f, device),

@@ -13,7 +13,8 @@ use neonav_env::Modality;
 use serde::{Deserialize, Serialize};
 
 use crate::config::{
-    ActorCriticConfig, Fusion, LatentStd, LossConfig, Memory, NetworkConfig, POOLED_GRID, Variant,
+    ActorCriticConfig, BackboneConfig, Fusion, LatentStd, LossConfig, Memory, NetworkConfig,
+    POOLED_GRID, Variant,
 };
 use crate::error::{ModelError, Result};
 use crate::training::rollouts::RolloutConfig;
@@ -228,6 +229,38 @@ pub struct Recipe {
     /// How many steps a learner trains per step its workers send (absent: workers send as
     /// fast as acks come back). `neonav train` makes exactly what it trains and ignores it.
     pub rate_limit: Option<RateLimit>,
+    /// A learned encoder's frozen CNN (`neonav encoder train`), whose features join the
+    /// pooled grid: a pooled preset only.
+    pub backbone: Option<BackboneRecipe>,
+}
+
+/// Where a recipe's frozen backbone comes from and its shape (checked against the file).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BackboneRecipe {
+    /// The directory `neonav encoder train --out` wrote; read when a fresh network is
+    /// made (resumed runs and fine-tuning take the weights from their checkpoint).
+    pub weights: String,
+    #[serde(default = "default_backbone_width")]
+    pub cnn_width: usize,
+    #[serde(default = "default_backbone_feature")]
+    pub feature: usize,
+}
+
+fn default_backbone_width() -> usize {
+    BackboneConfig::new().cnn_width
+}
+
+fn default_backbone_feature() -> usize {
+    BackboneConfig::new().feature
+}
+
+impl BackboneRecipe {
+    pub fn config(&self) -> BackboneConfig {
+        BackboneConfig::new()
+            .with_cnn_width(self.cnn_width)
+            .with_feature(self.feature)
+    }
 }
 
 /// A learner's rate limiter, in the spirit of Reverb's `SampleToInsertRatio`: the steps
@@ -289,6 +322,7 @@ impl Default for Recipe {
             rollout: RolloutConfig::default(),
             actor_critic: None,
             rate_limit: None,
+            backbone: None,
         }
     }
 }
@@ -340,6 +374,19 @@ impl Recipe {
         if let Some(limit) = &self.rate_limit {
             limit.check()?;
         }
+        if self.backbone.is_some() && self.preset.network().pooled().is_none() {
+            return Err(ModelError::Config(format!(
+                "backbone features join a pooled encoder's grid, but preset {} has a CNN of its own; use preset pooled",
+                self.preset.as_str()
+            )));
+        }
+        if let Some(b) = &self.backbone
+            && (b.weights.is_empty() || b.cnn_width == 0 || b.feature == 0)
+        {
+            return Err(ModelError::Config(
+                "backbone needs weights (a directory) and a positive cnn_width and feature".into(),
+            ));
+        }
         if let Some(ac) = &self.actor_critic {
             ac.check()?;
             if !self.variant.target_checker() {
@@ -368,6 +415,28 @@ impl Recipe {
             .with_fusion(Fusion::recorded(self.fusion))
             .with_memory(Memory::recorded(self.memory))
             .with_value_head(self.actor_critic.is_some().then_some(true))
+            .with_backbone(self.backbone.as_ref().map(BackboneRecipe::config))
+    }
+
+    /// A fresh trainer for this recipe's `network` (seeded weights), with the recipe's
+    /// backbone loaded into it.
+    pub fn fresh_trainer(
+        &self,
+        network: &NetworkConfig,
+        device: &burn::tensor::Device,
+        seed: u64,
+    ) -> Result<crate::training::trainer::Trainer> {
+        let mut trainer = crate::training::trainer::Trainer::seeded(
+            network.clone(),
+            self.loss_config()?,
+            self.optim,
+            device,
+            seed,
+        )?;
+        if let Some(b) = &self.backbone {
+            crate::backbone::install(&mut trainer.model, network, Path::new(&b.weights), device)?;
+        }
+        Ok(trainer)
     }
 
     /// The named loss weights with the recipe's overrides.

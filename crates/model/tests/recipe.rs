@@ -419,3 +419,29 @@ fn the_shipped_model_was_trained_with_the_shipped_recipe() {
     assert_eq!(rollout, recipe.rollout);
     assert_eq!(meta.preset, recipe.preset.as_str());
 }
+
+#[test]
+fn the_shipped_encoder_fits_the_recipe_that_names_it() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let recipe = Recipe::load(&root.join("recipes/navigator.json")).unwrap();
+    let named = recipe
+        .backbone
+        .as_ref()
+        .expect("recipes/navigator.json names a backbone");
+    assert_eq!(named.weights, "models/encoder");
+    let network = recipe.network();
+    let mut model = network.init(&Device::flex()).unwrap();
+    neonav_model::backbone::install(
+        &mut model,
+        &network,
+        &root.join(&named.weights),
+        &Device::flex(),
+    )
+    .unwrap();
+    // Everything but the backbone is as the transfer recipe has it.
+    let mut transfer = Recipe::transfer().unwrap();
+    transfer.backbone = recipe.backbone.clone();
+    assert_eq!(transfer, recipe);
+    // 8×8 pooled RGB-D and the CNN's 128 features.
+    assert_eq!(model.phi.frozen_width(), 5 * 64 + 128);
+}

@@ -10,7 +10,7 @@ import tempfile
 import unittest
 
 from pages import __main__ as cli
-from pages import results, senv3_random, transfer
+from pages import checkpoints, results, senv3_random, transfer
 from pages.tests import fixtures
 
 EXPECTED = os.path.join(os.path.dirname(__file__), "expected")
@@ -68,6 +68,35 @@ class BestStep(unittest.TestCase):
             with self.assertRaises(SystemExit) as stop:
                 transfer.best_step(f"{folder}/metrics.jsonl")
             self.assertIn("no evaluation", str(stop.exception))
+
+
+class BestCheckpoint(unittest.TestCase):
+    def write(self, folder, step, success, spl):
+        summary = {"success": success, "spl": spl, "collisions": 1.0, "episodes": 10,
+                   "by_shortest_path": [{"actions": "1-4", "success": success}]}
+        fixtures.write_json(f"{folder}/arm.val-step-{step:010d}.json", summary)
+
+    def test_best_success_then_spl_then_the_earlier_step(self):
+        with tempfile.TemporaryDirectory() as folder:
+            # 2000 and 600 share the best SR and SPL (the earlier wins, by step, not by
+            # name order); 4000 has the SR with a lower SPL.
+            self.write(folder, 2000, 0.4, 0.2)
+            self.write(folder, 600, 0.4, 0.2)
+            self.write(folder, 4000, 0.4, 0.1)
+            self.write(folder, 8000, 0.3, 0.3)
+            self.assertEqual(checkpoints.best_checkpoint(f"{folder}/arm.val-"), "step-0000000600")
+
+    def test_no_evaluation_is_an_error(self):
+        with tempfile.TemporaryDirectory() as folder:
+            with self.assertRaises(SystemExit) as stop:
+                checkpoints.best_checkpoint(f"{folder}/arm.val-")
+            self.assertIn("no evaluation", str(stop.exception))
+
+    def test_a_row_gives_sr_by_shortest_path_with_absent_groups_as_zero(self):
+        with tempfile.TemporaryDirectory() as folder:
+            self.write(folder, 1, 0.25, 0.125)
+            row = checkpoints.row("a", f"{folder}/arm.val-step-0000000001.json")
+            self.assertEqual(row, "| a | 10 | 0.250 | 0.125 | 1.00 | 0.250 | 0.000 | 0.000 | 0.000 |")
 
 
 class CollisionCurve(unittest.TestCase):

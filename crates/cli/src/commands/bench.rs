@@ -2,7 +2,7 @@
 //! measures (`neonav_model::bench`, `neonav_env::bench`, `neonav_cluster::intake`); this
 //! file parses, calls and prints.
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::Subcommand;
 use serde_json::json;
 
@@ -36,6 +36,33 @@ fn bench_train(
         json!({"impl": "neonav", "preset": preset, "batch": batch, "device": device_name(kind),
                "threads": rayon::current_num_threads(),
                "train_samples_per_s": round(speed.train_samples_per_s)})
+    );
+    Ok(())
+}
+
+fn bench_train_recipe(
+    path: &std::path::Path,
+    iters: usize,
+    kind: DeviceKind,
+    as_json: bool,
+) -> Result<()> {
+    let recipe =
+        neonav_model::Recipe::load(path).with_context(|| format!("reading {}", path.display()))?;
+    let speed =
+        neonav_model::bench::recipe_training_speed(&recipe, iters, &device(kind)?.autodiff())?;
+    if !as_json {
+        println!(
+            "recipe {}, batch {}, {kind:?}: median step {:.4} s",
+            path.display(),
+            speed.batch,
+            speed.median_step_s
+        );
+    }
+    println!(
+        "{}",
+        json!({"impl": "neonav", "recipe": path.display().to_string(), "batch": speed.batch,
+               "device": device_name(kind), "threads": rayon::current_num_threads(),
+               "train_samples_per_s": (speed.train_samples_per_s * 100.0).round() / 100.0})
     );
     Ok(())
 }
@@ -96,6 +123,11 @@ pub enum BenchCommand {
     Train {
         #[arg(long, default_value = "paper")]
         preset: String,
+        /// Time one update of this recipe file instead (its network, loss, optimiser and
+        /// batch, images as their cached inputs), as `reference/torch_recipe.py` does;
+        /// --preset and --batch are then the recipe's.
+        #[arg(long, conflicts_with_all = ["preset", "batch"])]
+        recipe: Option<std::path::PathBuf>,
         #[arg(long, default_value_t = 60)]
         batch: usize,
         #[arg(long, default_value_t = 5)]
@@ -136,11 +168,19 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
         BenchCommand::Ingest(args) => crate::commands::ingest_bench::bench_ingest(args),
         BenchCommand::Train {
+            recipe: Some(path),
+            iters,
+            device,
+            json,
+            ..
+        } => bench_train_recipe(&path, iters, device, json),
+        BenchCommand::Train {
             preset,
             batch,
             iters,
             device,
             json,
+            recipe: None,
         } => bench_train(&preset, batch, iters, device, json),
         BenchCommand::Act {
             preset,

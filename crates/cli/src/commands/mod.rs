@@ -2,6 +2,7 @@ pub mod bench;
 pub mod cluster;
 pub mod collisions;
 pub mod device;
+pub mod encoder;
 pub mod evaluation;
 pub mod ingest_bench;
 pub mod navigate;

@@ -9,7 +9,9 @@ use anyhow::{Context, Result};
 use clap::Args;
 use neonav_env::Modality;
 use neonav_model::config::{ActorCriticConfig, Fusion, LatentStd, Memory, Variant};
-use neonav_model::recipe::{LossWeights, Preset, Recipe, parse_modality, parse_variant};
+use neonav_model::recipe::{
+    BackboneRecipe, LossWeights, Preset, Recipe, parse_modality, parse_variant,
+};
 
 /// The part of a recipe that shapes collection: what workers need.
 #[derive(Args, Clone, Debug, Default)]
@@ -157,6 +159,11 @@ pub struct RecipeArgs {
     /// variant with a target checker; the network gains a value head.
     #[arg(long)]
     actor_critic: bool,
+    /// A learned encoder's frozen CNN, as `neonav encoder train --out DIR` wrote it: its
+    /// features join the pooled grid (preset pooled). Fresh networks load it; checkpoints
+    /// carry it from then on. Part of the network.
+    #[arg(long, value_name = "DIR")]
+    backbone: Option<PathBuf>,
     #[command(flatten)]
     rollout: RolloutArgs,
 }
@@ -204,6 +211,15 @@ impl RecipeArgs {
         }
         if let Some(MaxGradNorm(v)) = self.max_grad_norm {
             recipe.optim.max_grad_norm = v;
+        }
+        if let Some(dir) = &self.backbone {
+            let meta = neonav_model::backbone::read_meta(dir)
+                .with_context(|| format!("--backbone {}", dir.display()))?;
+            recipe.backbone = Some(BackboneRecipe {
+                weights: dir.display().to_string(),
+                cnn_width: meta.backbone.cnn_width,
+                feature: meta.backbone.feature,
+            });
         }
         if self.actor_critic && recipe.actor_critic.is_none() {
             recipe.actor_critic = Some(ActorCriticConfig::default());

@@ -170,7 +170,7 @@ impl<'m> Agent<'m> {
             None => scene,
         };
         let side = source.resolution().width as usize;
-        let c = self.modality.channels();
+        let c = source.channels(self.modality);
         for chunk in missing.chunks(FEATURE_BATCH) {
             let mut pixels = Vec::with_capacity(chunk.len() * c * side * side);
             for &v in chunk {

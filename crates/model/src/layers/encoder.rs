@@ -15,6 +15,13 @@
 //! of every view can be computed once per scene (`pooled::PooledImages`) and a training
 //! update is MLP work; trained on hundreds of homes it has too few weights to learn any one
 //! of them by heart.
+//!
+//! A pooled encoder may also hold a **backbone**: a CNN pretrained on many homes' views
+//! (`neonav encoder train`, `crate::backbone`) and frozen, whose features join the pooled
+//! grid's values before the two learned layers. Block means keep the layout of depth and
+//! colour but blur every shape; the backbone sees the full image. Frozen, its part of the
+//! input is fixed per view like the pooling, so it is cached the same way
+//! (`PooledImages::from_encoder`): a training update stays MLP work.
 
 use burn::config::Config;
 use burn::module::{Module, Param};
@@ -23,6 +30,7 @@ use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
+use crate::config::BackboneConfig;
 use crate::layers::conv::Activation;
 use crate::layers::spectral_norm::{SnConv2d, SnConv2dConfig};
 
@@ -44,6 +52,8 @@ pub struct EncoderConfig {
     pub center_input: bool,
     /// Average-pool to this grid instead of the convolutions (see the module doc).
     pub pooled_grid: Option<usize>,
+    /// A frozen CNN whose features join the pooled grid (pooled encoders only).
+    pub backbone: Option<BackboneConfig>,
 }
 
 #[derive(Module, Debug)]
@@ -57,6 +67,10 @@ pub struct Encoder {
     /// The grid a pooled encoder averages to; 0 for the CNN.
     #[module(skip)]
     pub pooled_grid: usize,
+    /// A pooled encoder's frozen, pretrained CNN (at most one; see the module doc). Its
+    /// output is detached and its spectral-norm vectors are never refined, so training
+    /// leaves it as it was loaded.
+    pub backbone: Vec<Encoder>,
     /// Per-pixel mean of training images, [C, S, S], subtracted from every input. Not
     /// trained: a fresh run sets it from its first batch (`set_input_mean`), and it travels
     /// in checkpoints with the weights. Zero until set.
@@ -66,16 +80,29 @@ pub struct Encoder {
 impl EncoderConfig {
     pub fn init(&self, device: &Device) -> Encoder {
         if let Some(grid) = self.pooled_grid {
+            let backbone: Vec<Encoder> = self
+                .backbone
+                .map(|b| {
+                    EncoderConfig::new(self.in_channels, self.downsamplings, b.cnn_width, b.feature)
+                        .with_image_size(self.image_size)
+                        .with_center_input(true)
+                        .init(device)
+                })
+                .into_iter()
+                .collect();
+            let frozen_width =
+                self.in_channels * grid * grid + self.backbone.map_or(0, |b| b.feature);
             return Encoder {
                 convs: Vec::new(),
                 last: None,
                 stem: Some(crate::layers::init::linear(
-                    self.in_channels * grid * grid,
+                    frozen_width,
                     self.feature,
                     device,
                 )),
                 fc: crate::layers::init::linear(self.feature, self.feature, device),
                 pooled_grid: grid,
+                backbone,
                 input_mean: None,
             };
         }
@@ -100,6 +127,7 @@ impl EncoderConfig {
             stem: None,
             fc: crate::layers::init::linear(self.feature, self.feature, device),
             pooled_grid: 0,
+            backbone: Vec::new(),
             input_mean: self.center_input.then(|| {
                 frozen(Tensor::zeros(
                     [self.in_channels, self.image_size, self.image_size],
@@ -115,12 +143,13 @@ fn frozen(mean: Tensor<3>) -> Param<Tensor<3>> {
 }
 
 impl Encoder {
-    /// [N, C, S, S] → [N, F]. A pooled encoder takes full-size images or images already
-    /// pooled to its grid (what `pooled::PooledImages` holds).
+    /// [N, C, S, S] → [N, F]. A pooled encoder takes full-size images or what
+    /// `pooled::PooledImages` holds: images already pooled to its grid, or with a backbone
+    /// its whole frozen input as 1×1 images of `frozen_width` channels.
     pub fn forward(&self, images: Tensor<4>) -> Tensor<2> {
         if let Some(stem) = &self.stem {
-            let pooled = pool_to_grid(images, self.pooled_grid);
-            return relu(self.fc.forward(relu(stem.forward(pooled))));
+            let frozen = self.frozen_input(images);
+            return relu(self.fc.forward(relu(stem.forward(frozen))));
         }
         let mut x = match &self.input_mean {
             Some(mean) => images - mean.val().unsqueeze::<4>(),
@@ -161,6 +190,28 @@ impl Encoder {
     /// Whether this is a pooled encoder (no convolutions).
     pub fn is_pooled(&self) -> bool {
         self.stem.is_some()
+    }
+
+    /// What a pooled encoder's learned layers read of a view: its pooled channels, then
+    /// the backbone's features. 0 for the CNN.
+    pub fn frozen_width(&self) -> usize {
+        self.stem.as_ref().map_or(0, |stem| stem.weight.dims()[0])
+    }
+
+    /// A pooled encoder's fixed part, [N, C, S, S] → [N, frozen_width]: the pooling and
+    /// the frozen backbone, neither of which training changes. Rows that already are it
+    /// ([N, frozen_width, 1, 1], a cache's) pass through.
+    pub fn frozen_input(&self, images: Tensor<4>) -> Tensor<2> {
+        let [n, c, h, w] = images.dims();
+        let width = self.frozen_width();
+        if (h, w) == (1, 1) && c == width {
+            return images.reshape([n, width]);
+        }
+        let pooled = pool_to_grid(images.clone(), self.pooled_grid);
+        match self.backbone.first() {
+            Some(backbone) => Tensor::cat(vec![pooled, backbone.forward(images).detach()], 1),
+            None => pooled,
+        }
     }
 
     /// Sets the mean image to the per-pixel mean of `images` [N, C, S, S]; does nothing

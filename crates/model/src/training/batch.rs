@@ -125,6 +125,11 @@ pub fn one_hot(actions: impl Iterator<Item = Option<usize>>, device: &Device) ->
 pub trait ImageSource {
     fn name(&self) -> &str;
     fn resolution(&self) -> Resolution;
+    /// Channels of each image as `modality` reads it (a cache of encoder inputs may hold
+    /// other than the modality's own).
+    fn channels(&self, modality: Modality) -> usize {
+        modality.channels()
+    }
     /// Appends image `index`'s network input; `None` when it lacks the modality.
     fn model_input_into(&self, index: u32, modality: Modality, out: &mut Vec<f32>) -> Option<()>;
 }
@@ -188,9 +193,13 @@ pub fn make_batch<S: ImageSource>(
             res.width, res.height
         )));
     }
-    if scenes.iter().any(|s| s.resolution() != res) {
+    let c = first.channels(modality);
+    if scenes
+        .iter()
+        .any(|s| s.resolution() != res || s.channels(modality) != c)
+    {
         return Err(ModelError::Data(
-            "all scenes of a batch must share one resolution".into(),
+            "all scenes of a batch must share one resolution and channel count".into(),
         ));
     }
     let side = res.width as usize;
@@ -209,7 +218,6 @@ pub fn make_batch<S: ImageSource>(
         next.push(table.row(s.scene, s.next_view)?);
     }
     let u = table.rows.len();
-    let c = modality.channels();
     let b = steps.len();
     let ints =
         |v: Vec<i64>| Tensor::<1, Int>::from_data(TensorData::new(v.clone(), [v.len()]), device);
@@ -248,17 +256,19 @@ pub fn make_batch<S: ImageSource>(
 /// (4 views, target, next view) and fixed pseudo-random labels, as the PyTorch reference
 /// benchmark builds one. For benchmarks and tests.
 pub fn random_batch(cfg: &NetworkConfig, b: usize, device: &Device) -> Batch {
-    let s = cfg.image_size;
+    random_batch_of_images(cfg.in_channels(), cfg.image_size, b, device)
+}
+
+/// `random_batch` with images of `channels` × `side` × `side`: for a pooled encoder's cached
+/// inputs, `Encoder::frozen_width` channels of 1×1.
+pub fn random_batch_of_images(channels: usize, side: usize, b: usize, device: &Device) -> Batch {
+    let s = side;
     let ints =
         |v: Vec<i64>| Tensor::<1, Int>::from_data(TensorData::new(v.clone(), [v.len()]), device);
     let labels: Vec<usize> = (0..b).map(|i| (i * 5 + 3) % NUM_ACTIONS).collect();
     let b64 = b as i64;
     Batch {
-        images: Tensor::random(
-            [6 * b, cfg.in_channels(), s, s],
-            Distribution::Default,
-            device,
-        ),
+        images: Tensor::random([6 * b, channels, s, s], Distribution::Default, device),
         views: ints((0..4 * b64).collect()),
         target: ints((4 * b64..5 * b64).collect()),
         next: ints((5 * b64..6 * b64).collect()),

@@ -7,6 +7,7 @@ pub mod actor_critic;
 pub mod batch;
 pub mod loss;
 pub mod pooled;
+pub mod pretrain;
 pub mod rollouts;
 pub mod run;
 pub mod trainer;

@@ -7,11 +7,23 @@
 //! fit in memory at once, and a batch is built from them without touching an image.
 //! `PooledImages` is an [`ImageSource`] of grid-sized images, which the encoder passes
 //! through its pooling unchanged: the same features as from the full images.
+//!
+//! An encoder with a frozen backbone (`Encoder::backbone`) has a larger fixed part: the
+//! pooled channels and the backbone's features. `PooledImages::from_encoder` keeps that
+//! whole part per view, as 1×1 images of `Encoder::frozen_width` channels, which the
+//! encoder also passes through: a backbone's convolutions then run once per view and
+//! never in a training update.
 
+use burn::tensor::{Device, Tensor, TensorData};
 use neonav_env::scene::{Modality, Resolution, Scene};
 
 use crate::error::{ModelError, Result};
+use crate::layers::encoder::Encoder;
 use crate::training::batch::ImageSource;
+
+/// Views encoded at once when caching a backbone's features: large enough to keep the
+/// convolutions' matrix products efficient, small enough to bound the images held.
+const ENCODE_CHUNK: usize = 256;
 
 /// One scene's views, pooled: [views, channels, grid, grid] flattened.
 #[derive(Debug, Clone, PartialEq)]
@@ -42,20 +54,59 @@ impl PooledImages {
         let mut pixels = Vec::with_capacity(channels * side * side);
         for view in 0..scene.num_views() as u32 {
             pixels.clear();
-            scene
-                .model_input_into(view, modality, &mut pixels)
-                .ok_or_else(|| {
-                    ModelError::Data(format!(
-                        "scene {} has no images for modality {modality:?}",
-                        scene.name()
-                    ))
-                })?;
+            append_input(scene, view, modality, &mut pixels)?;
             pool_into(&pixels, channels, side, grid, &mut values);
         }
         Ok(Self {
             name: scene.name().to_string(),
             grid,
             channels,
+            values,
+        })
+    }
+
+    /// Every view's fixed encoder input, `encoder.frozen_input` of its images: the pooled
+    /// grid and the frozen backbone's features, [frozen_width, 1, 1] a view. For a pooled
+    /// encoder without a backbone, `from_scene` keeps the same numbers in less room.
+    pub fn from_encoder(
+        scene: &Scene,
+        modality: Modality,
+        encoder: &Encoder,
+        device: &Device,
+    ) -> Result<Self> {
+        let width = encoder.frozen_width();
+        if width == 0 {
+            return Err(ModelError::Config(
+                "only a pooled encoder has a fixed input to cache".into(),
+            ));
+        }
+        let res = scene.observations.resolution;
+        let side = res.width as usize;
+        let channels = modality.channels();
+        let mut values = Vec::with_capacity(scene.num_views() * width);
+        let views: Vec<u32> = (0..scene.num_views() as u32).collect();
+        let mut pixels = Vec::new();
+        for chunk in views.chunks(ENCODE_CHUNK) {
+            pixels.clear();
+            for &view in chunk {
+                append_input(scene, view, modality, &mut pixels)?;
+            }
+            let images = Tensor::<4>::from_data(
+                TensorData::new(pixels.clone(), [chunk.len(), channels, side, side]),
+                device,
+            );
+            let frozen = encoder.frozen_input(images).into_data();
+            values.extend(
+                frozen
+                    .convert::<f32>()
+                    .try_into_vec::<f32>()
+                    .map_err(|e| ModelError::Data(format!("reading encoder inputs: {e:?}")))?,
+            );
+        }
+        Ok(Self {
+            name: scene.name().to_string(),
+            grid: 1,
+            channels: width,
             values,
         })
     }
@@ -70,6 +121,16 @@ impl PooledImages {
     pub fn num_views(&self) -> usize {
         self.values.len() / (self.channels * self.grid * self.grid).max(1)
     }
+}
+
+/// Appends a view's network input, or says which scene lacks the modality's images.
+fn append_input(scene: &Scene, view: u32, modality: Modality, out: &mut Vec<f32>) -> Result<()> {
+    scene.model_input_into(view, modality, out).ok_or_else(|| {
+        ModelError::Data(format!(
+            "scene {} has no images for modality {modality:?}",
+            scene.name()
+        ))
+    })
 }
 
 /// Block means of `channels` square images of side `side` (channel-major) down to
@@ -98,6 +159,10 @@ impl ImageSource for PooledImages {
 
     fn resolution(&self) -> Resolution {
         Resolution::square(self.grid as u32)
+    }
+
+    fn channels(&self, _modality: Modality) -> usize {
+        self.channels
     }
 
     fn model_input_into(&self, index: u32, _modality: Modality, out: &mut Vec<f32>) -> Option<()> {

@@ -175,11 +175,15 @@ pub fn train(
     let run_started = Instant::now();
     let network = recipe.network();
     network.validate()?;
-    let data = RunData::load(opts, &network)?;
+    let mut data = RunData::load(opts, &network)?;
     // Checked before anything is written; a resumed run keeps its checkpoint's weights.
     recipe.check()?;
     let mut trainer = open_trainer(opts, &network, device)?;
     crate::training::trainer::warn_unless_kept(&trainer.optim_config, &recipe.optim);
+    let plain = device.clone().without_autodiff();
+    if network.backbone().is_some() {
+        data.cache_backbone(&trainer.model.valid(), network.modality, &plain)?;
+    }
     device.seed(mix_seed(&[opts.seed, trainer.step]));
     let test_pairs = data.test_pairs();
     // Rollout streams are seeded by the step, so a resumed run draws fresh tasks.
@@ -190,7 +194,6 @@ pub fn train(
         mix_seed(&[opts.seed, trainer.step, 1]),
     )?;
     collector.record_behaviour(recipe.actor_critic.is_some());
-    let plain = device.clone().without_autodiff();
     let images = BatchImages::of(&data, network.modality);
     let mut metrics = MetricsFile::open(&opts.run)?;
 
@@ -301,6 +304,32 @@ impl RunData {
         self.test_scenes.iter().zip(&self.test_experts).collect()
     }
 
+    /// Replaces the training homes' images by every view's fixed encoder input (the pooled
+    /// grid and the frozen backbone's features, `PooledImages::from_encoder`), computed
+    /// once here with the run's own backbone, so that no update runs its convolutions.
+    fn cache_backbone(
+        &mut self,
+        model: &crate::network::NeoNav,
+        modality: neonav_env::Modality,
+        device: &Device,
+    ) -> Result<()> {
+        let started = Instant::now();
+        self.pooled.clear();
+        // The homes were kept without their images; each is read again, one at a time.
+        for kept in &self.train_scenes {
+            let scene = self.dataset.load_scene(kept.name())?;
+            self.pooled.push(PooledImages::from_encoder(
+                &scene, modality, &model.phi, device,
+            )?);
+        }
+        tracing::info!(
+            homes = self.pooled.len(),
+            seconds = started.elapsed().as_secs_f64(),
+            "backbone features cached"
+        );
+        Ok(())
+    }
+
     fn load(opts: &TrainOptions, network: &NetworkConfig) -> Result<Self> {
         let dataset = Dataset::open(&opts.data)?;
         check_dataset_fits(&dataset, opts.recipe.preset.as_str(), network)?;
@@ -350,7 +379,7 @@ fn open_trainer(opts: &TrainOptions, network: &NetworkConfig, device: &Device) -
         ))),
         (_, None) => match &opts.init_from {
             Some(dir) => checkpoint::init_from(dir, network, weights, recipe.optim, device),
-            None => Trainer::seeded(network.clone(), weights, recipe.optim, device, opts.seed),
+            None => recipe.fresh_trainer(network, device, opts.seed),
         },
     }
 }
@@ -429,6 +458,16 @@ fn load_training_scenes(
     dataset: &Dataset,
     network: &NetworkConfig,
 ) -> Result<(Vec<Scene>, Vec<PooledImages>)> {
+    if network.backbone().is_some() {
+        // Its features are cached once the run's weights are known (`cache_backbone`).
+        let mut scenes = Vec::new();
+        for name in dataset.split("train")? {
+            let scene = dataset.load_scene(name)?;
+            check_modality(std::iter::once(&scene), network.modality)?;
+            scenes.push(scene.without_images());
+        }
+        return Ok((scenes, Vec::new()));
+    }
     let Some(grid) = network.pooled() else {
         let scenes = dataset.load_split("train")?;
         check_modality(&scenes, network.modality)?;

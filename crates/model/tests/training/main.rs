@@ -23,6 +23,7 @@ use common::Perturb;
 
 mod acting;
 mod actor_critic;
+mod backbone;
 mod checkpoints;
 mod memory;
 mod rollouts;

@@ -1,0 +1,129 @@
+"""Pages of experiments that evaluate every kept checkpoint on validation homes, ship or
+report the best, and evaluate that once on the other splits: actor-critic.sh, encoder.sh
+and navigator.sh. Each evaluation is an `neonav eval --json` summary."""
+
+import glob
+import os
+import re
+
+from .files import load_json, read_text
+
+BY_DISTANCE_HEAD = (
+    "| {first} | episodes | SR | SPL | collisions | SR 1-4 | SR 5-9 | SR 10-19 | SR 20+ |\n"
+    "|---|---|---|---|---|---|---|---|---|"
+)
+# The splits every best checkpoint is evaluated on, as the scripts name their files.
+OTHER_SPLITS = (
+    ("test", "default test split"),
+    ("fresh", "homes of seed 2"),
+    ("noisy", "homes of seed 2 with depth noise"),
+)
+STEP = re.compile(r"step-(\d+)\.json$")
+
+
+def validation_files(prefix):
+    """[(checkpoint name, file)] of the evaluations `{prefix}step-*.json`, by step."""
+    found = []
+    for path in glob.glob(f"{prefix}step-*.json"):
+        m = STEP.search(path)
+        if m:
+            found.append((int(m.group(1)), f"step-{m.group(1)}", path))
+    return [(name, path) for _, name, path in sorted(found)]
+
+
+def best_checkpoint(prefix):
+    """The checkpoint with the best validation SR among `{prefix}step-*.json`; SPL breaks
+    ties, then the earlier step."""
+    scored = []
+    for step, (name, path) in enumerate(validation_files(prefix)):
+        d = load_json(path)
+        scored.append((d["success"], d["spl"], -step, name))
+    if not scored:
+        raise SystemExit(f"{prefix}step-*.json: no evaluation")
+    return max(scored)[3]
+
+
+def row(label, path):
+    """A table row: episodes, SR, SPL, collisions and SR by the task's shortest path."""
+    d = load_json(path)
+    paths = {g["actions"]: g["success"] for g in d["by_shortest_path"]}
+    cells = " | ".join(f"{paths.get(k, 0):.3f}" for k in ("1-4", "5-9", "10-19", "20+"))
+    return (f"| {label} | {d['episodes']} | {d['success']:.3f} | {d['spl']:.3f} | "
+            f"{d['collisions']:.2f} | {cells} |")
+
+
+def arms_tables(out, arms, first, start=None):
+    """The validation table of every checkpoint of every arm, then each arm's best on the
+    other splits (`start`: a row of the model the arms started from, in every table)."""
+    print(f"\n### validation homes (seed 1), the choice\n\n{BY_DISTANCE_HEAD.format(first=first)}")
+    if start:
+        print(row(f"start ({start})", f"{out}/start.val.json"))
+    for arm in arms:
+        for name, path in validation_files(f"{out}/{arm}.val-"):
+            print(row(f"{arm} {name}", path))
+    for split, what in OTHER_SPLITS:
+        print(f"\n### {what}\n\n{BY_DISTANCE_HEAD.format(first=first)}")
+        if start:
+            print(row(f"start ({start})", f"{out}/start.{split}.json"))
+        for arm in arms:
+            best = read_text(f"{out}/{arm}.best")
+            seconds = read_text(f"{out}/{arm}.seconds")
+            print(row(f"{arm} {best} ({seconds} s)", f"{out}/{arm}.{split}.json"))
+
+
+def actor_critic_page(out, commit, steps, workers, arms):
+    print("# On-policy fine-tuning, with and without the actor-critic term\n")
+    print(f"Written by `experiments/actor-critic.sh` (commit {commit}): {steps} updates through "
+          f"`cluster local` with {workers} workers per arm, from models/navigator; the best "
+          "checkpoint of each arm by validation SR goes on to the other tables. Seconds are the "
+          "arm's `cluster local` wall-clock on the machine that ran it. docs/learning.md, "
+          "\"On-policy fine-tuning\", reads them.")
+    arms_tables(out, arms, "model", start="models/navigator")
+
+
+def encoder_summary(encoder):
+    """How the encoder's CNN was trained and how it scored, from its backbone.json."""
+    meta = load_json(f"{encoder}/backbone.json")
+    t = meta["trained"]
+    held = t.get("held_out") or {}
+    return (f"The CNN (width {meta['backbone']['cnn_width']}, {meta['backbone']['feature']} "
+            f"features, {meta['modality']}) was pre-trained for {t['steps']} updates of "
+            f"{t['batch']} view/goal pairs on {t['homes']} training homes in {t['seconds']:.0f} s. "
+            f"On {held.get('pairs', 0)} pairs of the validation homes its distance class is right "
+            f"for {held.get('accuracy', 0):.3f} of them (within one class "
+            f"{held.get('within_one', 0):.3f}; always answering the commonest class gives "
+            f"{held.get('majority', 0):.3f}).")
+
+
+def encoder_page(out, commit, steps, arms, encoder):
+    print("# The learned encoder against the pooled one\n")
+    print(f"Written by `experiments/encoder.sh` (commit {commit}). {encoder_summary(encoder)} "
+          f"Both arms then trained the transfer recipe for {steps} updates with the same seed; "
+          "`encoder` adds the frozen CNN's features beside the pooled grid. Seconds are each "
+          "arm's `train` wall-clock, caching included, on the machine that ran it. "
+          "docs/learning.md, \"The learned encoder\", reads the tables.")
+    arms_tables(out, arms, "arm")
+
+
+def navigator_page(out, commit, steps, workers, encoder):
+    best = read_text(f"{out}/best")
+    seconds = read_text(f"{out}/cluster.seconds")
+    shipped = read_text(f"{out}/shipped")
+    print("# The model made through the service\n")
+    print(f"Written by `experiments/navigator.sh` (commit {commit}). {encoder_summary(encoder)} "
+          f"Then {steps} updates of the transfer recipe with it frozen, from scratch, through "
+          f"`cluster local` with {workers} workers, {seconds} s. The chosen checkpoint is "
+          f"{best}, the best on the validation homes; the test split played no part. "
+          + ("It beat the model shipped before it on the same validation tasks and is now "
+             f"{shipped}." if not shipped.endswith("/candidate") else
+             "It did not beat the shipped model on the same validation tasks (the first row), "
+             f"so that model stays and this one is in {shipped}."))
+    print(f"\n### validation homes (seed 1), the choice\n\n{BY_DISTANCE_HEAD.format(first='checkpoint')}")
+    shipped_val = f"{out}/shipped.val.json"
+    if os.path.exists(shipped_val):
+        print(row("the model shipped before", shipped_val))
+    for name, path in validation_files(f"{out}/val-"):
+        print(row(name, path))
+    for split, what in OTHER_SPLITS:
+        print(f"\n### {what}\n\n{BY_DISTANCE_HEAD.format(first='checkpoint')}")
+        print(row(best, f"{out}/{split}.json"))
