@@ -436,6 +436,13 @@ fn a_tight_gradient_clip_shrinks_an_update_and_no_clip_leaves_it_whole() {
             },
             "alpha",
         ),
+        (
+            OptimConfig {
+                decay_steps: Some(0),
+                ..OptimConfig::default()
+            },
+            "decay_steps",
+        ),
     ] {
         let err = Trainer::new(cfg.clone(), LossConfig::reference(), bad, &dev)
             .err()
@@ -520,4 +527,41 @@ fn a_fresh_trainer_takes_its_mean_image_from_the_first_batch_and_never_trains_it
         trainer.update(&batch).unwrap();
     }
     assert_eq!(mean_of(&trainer), set);
+}
+
+#[test]
+fn a_decaying_learning_rate_falls_linearly_and_stops_the_weights_at_its_end() {
+    use burn::module::Module;
+    use neonav_model::config::LossConfig;
+    use neonav_model::training::batch::random_batch;
+    use neonav_model::training::trainer::{OptimConfig, Trainer};
+    let optim = OptimConfig {
+        learning_rate: 1e-3,
+        decay_steps: Some(4),
+        ..OptimConfig::default()
+    };
+    let rates: Vec<f64> = (0..6).map(|s| optim.learning_rate_at(s)).collect();
+    let want = [1e-3, 7.5e-4, 5e-4, 2.5e-4, 0.0, 0.0];
+    for (got, want) in rates.iter().zip(want) {
+        assert!((got - want).abs() < 1e-12, "{rates:?}");
+    }
+    assert_eq!(OptimConfig::default().learning_rate_at(1_000_000), 1e-4);
+
+    let dev = device();
+    let cfg = NetworkConfig::preset("tiny").unwrap();
+    let mut trainer = Trainer::new(cfg, LossConfig::reference(), optim, &dev).unwrap();
+    let batch = random_batch(&trainer.network, 4, &dev);
+    let weights = |t: &Trainer| values(t.model.valid().fuse1.weight.val());
+    let start = weights(&trainer);
+    for _ in 0..4 {
+        trainer.update(&batch).unwrap();
+    }
+    let at_end = weights(&trainer);
+    assert_ne!(at_end, start, "the first four updates train");
+    trainer.update(&batch).unwrap();
+    assert_eq!(
+        weights(&trainer),
+        at_end,
+        "an update past the decay moves nothing"
+    );
 }

@@ -150,6 +150,10 @@ pub struct RecipeArgs {
     /// RMSprop's learning rate (the default 1e-4). A resumed run keeps its checkpoint's.
     #[arg(long)]
     lr: Option<f64>,
+    /// Let the learning rate fall linearly to nothing over this many updates (absent: a
+    /// constant rate). A resumed run keeps its checkpoint's.
+    #[arg(long, value_name = "UPDATES")]
+    lr_decay_steps: Option<u64>,
     /// Global gradient-norm clip (the default 0.5), or `none` to leave gradients unclipped.
     #[arg(long, value_parser = parse_max_grad_norm)]
     max_grad_norm: Option<MaxGradNorm>,
@@ -208,6 +212,9 @@ impl RecipeArgs {
         recipe.center_input |= self.center_input;
         if let Some(v) = self.lr {
             recipe.optim.learning_rate = v;
+        }
+        if let Some(v) = self.lr_decay_steps {
+            recipe.optim.decay_steps = Some(v);
         }
         if let Some(MaxGradNorm(v)) = self.max_grad_norm {
             recipe.optim.max_grad_norm = v;

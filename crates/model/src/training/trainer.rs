@@ -24,6 +24,11 @@ pub struct OptimConfig {
     /// Clipping scales every gradient down by the same factor, and RMSprop's ε then weighs
     /// more against the parameters whose gradients were small already.
     pub max_grad_norm: Option<f64>,
+    /// The learning rate falls linearly from `learning_rate` at update 0 to nothing at
+    /// this update (absent: constant), as IMPALA anneals it: late updates then move the
+    /// weights less, so neighbouring checkpoints differ by less than their evaluations'
+    /// noise.
+    pub decay_steps: Option<u64>,
 }
 
 impl Default for OptimConfig {
@@ -33,11 +38,20 @@ impl Default for OptimConfig {
             alpha: 0.99,
             epsilon: 1e-5,
             max_grad_norm: Some(0.5),
+            decay_steps: None,
         }
     }
 }
 
 impl OptimConfig {
+    /// The learning rate of the update made at `step` (0 for the first).
+    pub fn learning_rate_at(&self, step: u64) -> f64 {
+        match self.decay_steps {
+            Some(n) if n > 0 => self.learning_rate * (1.0 - step as f64 / n as f64).max(0.0),
+            _ => self.learning_rate,
+        }
+    }
+
     /// Refuses settings RMSprop cannot run with, naming the field.
     pub fn check(&self) -> Result<()> {
         let positive = |name: &str, v: f64| {
@@ -59,6 +73,11 @@ impl OptimConfig {
         }
         if let Some(m) = self.max_grad_norm {
             positive("max_grad_norm", m)?;
+        }
+        if self.decay_steps == Some(0) {
+            return Err(ModelError::Config(
+                "decay_steps must be at least 1 (leave it out for a constant learning rate)".into(),
+            ));
         }
         Ok(())
     }
@@ -239,9 +258,11 @@ impl Trainer {
         let mut grads = GradientsParams::from_grads(grads, &self.model);
         let max_norm = self.optim_config.max_grad_norm.unwrap_or(f64::INFINITY);
         let grad_norm = clip_global_norm(&self.model, &mut grads, max_norm);
-        self.model = self
-            .optim
-            .step(self.optim_config.learning_rate, self.model.clone(), grads);
+        self.model = self.optim.step(
+            self.optim_config.learning_rate_at(self.step),
+            self.model.clone(),
+            grads,
+        );
         self.step += 1;
         Ok(UpdateStats {
             loss: terms,
