@@ -16,8 +16,9 @@
 #    tables and MODEL.md the budget, seed and commit.
 #   experiments/navigator.sh                 # about 2 hours on 2 cores
 #   ENCODER_STEPS=50 STEPS=200 CHECKPOINT_EVERY=100 OUT=/tmp/nav MODEL=/tmp/nav/model ENCODER_MODEL=/tmp/nav/encoder DOC=/tmp/nav/page.md experiments/navigator.sh
-# STAGES picks what to do (default "pretrain train export evaluate page"). BIN and COMMIT
-# as experiments/common.sh says.
+# STAGES picks what to do (default "pretrain train export evaluate page"); RECIPE another
+# pooled recipe to train with the encoder (recipes/memory.json for the recurrent policy).
+# BIN and COMMIT as experiments/common.sh says.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -39,6 +40,7 @@ DOC=${DOC:-docs/navigator.md}
 FRESH_DATA=${FRESH_DATA:-data/fresh}
 NOISY_DATA=${NOISY_DATA:-data/fresh-noise}
 STAGES=${STAGES:-pretrain train export evaluate page}
+RECIPE=${RECIPE:-recipes/navigator.json}
 source experiments/common.sh
 RUN="$OUT/cluster"
 
@@ -56,7 +58,7 @@ esac
 case " $STAGES " in *" train "*)
   rm -rf "${RUN:?}"
   start=$(date +%s)
-  "$BIN" cluster local --data "data/homes$HOMES" --run "$RUN" --recipe recipes/navigator.json \
+  "$BIN" cluster local --data "data/homes$HOMES" --run "$RUN" --recipe "$RECIPE" \
     --backbone "$ENCODER" --steps "$STEPS" --workers "$WORKERS" \
     --checkpoint-every "$CHECKPOINT_EVERY" --keep-checkpoints 1000 --eval-tasks 100 \
     | tee "$RUN.out"
@@ -101,7 +103,7 @@ The checkpoint that \`experiments/navigator.sh\` ships (weights only, the frozen
 
 - made by: \`experiments/navigator.sh\` at commit $COMMIT, seed $SEED
 - encoder: \`neonav encoder train --data data/homes$HOMES --homes $ENCODER_HOMES --steps $ENCODER_STEPS --seed $SEED\`, $(cat "$OUT/encoder.seconds" 2>/dev/null || echo "?") s
-- recipe: \`neonav cluster local --data data/homes$HOMES --recipe recipes/navigator.json --backbone ENCODER --workers $WORKERS\`
+- recipe: \`neonav cluster local --data data/homes$HOMES --recipe $RECIPE --backbone ENCODER --workers $WORKERS\`
 - budget: $STEPS updates through the service, $(cat "$RUN.seconds") s on the machine that ran it ($(nproc) cores)
 - chosen: $best, the best SR of the checkpoints every $CHECKPOINT_EVERY updates on $VAL_TASKS tasks of the validation homes (data/validation, seed 1); the test split played no part
 MD
@@ -121,6 +123,6 @@ esac
 
 case " $STAGES " in *" page "*)
 use_commit
-write_through "$DOC" pages navigator "$OUT" "$COMMIT" "$STEPS" "$WORKERS" "$ENCODER"
+write_through "$DOC" pages navigator "$OUT" "$COMMIT" "$STEPS" "$WORKERS" "$ENCODER" --recipe "$RECIPE"
 echo "wrote $DOC"
 esac

@@ -90,7 +90,8 @@ def parser():
     c.add_argument("steps", type=int)
     c.add_argument("workers", type=int)
     c.add_argument("encoder", help="the pre-trained CNN's folder (backbone.json)")
-    c.set_defaults(run=lambda a: checkpoints.navigator_page(a.out, a.commit, a.steps, a.workers, a.encoder))
+    c.add_argument("--recipe", default="recipes/navigator.json", help="the recipe file the run trained")
+    c.set_defaults(run=lambda a: checkpoints.navigator_page(a.out, a.commit, a.steps, a.workers, a.encoder, a.recipe))
 
     c = sub.add_parser("avd-random", help="OUT/random.md of experiments/avd.sh")
     c.add_argument("out")

@@ -105,13 +105,13 @@ def encoder_page(out, commit, steps, arms, encoder):
     arms_tables(out, arms, "arm")
 
 
-def navigator_page(out, commit, steps, workers, encoder):
+def navigator_page(out, commit, steps, workers, encoder, recipe="recipes/navigator.json"):
     best = read_text(f"{out}/best")
     seconds = read_text(f"{out}/cluster.seconds")
     shipped = read_text(f"{out}/shipped")
     print("# The model made through the service\n")
     print(f"Written by `experiments/navigator.sh` (commit {commit}). {encoder_summary(encoder)} "
-          f"Then {steps} updates of the transfer recipe with it frozen, from scratch, through "
+          f"Then {steps} updates of `{recipe}` with it frozen, from scratch, through "
           f"`cluster local` with {workers} workers, {seconds} s. The chosen checkpoint is "
           f"{best}, the best on the validation homes; the test split played no part. "
           + ("It beat the model shipped before it on the same validation tasks and is now "
