@@ -57,13 +57,8 @@ impl BackboneMeta {
 /// Writes `encoder` and `meta` to `dir` (created; an existing backbone there is refused,
 /// so that nothing trained is overwritten by accident).
 pub fn save(dir: &Path, encoder: &Encoder, meta: &BackboneMeta) -> Result<PathBuf> {
+    refuse_existing(dir)?;
     let weights_path = dir.join(WEIGHTS_FILE);
-    if weights_path.exists() {
-        return Err(ModelError::Config(format!(
-            "{} already holds a backbone; remove it or choose another --out",
-            dir.display()
-        )));
-    }
     fs::create_dir_all(dir).map_err(|e| ModelError::io(dir, e))?;
     let mut store = SafetensorsStore::from_bytes(None);
     encoder
@@ -82,6 +77,17 @@ pub fn save(dir: &Path, encoder: &Encoder, meta: &BackboneMeta) -> Result<PathBu
     fs::write(&meta_path, json + "\n").map_err(|e| ModelError::io(&meta_path, e))?;
     fs::rename(&partial, &weights_path).map_err(|e| ModelError::io(&weights_path, e))?;
     Ok(weights_path)
+}
+
+/// Refuses a `dir` that already holds a backbone, so that nothing trained is overwritten.
+pub fn refuse_existing(dir: &Path) -> Result<()> {
+    if dir.join(WEIGHTS_FILE).exists() {
+        return Err(ModelError::Config(format!(
+            "{} already holds a backbone; remove it or choose another --out",
+            dir.display()
+        )));
+    }
+    Ok(())
 }
 
 /// Reads `dir/backbone.json`.

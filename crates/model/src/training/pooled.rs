@@ -85,14 +85,13 @@ impl PooledImages {
         let channels = modality.channels();
         let mut values = Vec::with_capacity(scene.num_views() * width);
         let views: Vec<u32> = (0..scene.num_views() as u32).collect();
-        let mut pixels = Vec::new();
         for chunk in views.chunks(ENCODE_CHUNK) {
-            pixels.clear();
+            let mut pixels = Vec::with_capacity(chunk.len() * channels * side * side);
             for &view in chunk {
                 append_input(scene, view, modality, &mut pixels)?;
             }
             let images = Tensor::<4>::from_data(
-                TensorData::new(pixels.clone(), [chunk.len(), channels, side, side]),
+                TensorData::new(pixels, [chunk.len(), channels, side, side]),
                 device,
             );
             let frozen = encoder.frozen_input(images).into_data();

@@ -36,9 +36,9 @@ use neonav_env::scene::{Modality, Scene};
 use serde::{Deserialize, Serialize};
 
 use crate::backbone::{self, BACKBONE_FORMAT, BackboneMeta};
-use crate::config::{BackboneConfig, NetworkConfig};
+use crate::config::BackboneConfig;
 use crate::error::{ModelError, Result};
-use crate::layers::encoder::{Encoder, EncoderConfig};
+use crate::layers::encoder::Encoder;
 use crate::network::{Mlp, MlpConfig};
 use crate::training::rollouts::{Collector, RolloutConfig, Step};
 
@@ -163,10 +163,19 @@ struct Pretrainer {
 struct Homes {
     scenes: Vec<Scene>,
     experts: Vec<SceneExperts>,
-    classes: usize,
+    /// The class names every home's masks index into (one list, checked on loading).
+    class_names: Vec<String>,
 }
 
 impl Homes {
+    fn classes(&self) -> usize {
+        self.class_names.len()
+    }
+
+    fn side(&self) -> usize {
+        self.scenes[0].observations.resolution.width as usize
+    }
+
     fn load(dataset: &Dataset, split: &str, limit: usize, modality: Modality) -> Result<Self> {
         let names = dataset.split(split)?;
         let take = if limit == 0 {
@@ -192,6 +201,21 @@ impl Homes {
             )));
         };
         let classes = first.meta.classes.clone();
+        if classes.is_empty() {
+            return Err(ModelError::Data(format!(
+                "home {} names no object classes; the layout head needs them",
+                first.name()
+            )));
+        }
+        let resolution = first.observations.resolution;
+        if resolution.width != resolution.height {
+            return Err(ModelError::Data(format!(
+                "home {} has {}×{} images; the CNN reads square ones",
+                first.name(),
+                resolution.width,
+                resolution.height
+            )));
+        }
         if let Some(other) = scenes.iter().find(|s| s.meta.classes != classes) {
             return Err(ModelError::Data(format!(
                 "homes {} and {} name their object classes differently; the layout head needs one list",
@@ -199,9 +223,19 @@ impl Homes {
                 other.name()
             )));
         }
+        if let Some(other) = scenes
+            .iter()
+            .find(|s| s.observations.resolution != resolution)
+        {
+            return Err(ModelError::Data(format!(
+                "homes {} and {} have images of different sizes",
+                first.name(),
+                other.name()
+            )));
+        }
         Ok(Self {
             experts: dataset.experts(&scenes),
-            classes: classes.len(),
+            class_names: classes,
             scenes,
         })
     }
@@ -270,10 +304,10 @@ fn pair_batch(
     modality: Modality,
     device: &Device,
 ) -> Result<PairBatch> {
-    let side = homes.scenes[0].observations.resolution.width as usize;
+    let side = homes.side();
     let c = modality.channels();
     let mut pixels = Vec::with_capacity(2 * steps.len() * c * side * side);
-    let mut layouts = Vec::with_capacity(2 * steps.len() * BANDS * homes.classes);
+    let mut layouts = Vec::with_capacity(2 * steps.len() * BANDS * homes.classes());
     let images = steps
         .iter()
         .map(|s| (s.scene, s.panorama[0]))
@@ -286,7 +320,7 @@ fn pair_batch(
         let mask = scene
             .class_mask(view)
             .ok_or_else(|| ModelError::Data(format!("{} lacks class masks", scene.name())))?;
-        layouts.extend(band_shares(mask, side, homes.classes));
+        layouts.extend(band_shares(mask, side, homes.classes()));
     }
     let n = steps.len();
     let buckets: Vec<i64> = steps
@@ -297,7 +331,7 @@ fn pair_batch(
         images: Tensor::from_data(TensorData::new(pixels, [2 * n, c, side, side]), device),
         buckets: Tensor::from_data(TensorData::new(buckets, [n]), device),
         layouts: Tensor::from_data(
-            TensorData::new(layouts, [2 * n * BANDS, homes.classes]),
+            TensorData::new(layouts, [2 * n * BANDS, homes.classes()]),
             device,
         ),
         size: n,
@@ -361,7 +395,7 @@ fn score(
             .take(pairs - done)
             .collect();
         let batch = pair_batch(homes, &steps, modality, device)?;
-        let (logits, distance, layout) = model.losses(&batch, homes.classes);
+        let (logits, distance, layout) = model.losses(&batch, homes.classes());
         let predicted = logits
             .argmax(1)
             .into_data()
@@ -397,12 +431,8 @@ pub fn pretrain(
     mut progress: impl FnMut(&PretrainProgress),
 ) -> Result<PretrainReport> {
     opts.check()?;
-    if opts.out.join(backbone::WEIGHTS_FILE).exists() {
-        return Err(ModelError::Config(format!(
-            "{} already holds a backbone; remove it or choose another --out",
-            opts.out.display()
-        )));
-    }
+    // Refused before the training, not after it.
+    backbone::refuse_existing(&opts.out)?;
     let started = Instant::now();
     let dataset = Dataset::open(&opts.data)?;
     let homes = Homes::load(&dataset, "train", opts.homes, opts.modality)?;
@@ -410,36 +440,34 @@ pub fn pretrain(
         Some(dir) => {
             let eval = Dataset::open(dir)?;
             let homes_out = Homes::load(&eval, "test", 0, opts.modality)?;
-            if homes_out.classes != homes.classes {
+            if homes_out.class_names != homes.class_names || homes_out.side() != homes.side() {
                 return Err(ModelError::Data(format!(
-                    "{} names {} object classes, the training homes {}",
+                    "{}'s homes ({} object classes, {}-pixel images) are not like the training homes ({} classes, {} pixels): the heads read one class list and one image size",
                     dir.display(),
-                    homes_out.classes,
-                    homes.classes
+                    homes_out.classes(),
+                    homes_out.side(),
+                    homes.classes(),
+                    homes.side()
                 )));
             }
             Some((homes_out, eval.meta.sampler))
         }
         None => None,
     };
-    let image_size = homes.scenes[0].observations.resolution.width as usize;
-    let network = NetworkConfig::new()
-        .with_image_size(image_size)
-        .with_modality(opts.modality);
+    // What the file will say of the CNN; `trained` is filled in at the end.
+    let mut meta = BackboneMeta {
+        format: BACKBONE_FORMAT.into(),
+        backbone: opts.backbone,
+        modality: opts.modality,
+        image_size: homes.side(),
+        trained: serde_json::Value::Null,
+    };
     let feature = opts.backbone.feature;
     device.seed(mix_seed(&[opts.seed, u64::MAX]));
     let mut model = Pretrainer {
-        cnn: EncoderConfig::new(
-            opts.modality.channels(),
-            network.downsamplings()?,
-            opts.backbone.cnn_width,
-            feature,
-        )
-        .with_image_size(image_size)
-        .with_center_input(true)
-        .init(device),
+        cnn: meta.encoder_config()?.init(device),
         distance: MlpConfig::new(vec![4 * feature, feature, DISTANCE_BUCKETS.len()]).init(device),
-        layout: crate::layers::init::linear(feature, BANDS * homes.classes, device),
+        layout: crate::layers::init::linear(feature, BANDS * homes.classes(), device),
     };
     let mut optim = AdamConfig::new().init();
     let mut collector =
@@ -476,7 +504,7 @@ pub fn pretrain(
             model.cnn.set_input_mean(&batch.images);
         }
         model.cnn.power_iteration();
-        let (_, distance, layout) = model.losses(&batch, homes.classes);
+        let (_, distance, layout) = model.losses(&batch, homes.classes());
         let total = distance.clone() + layout.clone() * LAYOUT_WEIGHT;
         let grads = GradientsParams::from_grads(total.backward(), &model);
         model = optim.step(opts.learning_rate, model, grads);
@@ -486,6 +514,8 @@ pub fn pretrain(
                 "the pre-training loss became {distance} + {layout} at step {step}"
             )));
         }
+        // Timed before any held-out scoring, so that the rate is the training's.
+        let pairs_per_s = steps.len() as f64 / tick.elapsed().as_secs_f64();
         let eval_due = step == opts.steps || (opts.eval_every > 0 && step % opts.eval_every == 0);
         let held = if eval_due {
             held_out_scores(&model)?
@@ -500,7 +530,7 @@ pub fn pretrain(
             steps: opts.steps,
             distance_loss: distance,
             layout_loss: layout,
-            pairs_per_s: steps.len() as f64 / tick.elapsed().as_secs_f64(),
+            pairs_per_s,
             held_out: held,
         });
     }
@@ -508,17 +538,12 @@ pub fn pretrain(
     let mut report = PretrainReport {
         steps: opts.steps,
         homes: homes.scenes.len(),
-        classes: homes.classes,
+        classes: homes.classes(),
         seconds,
         held_out: last_scores,
         weights: PathBuf::new(),
     };
-    let meta = BackboneMeta {
-        format: BACKBONE_FORMAT.into(),
-        backbone: opts.backbone,
-        modality: opts.modality,
-        image_size,
-        trained: serde_json::json!({
+    meta.trained = serde_json::json!({
             "data": opts.data,
             "homes": report.homes,
             "steps": opts.steps,
@@ -528,8 +553,7 @@ pub fn pretrain(
             "seconds": seconds,
             "eval_data": opts.eval_data,
             "held_out": report.held_out,
-        }),
-    };
+    });
     report.weights = backbone::save(&opts.out, &model.cnn.valid(), &meta)?;
     Ok(report)
 }
