@@ -3,8 +3,9 @@
 # (`kubectl kustomize`), validates what they render against the Kubernetes 1.37 schemas
 # (`kubernetes-validate --strict`, installed from PyPI into VENV), runs every container's
 # arguments through the binary's own parser (`neonav check-args`) with the ConfigMap's
-# values in place of $(VAR), reads the recipe ConfigMap with `neonav recipe`, and makes
-# sure that a deliberately broken manifest fails.
+# values in place of $(VAR), reads the recipe ConfigMap with `neonav recipe`, checks that
+# no pod holds a token beyond its role (only the learner the full one), and makes sure that
+# deliberately broken manifests fail.
 #
 #   deploy/check.sh                 # BIN=target/debug/neonav VENV=target/deploy-venv
 set -euo pipefail
@@ -39,6 +40,31 @@ for d in docs:
         path = f"{sys.argv[2]}/{d['metadata']['name']}.json"
         open(path, "w").write(d["data"]["recipe.json"])
         print("recipe\t" + path)
+# Which keys of the token Secret each workload's pods may hold: the full `token` only the
+# learner, which checks every role's.
+TOKENS = "neonav-tokens"
+MAY_HOLD = {
+    "learner": {"token", "worker-token", "client-token"},
+    "worker": {"worker-token"},
+    "evaluator": {"client-token"},
+}
+wrong = []
+for d in docs:
+    spec = d.get("spec", {}).get("template", {}).get("spec")
+    if not spec:
+        continue
+    workload = d["metadata"]["name"]
+    for c in spec.get("initContainers", []) + spec.get("containers", []):
+        for e in c.get("envFrom", []):
+            if e.get("secretRef", {}).get("name") == TOKENS:
+                wrong.append(f"{d['kind']}/{workload}/{c['name']}: takes every key of {TOKENS}")
+        for e in c.get("env", []):
+            ref = e.get("valueFrom", {}).get("secretKeyRef", {})
+            if ref.get("name") == TOKENS and ref.get("key") not in MAY_HOLD.get(workload, set()):
+                wrong.append(f"{d['kind']}/{workload}/{c['name']}: holds {TOKENS}/{ref.get('key')}")
+if wrong:
+    print("tokens beyond a pod's role:\n  " + "\n  ".join(wrong), file=sys.stderr)
+    sys.exit(1)
 for d in docs:
     spec = d.get("spec", {}).get("template", {}).get("spec")
     if not spec:
@@ -68,20 +94,22 @@ for dir in deploy/base deploy/overlays/*/; do
   echo "ok: ${dir%/}"
 done
 
-# Each kind of mistake must fail: a field of the wrong type, and an argument the binary
-# does not know.
-cp -r deploy "$work/broken"
-sed -i 's/^  replicas: 4$/  replicas: "four"/' "$work/broken/base/workers.yaml"
-kubectl kustomize "$work/broken/base" > "$work/broken.yaml"
-if check_rendered "$work/broken.yaml" > /dev/null 2>&1; then
-  echo "a manifest with replicas: \"four\" passed the check" >&2
-  exit 1
-fi
-rm -rf "$work/broken" && cp -r deploy "$work/broken"
-sed -i 's/--drain-deadline-secs=20/--drain-deadline=20/' "$work/broken/base/workers.yaml"
-kubectl kustomize "$work/broken/base" > "$work/broken.yaml"
-if check_rendered "$work/broken.yaml" > /dev/null 2>&1; then
-  echo "a worker with an unknown argument passed the check" >&2
-  exit 1
-fi
+# must_refuse FILE SED_EXPRESSION WHAT: the base with FILE (in deploy/base) edited by
+# SED_EXPRESSION must fail the check; WHAT names the mistake when it does not.
+must_refuse() {
+  rm -rf "$work/broken" && cp -r deploy "$work/broken"
+  sed -i "$2" "$work/broken/base/$1"
+  kubectl kustomize "$work/broken/base" > "$work/broken.yaml"
+  if check_rendered "$work/broken.yaml" > /dev/null 2>&1; then
+    echo "$3 passed the check" >&2
+    exit 1
+  fi
+}
+
+# Each kind of mistake must fail: a field of the wrong type, an argument the binary does
+# not know, and a token beyond the pod's role.
+must_refuse workers.yaml 's/^  replicas: 4$/  replicas: "four"/' 'a manifest with replicas: "four"'
+must_refuse workers.yaml 's/--drain-deadline-secs=20/--drain-deadline=20/' "a worker with an unknown argument"
+must_refuse workers.yaml 's/key: worker-token}/key: token}/' "a worker pod holding the full token"
+must_refuse evaluator.yaml 's/key: client-token}/key: token}/' "an evaluator pod holding the full token"
 echo "ok: broken manifests are refused"

@@ -134,9 +134,16 @@ fn a_cut_while_the_evaluator_copies_a_checkpoint_is_waited_out_and_the_copy_made
         during["state"] != "failed" && during["state"] != "done",
         "a cut in the middle of a copy is no reason to fail the job: {during}"
     );
+    let copies: Vec<String> = std::fs::read_dir(store.join("checkpoints"))
+        .map(|d| {
+            d.map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+                .filter(|n| !n.starts_with('.'))
+                .collect()
+        })
+        .unwrap_or_default();
     assert!(
-        !store.join("checkpoints/step-0000000002").exists(),
-        "no copy before the whole checkpoint came"
+        copies.is_empty(),
+        "no copy before the whole checkpoint came: {copies:?}"
     );
 
     link.heal();
@@ -382,7 +389,7 @@ fn sigterm_stops_a_learner_with_workers_connected_and_a_worker_on_a_dead_link_wi
 }
 
 #[test]
-fn an_evaluation_waits_out_a_cut_link_to_the_learner_and_then_finishes() {
+fn a_queued_evaluation_finishes_through_a_cut_link_from_the_copy_made_when_it_was_accepted() {
     let tmp = tempfile::tempdir().unwrap();
     let (data, run) = (tmp.path().join("data"), tmp.path().join("run"));
     // Many tasks, so that a first job is still running when the second is asked for.
@@ -417,9 +424,20 @@ fn an_evaluation_waits_out_a_cut_link_to_the_learner_and_then_finishes() {
     wait_for("the first job to run", Duration::from_secs(60), || {
         show(&long)["state"] == "running"
     });
-    // Queued behind the first, the second job copies its checkpoint once that one is done:
-    // by then the link is dead.
+    // Queued behind the first, the second job had its checkpoint copied when it was
+    // accepted; the link dies only once that copy is whole (two copies in the store).
     let second = request("step-0000000004", "10");
+    let store = tmp.path().join("store/checkpoints");
+    wait_for("the second job's copy", Duration::from_secs(60), || {
+        std::fs::read_dir(&store)
+            .map(|d| {
+                d.filter_map(|e| e.ok())
+                    .filter(|e| !e.file_name().to_string_lossy().starts_with('.'))
+                    .count()
+            })
+            .unwrap_or(0)
+            == 2
+    });
     link.cut();
     // Asking while the link is dead gets a clear answer within the call deadline.
     let refused = Command::new(BIN)
@@ -436,21 +454,16 @@ fn an_evaluation_waits_out_a_cut_link_to_the_learner_and_then_finishes() {
     assert!(!refused.status.success());
     let why = String::from_utf8_lossy(&refused.stderr);
     assert!(why.contains("learner"), "{why}");
-    wait_for("the first job to finish", Duration::from_secs(300), || {
-        show(&long)["state"] == "done"
+    // Both jobs finish with the link still dead: neither needs the learner any more.
+    wait_for("both jobs, the link cut", Duration::from_secs(300), || {
+        show(&long)["state"] == "done" && show(&second)["state"] == "done"
     });
-    std::thread::sleep(Duration::from_secs(8));
-    let during = show(&second);
-    assert!(
-        during["state"] != "failed" && during["state"] != "done",
-        "an unreachable learner is no reason to fail a job: {during}"
-    );
-
-    link.heal();
-    wait_for(
-        "the job to finish after the heal",
-        Duration::from_secs(90),
-        || show(&second)["state"] == "done",
-    );
     assert_eq!(show(&second)["episodes_done"], 10);
+    link.heal();
+    let after = request("latest", "5");
+    wait_for(
+        "a job asked for after the heal",
+        Duration::from_secs(90),
+        || show(&after)["state"] == "done",
+    );
 }

@@ -54,8 +54,9 @@ spec:
             - --log-format=json
           envFrom: [{configMapRef: {name: neonav-config}}]
           env:
+            # Reads the learner's checkpoints, and is what its own callers must present.
             - name: NEONAV_TOKEN
-              valueFrom: {secretKeyRef: {name: neonav-token, key: token}}
+              valueFrom: {secretKeyRef: {name: neonav-tokens, key: client-token}}
           ports:
             - {name: grpc, containerPort: 50052}
           readinessProbe:

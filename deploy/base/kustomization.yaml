@@ -11,9 +11,6 @@ images:
   - name: neonav
     newName: neonav
     newTag: latest
-# The bearer token every service requires. Replace it (or generate the secret elsewhere)
-# before deploying anywhere shared.
-secretGenerator:
-  - name: neonav-token
-    literals:
-      - token=change-me
+# No Secret is generated here: a default token would be a shared one. Create
+# `neonav-tokens` before the first apply (deploy/README.md, "Launch"): its `token` (every
+# call) reaches only the learner, `worker-token` the workers, `client-token` the evaluator.

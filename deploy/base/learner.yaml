@@ -49,8 +49,13 @@ spec:
             - --log-format=json
           envFrom: [{configMapRef: {name: neonav-config}}]
           env:
+            # The learner checks all three: the operator's, the workers' and the clients'.
             - name: NEONAV_TOKEN
-              valueFrom: {secretKeyRef: {name: neonav-token, key: token}}
+              valueFrom: {secretKeyRef: {name: neonav-tokens, key: token}}
+            - name: NEONAV_WORKER_TOKEN
+              valueFrom: {secretKeyRef: {name: neonav-tokens, key: worker-token}}
+            - name: NEONAV_CLIENT_TOKEN
+              valueFrom: {secretKeyRef: {name: neonav-tokens, key: client-token}}
           ports:
             - {name: grpc, containerPort: 50051}
           # Native gRPC probes against grpc.health.v1 (open without the token).

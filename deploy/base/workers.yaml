@@ -38,8 +38,9 @@ spec:
           env:
             - name: POD_NAME
               valueFrom: {fieldRef: {fieldPath: metadata.name}}
+            # Pushes shards and reads the policy (its weights), nothing else.
             - name: NEONAV_TOKEN
-              valueFrom: {secretKeyRef: {name: neonav-token, key: token}}
+              valueFrom: {secretKeyRef: {name: neonav-tokens, key: worker-token}}
           resources:
             requests: {cpu: "2", memory: 2Gi}
             limits: {memory: 4Gi}

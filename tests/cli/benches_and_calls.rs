@@ -59,12 +59,60 @@ fn bench_render_prints_its_figures_as_json() {
 }
 
 #[test]
+fn bench_replay_writes_a_replay_and_reads_every_shard_back() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = ok(&[
+        "bench",
+        "replay",
+        "--mb",
+        "2",
+        "--image",
+        "16",
+        "--dir",
+        dir.path().to_str().unwrap(),
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    // 41 views of 16×16 RGB-D (5 bytes a pixel), 52 kB, a shard: 2 MiB takes about 40,
+    // and the file holds about what the replay held.
+    let (shards, mb) = (v["shards"].as_u64().unwrap(), v["mb"].as_f64().unwrap());
+    assert!((35..=45).contains(&shards), "{v}");
+    assert!((1.9..2.2).contains(&mb), "{v}");
+    assert!(v["save_s"].as_f64().unwrap() > 0.0 && v["restore_s"].as_f64().unwrap() > 0.0);
+    assert_eq!(
+        std::fs::read_dir(dir.path()).unwrap().count(),
+        0,
+        "its temporary directory is gone"
+    );
+    let refused = neonav(&["bench", "replay", "--mb", "0"]);
+    assert!(!refused.status.success());
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("--mb"));
+}
+
+#[test]
 fn model_benchmarks_print_their_figures() {
     let out = ok(&[
         "bench", "train", "--preset", "tiny", "--batch", "6", "--iters", "1", "--json",
     ]);
     let v: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
     assert!(v["train_samples_per_s"].as_f64().unwrap() > 0.0);
+    assert_eq!(v["on_thread"], false, "{v}");
+    let out = ok(&[
+        "bench",
+        "train",
+        "--preset",
+        "tiny",
+        "--batch",
+        "6",
+        "--iters",
+        "1",
+        "--on-thread",
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    assert_eq!(v["on_thread"], true, "{v}");
+    assert!(v["train_samples_per_s"].as_f64().unwrap() > 0.0);
+    assert!(v["minor_faults"].as_u64().is_some(), "{v}");
     let out = ok(&["bench", "act", "--preset", "tiny", "--iters", "3", "--json"]);
     let v: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
     assert!(v["decision_ms"].as_f64().unwrap() > 0.0);

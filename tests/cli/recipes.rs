@@ -334,20 +334,17 @@ fn running(pid: u32) -> bool {
         .unwrap_or(false)
 }
 
-#[test]
-fn sigterm_to_cluster_local_stops_every_process_it_started() {
-    use std::io::{BufRead, BufReader};
-    use std::process::Stdio;
-    let dir = tempfile::tempdir().unwrap();
-    tiny(dir.path());
-    let mut cluster = std::process::Command::new(env!("CARGO_BIN_EXE_neonav"))
+/// `cluster local` on the tiny preset for a million updates: it runs until stopped.
+fn endless_tiny_cluster(dir: &std::path::Path) -> std::process::Child {
+    tiny(dir);
+    std::process::Command::new(env!("CARGO_BIN_EXE_neonav"))
         .args([
             "cluster",
             "local",
             "--data",
-            dir.path().to_str().unwrap(),
+            dir.to_str().unwrap(),
             "--run",
-            dir.path().join("cluster").to_str().unwrap(),
+            dir.join("cluster").to_str().unwrap(),
             "--workers",
             "1",
             "--steps",
@@ -356,10 +353,67 @@ fn sigterm_to_cluster_local_stops_every_process_it_started() {
             "tiny-pooled",
         ])
         .env("NEONAV_LOG", "warn")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
         .spawn()
+        .unwrap()
+}
+
+/// Running processes whose command line names `dir`: whatever a cluster there started,
+/// found even after its parent is gone (orphans are no one's children any more).
+fn processes_naming(dir: &std::path::Path) -> Vec<u32> {
+    let needle = dir.to_str().unwrap().as_bytes();
+    let mut found = Vec::new();
+    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Some(pid) = entry
+            .file_name()
+            .to_str()
+            .and_then(|n| n.parse::<u32>().ok())
+        else {
+            continue;
+        };
+        let Ok(cmdline) = std::fs::read(entry.path().join("cmdline")) else {
+            continue;
+        };
+        if cmdline.windows(needle.len()).any(|w| w == needle) && running(pid) {
+            found.push(pid);
+        }
+    }
+    found
+}
+
+/// SIGTERM to the cluster, its exit (an error: a stopped run is not a finished one), and
+/// then nothing it started may still run.
+fn stop_cluster_and_find_none_left(mut cluster: std::process::Child, dir: &std::path::Path) {
+    let killed = std::process::Command::new("kill")
+        .args(["-TERM", &cluster.id().to_string()])
+        .status()
         .unwrap();
+    assert!(killed.success());
+    let status = cluster.wait().unwrap();
+    assert!(!status.success(), "a stopped run is not a finished one");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    let mut left = processes_naming(dir);
+    while !left.is_empty() && std::time::Instant::now() < deadline {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        left = processes_naming(dir);
+    }
+    for &c in &left {
+        let _ = std::process::Command::new("kill")
+            .args(["-KILL", &c.to_string()])
+            .status();
+    }
+    assert!(
+        left.is_empty(),
+        "still running after the cluster's exit: {left:?}"
+    );
+}
+
+#[test]
+fn sigterm_to_cluster_local_stops_every_process_it_started() {
+    use std::io::{BufRead, BufReader};
+    let dir = tempfile::tempdir().unwrap();
+    let mut cluster = endless_tiny_cluster(dir.path());
     // The worker's line is printed once the learner, the evaluator and the worker run.
     let stdout = cluster.stdout.take().unwrap();
     let mut lines = BufReader::new(stdout).lines();
@@ -374,25 +428,19 @@ fn sigterm_to_cluster_local_stops_every_process_it_started() {
         3,
         "learner, evaluator, worker: {children:?}"
     );
-    let killed = std::process::Command::new("kill")
-        .args(["-TERM", &cluster.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(killed.success());
-    let status = cluster.wait().unwrap();
-    assert!(!status.success(), "a stopped run is not a finished one");
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
-    while children.iter().any(|&c| running(c)) && std::time::Instant::now() < deadline {
-        std::thread::sleep(std::time::Duration::from_millis(50));
+    stop_cluster_and_find_none_left(cluster, dir.path());
+}
+
+#[test]
+fn sigterm_while_cluster_local_starts_its_services_still_stops_each_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let cluster = endless_tiny_cluster(dir.path());
+    // The learner is started first and the others only once it listens, so the signal
+    // lands while the cluster is still starting what it runs.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    while children_of(cluster.id()).is_empty() {
+        assert!(std::time::Instant::now() < deadline, "no learner started");
+        std::thread::sleep(std::time::Duration::from_millis(5));
     }
-    let left: Vec<u32> = children.iter().copied().filter(|&c| running(c)).collect();
-    for &c in &left {
-        let _ = std::process::Command::new("kill")
-            .args(["-KILL", &c.to_string()])
-            .status();
-    }
-    assert!(
-        left.is_empty(),
-        "still running after the cluster's exit: {left:?}"
-    );
+    stop_cluster_and_find_none_left(cluster, dir.path());
 }

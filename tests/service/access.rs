@@ -238,3 +238,79 @@ fn reflection_answers_v1_and_v1alpha_clients_even_with_a_token() {
         );
     }
 }
+
+/// The documentation's example token is refused by every service unless allowed, and
+/// allowed only on loopback; a worker token reads the policy and nothing of the client's.
+#[test]
+fn the_example_token_is_refused_except_on_loopback_when_allowed() {
+    let (tmp, data, run) = fixture();
+    let start = |args: &[&str]| {
+        let mut cmd = Command::new(BIN);
+        cmd.args(args)
+            .arg("--data")
+            .arg(&data)
+            .env_remove("NEONAV_TOKEN");
+        cmd
+    };
+    let run_arg = run.to_string_lossy().into_owned();
+    let store = tmp.path().join("store").to_string_lossy().into_owned();
+    let learner_on = |listen: &'static str| {
+        vec![
+            "learner",
+            "--listen",
+            listen,
+            "--preset",
+            "tiny",
+            "--run",
+            run_arg.as_str(),
+        ]
+    };
+    let evaluator_on = |listen: &'static str| {
+        vec![
+            "evaluator",
+            "--listen",
+            listen,
+            "--learner",
+            "http://127.0.0.1:9",
+            "--store",
+            store.as_str(),
+        ]
+    };
+    for (service, base) in [
+        ("learner", learner_on("127.0.0.1:0")),
+        ("evaluator", evaluator_on("127.0.0.1:0")),
+    ] {
+        let mut args = base.clone();
+        args.extend(["--token", "change-me"]);
+        let refused = start(&args).output().unwrap();
+        assert!(!refused.status.success(), "{service}");
+        let err = String::from_utf8_lossy(&refused.stderr);
+        assert!(
+            err.contains("example") && err.contains("--insecure-example-token"),
+            "{service}: {err}"
+        );
+    }
+    let mut public = learner_on("0.0.0.0:0");
+    public.extend(["--token", "change-me", "--insecure-example-token"]);
+    let refused = start(&public).output().unwrap();
+    assert!(!refused.status.success());
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("loopback"));
+    let mut worker_role = learner_on("127.0.0.1:0");
+    worker_role.extend(["--worker-token", "change-me", "--insecure-example-token"]);
+    let (_learner, url) = announced(start(&worker_role), "learner");
+    rt().block_on(async {
+        let mut c = neonav_proto::Remote::new(&url, Some("change-me".into()))
+            .learner()
+            .await
+            .unwrap();
+        let policy = c
+            .get_policy(neonav_proto::v1::GetPolicyRequest { newer_than: 0 })
+            .await;
+        assert!(policy.is_ok(), "a worker token reads the policy");
+        let err = c
+            .list_checkpoints(neonav_proto::v1::ListCheckpointsRequest {})
+            .await
+            .unwrap_err();
+        assert_eq!(err.code(), tonic::Code::PermissionDenied);
+    });
+}

@@ -415,3 +415,83 @@ fn a_rate_limited_learner_holds_its_worker_and_releases_it_when_training_ends() 
     assert_eq!(c["pending"], 0, "{c}");
     assert_eq!(c["accepted"], c["queued"], "nothing held was dropped: {c}");
 }
+
+/// Pushes the probe's shards `sequences` one by one; what each ack said.
+fn push_probe(url: &str, sequences: impl IntoIterator<Item = u64>) -> Vec<AckStatus> {
+    rt().block_on(async {
+        let mut client = neonav_proto::Remote::new(url, None)
+            .learner()
+            .await
+            .unwrap();
+        let mut said = Vec::new();
+        for seq in sequences {
+            let ack = client
+                .push_shard(seal(seq, &shard_data()))
+                .await
+                .unwrap()
+                .into_inner();
+            said.push(AckStatus::try_from(ack.status).unwrap());
+        }
+        said
+    })
+}
+
+/// SIGTERM, and the clean exit it should bring.
+fn stop_cleanly(mut p: Proc) {
+    term(p.0.id());
+    let exit = p.0.wait().unwrap();
+    assert!(exit.success(), "a clean stop: {exit:?}");
+}
+
+#[test]
+fn a_clean_stop_keeps_every_acked_shard_and_a_later_sigkill_keeps_only_the_saved_ones() {
+    use AckStatus::{Accepted, Duplicate};
+    let (_tmp, data, run) = fixture();
+    let saved = run.join("checkpoints").join("replay.bin");
+    // `--steps 0`: a learner that never trains, so the replay is all it holds.
+    let never_trains = ["--steps", "0"];
+    let (first, url) = learner(&data, &run, &never_trains);
+    assert_eq!(push_probe(&url, 1..=5), vec![Accepted; 5]);
+    assert_eq!(status(&url).replay_steps, 5);
+    stop_cleanly(first);
+    assert!(
+        saved.is_file(),
+        "the replay was saved beside the final checkpoint"
+    );
+
+    let (second, url) = learner(&data, &run, &never_trains);
+    let s = status(&url);
+    assert_eq!((s.replay_steps, s.shards_restored), (5, 5), "{s:?}");
+    assert_eq!(s.shards_accepted, 0, "nothing came over the network");
+    // The table came back with them: a resend is answered Duplicate, a new shard is not.
+    assert_eq!(push_probe(&url, [3, 6]), vec![Duplicate, Accepted]);
+    // SIGKILL: shard 6, acked after the restart, is lost, but the table that comes back is
+    // the saved one, so a resend of it is taken as new rather than answered Duplicate.
+    let mut second = second;
+    second.0.kill().unwrap();
+    second.0.wait().unwrap();
+    let (third, url) = learner(&data, &run, &never_trains);
+    let s = status(&url);
+    assert_eq!((s.replay_steps, s.shards_restored), (5, 5), "{s:?}");
+    assert_eq!(push_probe(&url, [6, 5]), vec![Accepted, Duplicate]);
+    stop_cleanly(third);
+
+    // Training from the restored shards writes a newer checkpoint, which retires the saved
+    // replay; the next clean stop saves the replay again beside that one.
+    let (fourth, url) = learner(&data, &run, &["--steps", "2", "--checkpoint-every", "2"]);
+    assert_eq!(status(&url).shards_restored, 6);
+    assert_eq!(push_probe(&url, 7..=30), vec![Accepted; 24]);
+    wait_for("two updates", Duration::from_secs(60), || {
+        status(&url).latest_checkpoint == "step-0000000002"
+    });
+    assert!(
+        !saved.exists(),
+        "the newer checkpoint retired the saved replay"
+    );
+    let held = status(&url).replay_steps;
+    stop_cleanly(fourth);
+    let (_fifth, url) = learner(&data, &run, &["--steps", "2"]);
+    let s = status(&url);
+    assert_eq!(s.latest_checkpoint, "step-0000000002");
+    assert_eq!((s.replay_steps, s.shards_restored), (held, 30), "{s:?}");
+}

@@ -39,7 +39,8 @@ thread_local! {
 
 /// Marks the calling thread as one of the async runtime's workers, whose large blocks
 /// mimalloc serves. Called by the runtime each time a worker idles or wakes; the blocking
-/// pool and the trainer's threads never call it.
+/// pool and the trainer's threads never call it. A worker that became a blocking thread
+/// through `block_in_place` would stay marked, so clippy.toml refuses that call.
 pub fn mark_runtime_worker() {
     ON_RUNTIME_WORKER.with(|marked| marked.set(true));
 }
@@ -150,12 +151,21 @@ unsafe impl GlobalAlloc for RoutedAllocator {
 /// 8% of a `paper` training step under perf on the 2-core development machine. Keeping freed
 /// memory in the heap costs resident memory up to the peak of one step, which the process
 /// reaches anyway.
+///
+/// `M_MMAP_MAX=0` holds only in glibc's main arena: another thread's arena grows in heaps of
+/// at most 64 MiB, and glibc maps any larger block afresh whatever the setting. The trainer
+/// runs on a thread of its own, so the whole process gets one arena (`M_ARENA_MAX=1`).
+/// `bench train --preset paper --on-thread` (7 updates) took 965,000 page faults before and
+/// about 260,000 after, as many as on the main thread. Its speed is within this machine's
+/// noise either way (docs/benchmarks.md has the runs); `bench ingest` kept its ratio to the
+/// bare tonic stream (0.85 and 0.86, against 0.87 and 0.90 before in the same session).
 #[cfg(all(target_os = "linux", target_env = "gnu"))]
 pub fn keep_freed_memory() {
     // SAFETY: mallopt only sets allocator parameters, and it runs before any other thread
     // exists. A refused setting (return value 0) leaves glibc's defaults, which are correct,
     // only slower.
     unsafe {
+        libc::mallopt(libc::M_ARENA_MAX, 1);
         libc::mallopt(libc::M_MMAP_MAX, 0);
         libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
     }

@@ -28,6 +28,9 @@ pub struct LocalSpec {
     /// Checkpoints the learner keeps (`None`: its default), so that a run can be chosen
     /// from on validation homes afterwards.
     pub keep_checkpoints: Option<usize>,
+    /// The learner's replay in MiB (`None`: its default). A smaller replay holds fresher
+    /// steps: less lag between the policy that acted and the weights that train.
+    pub replay_mb: Option<usize>,
     pub recipe: Recipe,
     /// Start the learner from this checkpoint's weights (fine-tuning).
     pub init_from: Option<PathBuf>,
@@ -94,6 +97,9 @@ impl LocalCluster {
         ];
         if let Some(keep) = spec.keep_checkpoints {
             learner_args.extend([s("--keep-checkpoints"), s(keep)]);
+        }
+        if let Some(mb) = spec.replay_mb {
+            learner_args.extend([s("--replay-mb"), s(mb)]);
         }
         learner_args.extend(recipe_file_args(&recipe_file));
         if let Some(dir) = &spec.init_from {

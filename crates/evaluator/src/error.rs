@@ -13,6 +13,9 @@ pub enum EvaluatorError {
     /// The learner could not be reached or did not answer in time: worth trying again.
     #[error("the learner is unreachable: {0}")]
     Unreachable(String),
+    /// The learner lists no checkpoint of that id.
+    #[error("the learner has no checkpoint {0:?}")]
+    NoCheckpoint(String),
     #[error("checkpoint download: {0}")]
     Download(String),
     #[error("configuration: {0}")]
@@ -24,6 +27,19 @@ pub enum EvaluatorError {
     },
     #[error("cannot serve on {addr}: {reason}")]
     Serve { addr: String, reason: String },
+    /// The learner's checkpoint of that name is not the one a job was accepted for.
+    #[error(
+        "the learner's {id} is another checkpoint now (meta.json sha256 {found}, run {run_id:?}) than the job was accepted for ({expected}); it was replaced, or belongs to another learner run"
+    )]
+    Replaced {
+        id: String,
+        expected: String,
+        found: String,
+        run_id: String,
+    },
+    /// A job met transient errors for longer than its retry deadline.
+    #[error("gave up after {seconds} s of retries; the last error: {cause}")]
+    GaveUp { seconds: u64, cause: String },
     #[error("the {0} stopped unexpectedly")]
     Stopped(&'static str),
 }

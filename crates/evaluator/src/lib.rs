@@ -17,6 +17,7 @@ pub mod store;
 use std::collections::BTreeMap;
 use std::future::Future;
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::Duration;
 
 use burn::tensor::Device;
@@ -30,7 +31,7 @@ use tokio::net::TcpListener;
 use tokio::sync::mpsc;
 
 pub use error::{EvaluatorError, Result};
-use jobs::Runner;
+use jobs::{Copies, Runner};
 use service::EvaluatorService;
 use store::{JobSpec, StoreHandle};
 
@@ -65,6 +66,18 @@ pub struct EvaluatorConfig {
     /// Directory of the results database (`results.sqlite`) and downloaded checkpoints.
     pub store: PathBuf,
     pub follow: Option<Follow>,
+    /// How long a job may keep meeting transient errors (the learner unreachable) before
+    /// it fails with the last one.
+    #[serde(default = "default_retry_deadline")]
+    pub retry_deadline: Duration,
+}
+
+/// `EvaluatorConfig::retry_deadline` unless set: ten minutes, longer than a learner takes
+/// to restart.
+pub const DEFAULT_RETRY_DEADLINE: Duration = Duration::from_secs(600);
+
+fn default_retry_deadline() -> Duration {
+    DEFAULT_RETRY_DEADLINE
 }
 
 async fn follow(service: EvaluatorService, follow: Follow) {
@@ -80,7 +93,8 @@ async fn follow(service: EvaluatorService, follow: Follow) {
         .await;
         if let (Ok(evaluated), Some(listed)) = (evaluated, listed) {
             for c in listed.into_inner().checkpoints {
-                if evaluated.contains(&c.id) {
+                // By name and hash: another run's checkpoint of the same name is new.
+                if c.sha256.is_empty() || evaluated.contains(&(c.id.clone(), c.sha256.clone())) {
                     continue;
                 }
                 let spec = JobSpec {
@@ -90,6 +104,8 @@ async fn follow(service: EvaluatorService, follow: Follow) {
                     seed: follow.seed,
                     greedy: false,
                     stop_threshold: follow.stop_threshold,
+                    run_id: c.run_id.clone(),
+                    checkpoint_sha256: c.sha256.clone(),
                 };
                 match service.submit(spec).await {
                     Ok(job) => {
@@ -131,13 +147,24 @@ pub async fn serve(
     let store = StoreHandle::open(&config.store.join("results.sqlite"))?;
     let (queue, queue_rx) = mpsc::channel(4096);
     let unfinished = store.unfinished().await?;
+    let learner = neonav_proto::Remote::new(config.learner.clone(), config.token.clone())
+        .with_tls_ca(config.learner_tls_ca.clone());
+    let copies = Arc::new(Copies::new(
+        learner.clone(),
+        config.store.join("checkpoints"),
+    ));
     let runner = Runner {
         store: store.clone(),
-        learner: neonav_proto::Remote::new(config.learner.clone(), config.token.clone())
-            .with_tls_ca(config.learner_tls_ca.clone()),
+        copies: copies.clone(),
         data: config.data.clone(),
-        checkpoints: config.store.join("checkpoints"),
         device,
+        retry_deadline: config.retry_deadline,
+        requeue: queue.clone(),
+        // A new event file per start, beside the store.
+        events: neonav_proto::tensorboard::EventWriter::create_or_warn(
+            &config.store.join("tensorboard"),
+        )
+        .map(|w| Arc::new(std::sync::Mutex::new(w))),
     };
     tokio::spawn(runner.run(queue_rx));
     // Queued from a task of its own, with the runner already taking jobs: any number of
@@ -154,9 +181,9 @@ pub async fn serve(
     let service = EvaluatorService {
         store,
         queue,
-        learner: neonav_proto::Remote::new(config.learner.clone(), config.token.clone())
-            .with_tls_ca(config.learner_tls_ca.clone()),
+        learner,
         splits,
+        copies,
     };
     if let Some(f) = config.follow.clone() {
         tokio::spawn(follow(service.clone(), f));

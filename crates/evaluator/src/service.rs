@@ -10,9 +10,9 @@ use neonav_model::acting::agent::{DEFAULT_STOP_THRESHOLD, check_stop_threshold};
 use neonav_model::checkpoint;
 use neonav_proto::v1::evaluator_server::Evaluator;
 use neonav_proto::v1::{
-    EpisodeRow, Evaluation, EvaluationProgress, GetEvaluationRequest, JobState,
-    ListCheckpointsRequest, ListEvaluationsRequest, ListEvaluationsResponse, Metrics,
-    RequestEvaluationRequest, RequestEvaluationResponse, SceneMetrics, WatchEvaluationRequest,
+    CheckpointInfo, EpisodeRow, Evaluation, EvaluationProgress, GetEvaluationRequest, JobState,
+    ListEvaluationsRequest, ListEvaluationsResponse, Metrics, RequestEvaluationRequest,
+    RequestEvaluationResponse, SceneMetrics, WatchEvaluationRequest,
 };
 use tokio::sync::mpsc;
 use tonic::{Request, Response, Status};
@@ -29,6 +29,8 @@ pub struct EvaluatorService {
     pub learner: neonav_proto::Remote,
     /// Split name → number of tasks in its file.
     pub splits: std::collections::BTreeMap<String, usize>,
+    /// The jobs' checkpoint copies.
+    pub copies: std::sync::Arc<crate::jobs::Copies>,
 }
 
 fn internal(e: EvaluatorError) -> Status {
@@ -95,40 +97,42 @@ pub fn evaluation(
         error: job.error.clone(),
         created: job.created,
         variant: job.variant.clone(),
+        run_id: job.spec.run_id.clone(),
+        checkpoint_sha256: job.spec.checkpoint_sha256.clone(),
     }
 }
 
 impl EvaluatorService {
     /// The learner's id for `requested` ("latest" or a checkpoint id that exists there).
-    async fn resolve(&self, requested: &str) -> Result<String, Status> {
+    /// The learner's checkpoint `requested` (an id, or `latest`), as it describes it.
+    async fn resolve(&self, requested: &str) -> Result<CheckpointInfo, Status> {
         if requested != "latest" && checkpoint::parse_dir_name(requested).is_none() {
             return Err(Status::invalid_argument(format!(
                 "checkpoint: {requested:?} is neither \"latest\" nor an id like step-0000000100"
             )));
         }
-        let mut client = self
-            .learner
-            .learner()
+        crate::fetch::describe(&self.learner, requested)
             .await
-            .map_err(|e| Status::unavailable(format!("the learner: {e}")))?;
-        let list = neonav_proto::opened(client.list_checkpoints(ListCheckpointsRequest {}))
-            .await
-            .map_err(|e| Status::unavailable(format!("the learner's checkpoint list: {e}")))??
-            .into_inner()
-            .checkpoints;
-        let found = if requested == "latest" {
-            list.last()
-        } else {
-            list.iter().find(|c| c.id == requested)
-        };
-        found.map(|c| c.id.clone()).ok_or_else(|| {
-            Status::not_found(format!("checkpoint: the learner has no {requested:?}"))
-        })
+            .map_err(|e| match e {
+                EvaluatorError::Unreachable(reason) => {
+                    Status::unavailable(format!("the learner: {reason}"))
+                }
+                EvaluatorError::NoCheckpoint(_) => {
+                    Status::not_found(format!("checkpoint: the learner has no {requested:?}"))
+                }
+                // The learner refused the listing itself (a token without the right, say).
+                EvaluatorError::Learner(answer) => Status::failed_precondition(format!(
+                    "the learner refused its checkpoint list: {answer}"
+                )),
+                e => Status::internal(e.to_string()),
+            })
     }
 
-    /// Stores and queues a job for `spec` (the checkpoint already resolved).
+    /// Stores the job, has its checkpoint copied at once (so that it is not lost to the
+    /// learner's pruning while the job waits), and queues it.
     pub async fn submit(&self, spec: JobSpec) -> Result<Job, Status> {
         let job = self.store.create(spec).await.map_err(internal)?;
+        self.copies.pin_in_background(&job);
         self.queue
             .send(job.id.clone())
             .await
@@ -164,13 +168,20 @@ impl Evaluator for EvaluatorService {
         let stop_threshold = r.stop_threshold.unwrap_or(DEFAULT_STOP_THRESHOLD);
         check_stop_threshold(stop_threshold)
             .map_err(|e| Status::invalid_argument(format!("stop_threshold: {e}")))?;
-        let checkpoint = self
+        let info = self
             .resolve(if r.checkpoint.is_empty() {
                 "latest"
             } else {
                 &r.checkpoint
             })
             .await?;
+        if info.sha256.is_empty() {
+            return Err(Status::failed_precondition(format!(
+                "checkpoint: the learner gives no hash for {:?}; it is older than this evaluator",
+                info.id
+            )));
+        }
+        let checkpoint = info.id.clone();
         let job = self
             .submit(JobSpec {
                 checkpoint: checkpoint.clone(),
@@ -179,10 +190,12 @@ impl Evaluator for EvaluatorService {
                 seed: r.seed,
                 greedy: r.greedy,
                 stop_threshold,
+                run_id: info.run_id,
+                checkpoint_sha256: info.sha256,
             })
             .await?;
         metrics::counter!("neonav_evaluator_requests_total").increment(1);
-        tracing::info!(job = %job.id, %checkpoint, "evaluation queued");
+        tracing::info!(job = %job.id, %checkpoint, sha256 = %job.spec.checkpoint_sha256, "evaluation queued");
         Ok(Response::new(RequestEvaluationResponse {
             job_id: job.id,
             checkpoint,

@@ -13,6 +13,8 @@ fn spec(checkpoint: &str) -> JobSpec {
         seed: 0,
         greedy: false,
         stop_threshold: neonav_model::acting::agent::DEFAULT_STOP_THRESHOLD,
+        run_id: String::new(),
+        checkpoint_sha256: String::new(),
     }
 }
 

@@ -3,15 +3,18 @@
 //! updates with the model crate's step, publishes versioned policy snapshots for the
 //! workers' on-policy rollouts, and writes checkpoints on a timer and at shutdown. A
 //! learner restarted on the same run directory continues from the newest valid checkpoint,
-//! de-duplication table included, so a resent shard never trains twice.
+//! de-duplication table included, so a resent shard never trains twice; after a clean stop
+//! it also gets back the replay it held (`saved_replay`), so nothing acked is lost.
 //!
 //! Pieces: `validate` (every field of a shard), `replay` (the shards, behind one lock),
 //! `trainer` (the OS thread owning the model), `service` (the gRPC handlers).
 
 pub mod error;
 pub mod frozen;
+pub mod listing;
 pub mod metrics;
 pub mod replay;
+pub mod saved_replay;
 pub mod service;
 pub mod trainer;
 pub mod validate;
@@ -30,6 +33,7 @@ use neonav_model::config::{NetworkConfig, Variant};
 use neonav_model::training::run::{check_dataset_fits, checkpoints_dir};
 use neonav_model::training::trainer::Trainer;
 use neonav_proto::MAX_MESSAGE_BYTES;
+use neonav_proto::tensorboard::EventWriter;
 use neonav_proto::v1::learner_server::LearnerServer;
 use serde::{Deserialize, Serialize};
 use tokio::net::TcpListener;
@@ -72,7 +76,7 @@ pub struct LearnerConfig {
 
 impl LearnerConfig {
     /// The bearer tokens the server accepts, by role.
-    fn tokens(&self) -> neonav_proto::auth::Tokens {
+    pub fn tokens(&self) -> neonav_proto::auth::Tokens {
         neonav_proto::auth::Tokens {
             any: self.token.clone(),
             worker: self.worker_token.clone(),
@@ -105,6 +109,8 @@ struct Start {
     trainer: Trainer,
     dedup: DedupTable,
     checkpoint: Option<String>,
+    /// The run's id: the checkpoint's for a resumed run, a new one otherwise.
+    run_id: String,
 }
 
 /// The replay's settings with the batch the recipe describes: `segments` segments of
@@ -140,10 +146,19 @@ fn open_trainer(config: &LearnerConfig, network: &NetworkConfig, device: &Device
                 })?,
                 None => DedupTable::new(),
             };
+            let run_id = match listing::run_id_of(&meta) {
+                id if id.is_empty() => {
+                    let id = listing::new_run_id();
+                    tracing::info!(run_id = %id, "the checkpoint names no run; its later checkpoints name this one");
+                    id
+                }
+                id => id,
+            };
             Ok(Start {
                 trainer,
                 dedup,
                 checkpoint: dir.file_name().map(|n| n.to_string_lossy().into_owned()),
+                run_id,
             })
         }
         None => Ok(Start {
@@ -156,6 +171,7 @@ fn open_trainer(config: &LearnerConfig, network: &NetworkConfig, device: &Device
             },
             dedup: DedupTable::new(),
             checkpoint: None,
+            run_id: listing::new_run_id(),
         }),
     }
 }
@@ -174,12 +190,19 @@ pub async fn serve(
         trainer,
         dedup,
         checkpoint,
+        run_id,
     } = start;
+    tracing::info!(%run_id, resumed_from = ?checkpoint, "learner run");
+    let limits = shard_limits(&config, &network);
+    let checkpoints = checkpoints_dir(&config.run);
+    let (dedup, restored) =
+        saved_or_checkpoint(&checkpoints, checkpoint.as_deref(), &run_id, dedup, &limits)?;
     let replay = ReplayHandle::new(
         batch_shape(config.replay, recipe),
         dedup,
         config.seed ^ trainer.step,
     );
+    replay.restore(restored);
     let (policy_tx, policy_rx) = watch::channel(Arc::new(PolicySnapshot::of(&trainer)?));
     let frozen = FrozenCache::for_model(
         &trainer.model,
@@ -190,14 +213,16 @@ pub async fn serve(
     .transpose()?;
     let (status_tx, status_rx) = watch::channel(TrainerStatus::default());
     let stop = Arc::new(AtomicBool::new(false));
-    let checkpoints = checkpoints_dir(&config.run);
     let (closing_tx, closing) = watch::channel(false);
+    let final_status = status_rx.clone();
+    let saving = (replay.clone(), checkpoints.clone(), run_id.clone());
     let service = LearnerService {
-        limits: shard_limits(&config, &network),
+        limits,
         replay: replay.clone(),
         policy: policy_rx,
         status: status_rx,
         checkpoints: checkpoints.clone(),
+        listing: Arc::new(listing::CheckpointListing::new(checkpoints.clone())),
         variant: recipe.variant.name().into(),
         preset: recipe.preset.as_str().into(),
         closing,
@@ -209,6 +234,7 @@ pub async fn serve(
     ));
     let thread = TrainerThread {
         trainer,
+        run_id,
         latest_checkpoint: checkpoint,
         recipe: recipe.clone(),
         checkpoints,
@@ -218,6 +244,8 @@ pub async fn serve(
         status: status_tx,
         stop: stop.clone(),
         frozen,
+        // A new event file per start, beside the run's checkpoints.
+        events: EventWriter::create_or_warn(&config.run.join("tensorboard")),
     }
     .spawn()?;
     let (trainer_done, failed_rx) = join_in_background(thread, replay);
@@ -246,9 +274,83 @@ pub async fn serve(
         reason: e.reason,
     })?;
     stop.store(true, Ordering::Relaxed);
-    trainer_done
+    let trained = trainer_done
         .await
-        .map_err(|_| LearnerError::Stopped("trainer thread"))?
+        .map_err(|_| LearnerError::Stopped("trainer thread"))?;
+    // Nothing is received any more and the trainer has written its last checkpoint: the
+    // replay goes beside it, whichever way training ended.
+    let latest = final_status.borrow().latest_checkpoint.clone();
+    let (replay, checkpoints, run_id) = saving;
+    let saved = match latest {
+        Some(latest) => tokio::task::spawn_blocking(move || {
+            save_replay(&replay, &checkpoints, &latest, &run_id)
+        })
+        .await
+        .map_err(|_| LearnerError::Stopped("replay writer"))?,
+        None => Ok(()),
+    };
+    trained.and(saved)
+}
+
+/// Writes the replay beside `checkpoint` (`saved_replay`), logging what it took.
+fn save_replay(
+    replay: &ReplayHandle,
+    checkpoints: &std::path::Path,
+    checkpoint: &str,
+    run_id: &str,
+) -> Result<()> {
+    let span = tracing::info_span!("checkpoint", id = checkpoint);
+    let _guard = span.enter();
+    let (dedup, shards) = replay.snapshot();
+    let saved = saved_replay::save(checkpoints, checkpoint, run_id, dedup, &shards)?;
+    tracing::info!(
+        shards = saved.shards,
+        mb = saved.bytes as f64 / 1048576.0,
+        seconds = saved.seconds,
+        "replay saved for the next start"
+    );
+    Ok(())
+}
+
+/// The de-duplication table and the shards to start the replay with: a saved replay's,
+/// when one was written beside the checkpoint resumed from; the checkpoint's table alone
+/// otherwise.
+fn saved_or_checkpoint(
+    checkpoints: &std::path::Path,
+    checkpoint: Option<&str>,
+    run_id: &str,
+    dedup: DedupTable,
+    limits: &Limits,
+) -> Result<(DedupTable, Vec<validate::ValidShard>)> {
+    let Some(checkpoint) = checkpoint else {
+        return Ok((dedup, Vec::new()));
+    };
+    match saved_replay::load(checkpoints, checkpoint, run_id, limits)? {
+        saved_replay::Restore::Missing => Ok((dedup, Vec::new())),
+        saved_replay::Restore::Other {
+            checkpoint: other,
+            run_id: other_run,
+        } => {
+            tracing::info!(saved_for = %other, run = %other_run, resumed_from = %checkpoint, "the saved replay belongs to another checkpoint; starting without it (a stop that was not clean loses the replay)");
+            Ok((dedup, Vec::new()))
+        }
+        saved_replay::Restore::Found {
+            dedup: saved,
+            shards,
+            lost,
+            seconds,
+        } => {
+            tracing::info!(
+                shards = shards.len(),
+                seconds,
+                "replay restored from the last clean stop"
+            );
+            if lost > 0 {
+                tracing::warn!(lost, "saved shards could not be restored");
+            }
+            Ok((saved, shards))
+        }
+    }
 }
 
 /// What a shard may hold: images of the network's size and modality, within the

@@ -9,12 +9,16 @@
 //! random incarnation when it starts, numbers its shards one by one from 1 and resends only
 //! what was not acked, so per sender the replay remembers the highest sequence seen and
 //! every sequence within `DEDUP_WINDOW` below it; anything older counts as a resend too.
+//! The window is what a worker can hold back: at most `MAX_UNACKED_SHARDS` unacked and as
+//! many again queued for its uplink, plus one numbered shard per rollout thread waiting to
+//! be queued, so no shard a worker still holds is that far below the newest it sent.
 //! A restarted worker, or a second process under the same id, is another sender: its
 //! shards are never taken for resends. Two incarnations of one id sending in turn are
 //! reported (a warning and `worker_id_conflicts`), since ids are meant to be unique. Senders
 //! silent for `DEDUP_RETENTION` are forgotten, so a fleet of short-lived pods does not grow
 //! the table without end. The table goes into every checkpoint, so a restarted learner
-//! still knows what it trained on.
+//! still knows what it trained on; at a clean stop the shards held are saved with the table
+//! taken under the same lock (`snapshot`, `saved_replay`) and put back at start (`restore`).
 //!
 //! Memory is capped: the oldest shards leave first. Reuse is capped as well: the trainer
 //! may draw at most `max_reuse` times as many steps as have arrived, which keeps training
@@ -39,8 +43,10 @@ use tokio::sync::Notify;
 
 use crate::validate::ValidShard;
 
-/// Sequences this far below a worker's highest are taken as resends without lookup.
-pub const DEDUP_WINDOW: u64 = 1 << 16;
+/// Sequences this far below a worker's highest are taken as resends without lookup: more
+/// than any worker can still hold unsent or unacked (see the module doc).
+pub const DEDUP_WINDOW: u64 =
+    (2 * neonav_proto::MAX_UNACKED_SHARDS + neonav_proto::MAX_ROLLOUT_THREADS) as u64;
 
 /// A sender silent this long is dropped from the de-duplication table. Resends come within
 /// seconds of a reconnect; a day covers any partition a worker survives.
@@ -106,6 +112,20 @@ pub struct ReplayCounters {
     pub ingest_holds: u64,
     #[serde(default)]
     pub ingest_held_s: f64,
+    /// Shards and steps put back at start from the replay saved at the last clean stop
+    /// (`saved_replay`): held, and drawn from, like the steps received.
+    #[serde(default)]
+    pub shards_restored: u64,
+    #[serde(default)]
+    pub steps_restored: u64,
+}
+
+impl ReplayCounters {
+    /// Steps that came into the replay, over the network or restored: what reuse and the
+    /// rate limit measure draws against.
+    fn steps_in(&self) -> u64 {
+        self.steps_received + self.steps_restored
+    }
 }
 
 /// Per sender: the highest sequence seen and the recent ones.
@@ -257,25 +277,76 @@ impl ReplayHandle {
         draw
     }
 
-    /// The de-duplication table, for checkpoints.
+    /// The whole de-duplication table: every sequence received.
     pub fn dedup(&self) -> DedupTable {
-        let replay = self.lock();
-        replay
-            .seen
-            .iter()
-            .map(|(k, v)| (k.clone(), v.clone()))
-            .collect()
+        self.snapshot().0
+    }
+
+    /// The table a checkpoint keeps: every sequence received, less those of the shards held
+    /// and never drawn. A learner that resumes from the checkpoint alone (after a SIGKILL;
+    /// a clean stop saves the replay with the whole table) no longer has those, so a resend
+    /// of one is taken as new: the table never answers Duplicate for a shard that is neither
+    /// trained nor kept. (One drawn, or retired for room, may be answered Duplicate.)
+    pub fn dedup_for_checkpoint(&self) -> DedupTable {
+        let (seen, undrawn) = {
+            let replay = self.lock();
+            let undrawn: Vec<Arc<ValidShard>> = replay
+                .shards
+                .iter()
+                .zip(&replay.drawn)
+                .filter(|(_, drawn)| !**drawn)
+                .map(|(shard, _)| Arc::clone(shard))
+                .collect();
+            (replay.seen_snapshot(), undrawn)
+        };
+        let mut table = table_of(seen);
+        for shard in undrawn {
+            if let Some(seen) = table.get_mut(&sender_key(&shard.worker_id, shard.incarnation)) {
+                seen.recent.remove(&shard.sequence);
+            }
+        }
+        table
     }
 
     pub fn counters(&self) -> ReplayCounters {
         self.lock().counters
     }
+
+    /// What the replay holds and the de-duplication table, taken under one lock so that
+    /// they agree (every shard held is in the table): what a clean stop saves. Under the
+    /// lock it only takes references (an insert after it copies that one sender's sequences
+    /// before changing them); the table is built after the lock is released.
+    pub fn snapshot(&self) -> (DedupTable, Vec<Arc<ValidShard>>) {
+        let (seen, shards) = {
+            let replay = self.lock();
+            let shards: Vec<Arc<ValidShard>> = replay.shards.iter().cloned().collect();
+            (replay.seen_snapshot(), shards)
+        };
+        (table_of(seen), shards)
+    }
+
+    /// Puts back shards saved at a clean stop, oldest first, without asking the
+    /// de-duplication table: the table they were saved with, which the replay was made
+    /// with, has them all.
+    pub fn restore(&self, shards: Vec<ValidShard>) {
+        let _evicted = self.lock().restore(shards);
+    }
+}
+
+/// A table from the senders' shared sequences, copied out of the lock.
+fn table_of(seen: Vec<(String, Arc<SeenSequences>)>) -> DedupTable {
+    seen.into_iter()
+        .map(|(key, seen)| (key, SeenSequences::clone(&seen)))
+        .collect()
 }
 
 struct Replay {
     config: ReplayConfig,
     shards: VecDeque<Arc<ValidShard>>,
-    seen: HashMap<String, SeenSequences>,
+    /// Per shard held, whether a batch has drawn it.
+    drawn: VecDeque<bool>,
+    /// Shared with the snapshots `dedup` takes, and copied on the next write after one.
+    seen: HashMap<String, Arc<SeenSequences>>,
     /// Per worker id, the incarnation that began sending last, to notice two at once.
     newest_incarnation: HashMap<String, u64>,
     inserts: u64,
@@ -291,13 +362,14 @@ impl Replay {
         Replay {
             config,
             shards: VecDeque::new(),
+            drawn: VecDeque::new(),
             seen: dedup
                 .into_iter()
                 .map(|(key, mut seen)| {
                     if seen.last_seen_s == 0 {
                         seen.last_seen_s = now;
                     }
-                    (key, seen)
+                    (key, Arc::new(seen))
                 })
                 .collect(),
             newest_incarnation: HashMap::new(),
@@ -308,12 +380,57 @@ impl Replay {
         }
     }
 
+    /// Each sender's sequences, shared: copied on the next write to that sender.
+    fn seen_snapshot(&self) -> Vec<(String, Arc<SeenSequences>)> {
+        self.seen
+            .iter()
+            .map(|(key, seen)| (key.clone(), Arc::clone(seen)))
+            .collect()
+    }
+
+    fn restore(&mut self, shards: Vec<ValidShard>) -> Vec<Arc<ValidShard>> {
+        for shard in shards {
+            let c = &mut self.counters;
+            c.shards_restored += 1;
+            c.steps_restored += shard.steps.len() as u64;
+            self.hold(shard);
+        }
+        self.evict()
+    }
+
+    /// Adds a shard to what the replay holds.
+    fn hold(&mut self, shard: ValidShard) {
+        let c = &mut self.counters;
+        c.shards_held += 1;
+        c.steps_held += shard.steps.len() as u64;
+        c.bytes_held += shard.bytes as u64;
+        self.shards.push_back(Arc::new(shard));
+        self.drawn.push_back(false);
+    }
+
+    /// The oldest shards, removed until the rest fit the capacity (the newest always stays).
+    fn evict(&mut self) -> Vec<Arc<ValidShard>> {
+        let mut evicted = Vec::new();
+        while self.counters.bytes_held > self.config.capacity_bytes as u64 && self.shards.len() > 1
+        {
+            if let Some(old) = self.shards.pop_front() {
+                self.drawn.pop_front();
+                let c = &mut self.counters;
+                c.shards_held -= 1;
+                c.steps_held -= old.steps.len() as u64;
+                c.bytes_held -= old.bytes as u64;
+                evicted.push(old);
+            }
+        }
+        evicted
+    }
+
     /// Steps received beyond what the rate limit's target ratio has had drawn (negative
     /// when training runs ahead); `None` without a limit.
     fn intake_lead(&self) -> Option<(f64, RateLimit)> {
         let limit = self.config.rate_limit?;
         let c = &self.counters;
-        let lead = limit.samples_per_insert * c.steps_received as f64 - c.steps_drawn as f64;
+        let lead = limit.samples_per_insert * c.steps_in() as f64 - c.steps_drawn as f64;
         Some((lead, limit))
     }
 
@@ -370,7 +487,7 @@ impl Replay {
         let key = sender_key(&shard.worker_id, shard.incarnation);
         let first_from_sender = !self.seen.contains_key(&key);
         self.check_identity(&shard, first_from_sender);
-        let seen = self.seen.entry(key).or_default();
+        let seen = Arc::make_mut(self.seen.entry(key).or_default());
         seen.last_seen_s = now;
         if !seen.insert(shard.sequence) {
             self.counters.shards_duplicate += 1;
@@ -379,22 +496,8 @@ impl Replay {
         let c = &mut self.counters;
         c.shards_accepted += 1;
         c.steps_received += shard.steps.len() as u64;
-        c.shards_held += 1;
-        c.steps_held += shard.steps.len() as u64;
-        c.bytes_held += shard.bytes as u64;
-        self.shards.push_back(Arc::new(shard));
-        let mut evicted = Vec::new();
-        while self.counters.bytes_held > self.config.capacity_bytes as u64 && self.shards.len() > 1
-        {
-            if let Some(old) = self.shards.pop_front() {
-                let c = &mut self.counters;
-                c.shards_held -= 1;
-                c.steps_held -= old.steps.len() as u64;
-                c.bytes_held -= old.bytes as u64;
-                evicted.push(old);
-            }
-        }
-        (Insertion::Accepted, evicted)
+        self.hold(shard);
+        (Insertion::Accepted, self.evict())
     }
 
     fn draw(&mut self) -> Option<Draw> {
@@ -404,9 +507,12 @@ impl Replay {
         }
         let mut shards = Vec::with_capacity(cfg.segments_per_batch);
         let mut ranges = Vec::with_capacity(cfg.segments_per_batch);
+        let mut picked = Vec::with_capacity(cfg.segments_per_batch);
         let mut steps = 0u64;
         for _ in 0..cfg.segments_per_batch {
-            let shard = &self.shards[self.rng.below(self.shards.len())];
+            let at = self.rng.below(self.shards.len());
+            picked.push(at);
+            let shard = &self.shards[at];
             let len = shard.steps.len();
             let take = cfg.steps_per_segment.clamp(1, len);
             let start = self.rng.below(len - take + 1);
@@ -414,7 +520,7 @@ impl Replay {
             shards.push(shard.clone());
             ranges.push(start..start + take);
         }
-        let budget = cfg.max_reuse * self.counters.steps_received as f64;
+        let budget = cfg.max_reuse * self.counters.steps_in() as f64;
         if (self.counters.steps_drawn + steps) as f64 > budget {
             return None;
         }
@@ -425,6 +531,9 @@ impl Replay {
             return None;
         }
         self.counters.steps_drawn += steps;
+        for at in picked {
+            self.drawn[at] = true;
+        }
         Some(Draw { shards, ranges })
     }
 }
@@ -457,6 +566,7 @@ pub(crate) mod tests {
             max_depth_m: 1.0,
             observations: Vec::new(),
             steps: Vec::new(),
+            payload: bytes::Bytes::new(),
             bytes: 0,
         }
     }
@@ -482,6 +592,79 @@ pub(crate) mod tests {
         ValidShard {
             steps: vec![step; steps],
             ..shard(worker_id, 1, sequence)
+        }
+    }
+
+    #[test]
+    fn restored_shards_are_held_drawn_from_and_their_resends_are_duplicates() {
+        let config = ReplayConfig {
+            segments_per_batch: 2,
+            steps_per_segment: 2,
+            min_shards: 2,
+            max_reuse: 1.0,
+            ..ReplayConfig::default()
+        };
+        let before = ReplayHandle::new(config, DedupTable::new(), 0);
+        for sequence in 1..=3 {
+            assert_eq!(
+                before.insert(shard_of_steps("w", sequence, 2)),
+                Insertion::Accepted
+            );
+        }
+        let (table, held) = before.snapshot();
+        assert_eq!(held.len(), 3);
+        assert_eq!(table, before.dedup());
+        // A learner started from what was saved: nothing received yet, all of it held.
+        let after = ReplayHandle::new(config, table, 0);
+        after.restore(held.iter().map(|s| ValidShard::clone(s)).collect());
+        let c = after.counters();
+        assert_eq!((c.shards_restored, c.steps_restored), (3, 6));
+        assert_eq!((c.shards_held, c.steps_held), (3, 6));
+        assert_eq!(c.shards_accepted, 0);
+        // Up to max_reuse (1) times the six restored steps may be drawn: one batch of 4.
+        assert!(after.draw().is_some(), "restored steps are drawn from");
+        assert!(
+            after.draw().is_none(),
+            "and count against reuse like received ones"
+        );
+        assert_eq!(
+            after.insert(shard_of_steps("w", 2, 2)),
+            Insertion::Duplicate,
+            "a resend of a restored shard"
+        );
+        assert_eq!(after.insert(shard_of_steps("w", 4, 2)), Insertion::Accepted);
+    }
+
+    #[test]
+    fn a_checkpoints_table_leaves_out_the_shards_held_and_never_drawn() {
+        let config = ReplayConfig {
+            segments_per_batch: 1,
+            steps_per_segment: 1,
+            min_shards: 1,
+            ..ReplayConfig::default()
+        };
+        let replay = ReplayHandle::new(config, DedupTable::new(), 0);
+        for sequence in 1..=3 {
+            replay.insert(shard_of_steps("w", sequence, 1));
+        }
+        let drawn = replay.draw().unwrap().shards[0].sequence;
+        let table = replay.dedup_for_checkpoint();
+        let recent = &table[&sender_key("w", 1)].recent;
+        assert_eq!(recent.iter().copied().collect::<Vec<_>>(), vec![drawn]);
+        assert_eq!(
+            replay.dedup()[&sender_key("w", 1)].recent.len(),
+            3,
+            "all received"
+        );
+        // Resumed from that checkpoint alone: what was trained is a resend, the rest new.
+        let resumed = ReplayHandle::new(config, table, 0);
+        for sequence in 1..=3 {
+            let want = if sequence == drawn {
+                Insertion::Duplicate
+            } else {
+                Insertion::Accepted
+            };
+            assert_eq!(resumed.insert(shard_of_steps("w", sequence, 1)), want);
         }
     }
 
@@ -653,6 +836,42 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn a_senders_table_holds_no_more_than_the_window() {
+        // The furthest below its newest that a worker can still send a shard from.
+        let lag = (2 * neonav_proto::MAX_UNACKED_SHARDS + neonav_proto::MAX_ROLLOUT_THREADS) as u64;
+        let mut s = SeenSequences::default();
+        for seq in 1..=3 * lag {
+            assert!(s.insert(seq));
+        }
+        assert!(
+            s.recent.len() as u64 <= lag + 1,
+            "{} sequences kept",
+            s.recent.len()
+        );
+        assert!(
+            !s.insert(2 * lag + 1),
+            "a resend that far back is recognised"
+        );
+    }
+
+    #[test]
+    fn a_checkpoints_table_shares_the_senders_until_they_change() {
+        let replay = ReplayHandle::new(ReplayConfig::default(), DedupTable::new(), 0);
+        for sequence in 1..=5 {
+            replay.insert(shard("w", 1, sequence));
+        }
+        let snapshot = replay.lock().seen_snapshot();
+        let shared = |replay: &ReplayHandle| {
+            Arc::ptr_eq(&snapshot[0].1, &replay.lock().seen[&sender_key("w", 1)])
+        };
+        assert!(shared(&replay), "no copy of the sequences under the lock");
+        replay.insert(shard("w", 1, 6));
+        assert!(!shared(&replay), "the next insert copies before it writes");
+        assert_eq!(snapshot[0].1.highest, 5, "the snapshot is as it was taken");
+        assert_eq!(replay.dedup()[&sender_key("w", 1)].highest, 6);
+    }
+
+    #[test]
     fn sequences_near_the_top_of_the_range_do_not_overflow() {
         let mut s = SeenSequences::default();
         assert!(s.insert(u64::MAX));
@@ -667,7 +886,7 @@ pub(crate) mod tests {
         r.insert(shard("old", 1, 1));
         r.insert(shard("fresh", 2, 1));
         let now = now_s();
-        r.seen.get_mut(&sender_key("old", 1)).unwrap().last_seen_s =
+        Arc::make_mut(r.seen.get_mut(&sender_key("old", 1)).unwrap()).last_seen_s =
             now - DEDUP_RETENTION.as_secs() - 1;
         r.sweep(now);
         let left: Vec<&String> = r.seen.keys().collect();

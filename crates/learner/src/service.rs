@@ -9,16 +9,17 @@ use neonav_model::checkpoint;
 use neonav_proto::CHUNK_BYTES;
 use neonav_proto::v1::learner_server::Learner;
 use neonav_proto::v1::{
-    AckStatus, CheckpointChunk, CheckpointFile, CheckpointInfo, DownloadCheckpointRequest,
-    FileChunk, GetPolicyRequest, GetStatusRequest, LearnerStatus, ListCheckpointsRequest,
-    ListCheckpointsResponse, PolicyChunk, PolicyHeader, PolicyVersion, Shard, ShardAck,
-    WatchPolicyRequest, checkpoint_chunk, policy_chunk,
+    AckStatus, CheckpointChunk, DownloadCheckpointRequest, FileChunk, GetPolicyRequest,
+    GetStatusRequest, LearnerStatus, ListCheckpointsRequest, ListCheckpointsResponse, PolicyChunk,
+    PolicyHeader, PolicyVersion, Shard, ShardAck, WatchPolicyRequest, checkpoint_chunk,
+    policy_chunk,
 };
 use tokio::sync::{mpsc, watch};
 use tokio_stream::StreamExt;
 use tokio_stream::wrappers::{ReceiverStream, WatchStream};
 use tonic::{Request, Response, Status, Streaming};
 
+use crate::listing::{CheckpointListing, checkpoint_info};
 use crate::replay::{Insertion, ReplayHandle};
 use crate::trainer::{PolicySnapshot, TrainerStatus};
 use crate::validate::{Limits, Rejection, validate};
@@ -32,6 +33,8 @@ pub struct LearnerService {
     pub policy: watch::Receiver<Arc<PolicySnapshot>>,
     pub status: watch::Receiver<TrainerStatus>,
     pub checkpoints: PathBuf,
+    /// The checkpoints' descriptions, read again only when a meta.json changes.
+    pub listing: Arc<CheckpointListing>,
     pub variant: String,
     pub preset: String,
     /// Turns true when the learner stops: open streams end with UNAVAILABLE instead of
@@ -81,38 +84,6 @@ impl LearnerService {
                 Insertion::Accepted => ack(shard, AckStatus::Accepted, None),
                 Insertion::Duplicate => ack(shard, AckStatus::Duplicate, None),
             },
-        }
-    }
-
-    /// The wire description of checkpoint `dir` from its meta and `meta.json` as stored.
-    fn checkpoint_info(
-        dir: &std::path::Path,
-        meta: &checkpoint::CheckpointMeta,
-        meta_json: &[u8],
-    ) -> CheckpointInfo {
-        let mut files: Vec<CheckpointFile> = meta
-            .files
-            .iter()
-            .map(|(name, d)| CheckpointFile {
-                name: name.clone(),
-                bytes: d.bytes,
-                sha256: d.sha256.clone(),
-            })
-            .collect();
-        files.push(CheckpointFile {
-            name: checkpoint::META.into(),
-            bytes: meta_json.len() as u64,
-            sha256: checkpoint::sha256_hex(meta_json),
-        });
-        CheckpointInfo {
-            id: dir
-                .file_name()
-                .map(|n| n.to_string_lossy().into_owned())
-                .unwrap_or_default(),
-            step: meta.step,
-            variant: meta.variant.clone(),
-            preset: meta.preset.clone(),
-            files,
         }
     }
 }
@@ -266,17 +237,12 @@ impl Learner for LearnerService {
         &self,
         _request: Request<ListCheckpointsRequest>,
     ) -> Result<Response<ListCheckpointsResponse>, Status> {
-        let root = self.checkpoints.clone();
+        let listing = self.listing.clone();
         let checkpoints = tokio::task::spawn_blocking(move || {
-            let dirs = checkpoint::list(&root).map_err(|e| Status::internal(e.to_string()))?;
-            // A checkpoint pruned between the listing and the read is skipped, not an error.
-            dirs.iter()
-                .filter_map(|d| match checkpoint::read_meta(d) {
-                    Ok((meta, json)) => Some(Ok(Self::checkpoint_info(d, &meta, &json))),
-                    Err(_) if !d.exists() => None,
-                    Err(e) => Some(Err(Status::data_loss(e.to_string()))),
-                })
-                .collect::<Result<Vec<_>, Status>>()
+            listing.list().map_err(|e| match e {
+                crate::LearnerError::Model(e) => Status::data_loss(e.to_string()),
+                e => Status::internal(e.to_string()),
+            })
         })
         .await
         .map_err(|e| Status::internal(e.to_string()))??;
@@ -321,7 +287,7 @@ impl Learner for LearnerService {
                         Status::not_found(format!("id: checkpoint {id:?} was pruned"))
                     }
                 })?;
-            let info = Self::checkpoint_info(&dir, &verified.meta, &verified.meta_json);
+            let info = checkpoint_info(&dir, &verified.meta, &verified.meta_json);
             let mut chunks = Vec::new();
             for f in &info.files {
                 let data = if f.name == checkpoint::META {
@@ -383,6 +349,7 @@ impl Learner for LearnerService {
             steps_trained: r.steps_drawn,
             ingest_holds: r.ingest_holds,
             ingest_held_s: r.ingest_held_s,
+            shards_restored: r.shards_restored,
             variant: self.variant.clone(),
             preset: self.preset.clone(),
             policy_lag: t.policy_lag,

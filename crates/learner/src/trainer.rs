@@ -24,6 +24,7 @@ use tokio::sync::watch;
 
 use crate::error::{LearnerError, Result};
 use crate::frozen::{CachedShard, FrozenCache};
+use crate::listing::RUN_ID_KEY;
 use crate::replay::{DedupTable, Draw, ReplayHandle};
 use crate::validate::ValidShard;
 
@@ -123,6 +124,8 @@ pub fn policy_lag(draw: &Draw, current_version: u64) -> (f64, u64) {
 
 pub struct TrainerThread {
     pub trainer: Trainer,
+    /// The run's id, kept in every checkpoint (`listing::RUN_ID_KEY`).
+    pub run_id: String,
     /// The checkpoint the trainer was restored from, if any.
     pub latest_checkpoint: Option<String>,
     /// What the run learns; every checkpoint keeps it.
@@ -136,6 +139,8 @@ pub struct TrainerThread {
     /// A backbone's frozen encoder inputs by image (`None` without a backbone), and the
     /// dataset whose training homes fill it before the first update.
     pub frozen: Option<(FrozenCache, Dataset)>,
+    /// TensorBoard's event file for the run's scalars (`None`: not written).
+    pub events: Option<neonav_proto::tensorboard::EventWriter>,
 }
 
 /// Key under which checkpoints keep the replay's de-duplication table.
@@ -152,8 +157,8 @@ impl TrainerThread {
     fn checkpoint(&self, status: &mut TrainerStatus) -> Result<()> {
         let span = tracing::info_span!("checkpoint", step = self.trainer.step);
         let _guard = span.enter();
-        let dedup: DedupTable = self.replay.dedup();
-        let mut extra = serde_json::json!({ DEDUP_KEY: dedup });
+        let dedup: DedupTable = self.replay.dedup_for_checkpoint();
+        let mut extra = serde_json::json!({ DEDUP_KEY: dedup, RUN_ID_KEY: self.run_id });
         extra[RECIPE_KEY] = serde_json::json!(self.recipe);
         let dir = checkpoint::save(
             &self.checkpoints,
@@ -162,6 +167,8 @@ impl TrainerThread {
             extra,
         )?;
         checkpoint::prune(&self.checkpoints, self.settings.keep_checkpoints.max(1))?;
+        // A replay saved beside an older checkpoint no longer matches any start.
+        crate::saved_replay::remove(&self.checkpoints)?;
         tracing::info!(checkpoint = %dir.display(), "checkpoint written");
         status.latest_checkpoint = dir.file_name().map(|n| n.to_string_lossy().into_owned());
         self.status.send_replace(status.clone());
@@ -195,8 +202,10 @@ impl TrainerThread {
         let memory_width = self.trainer.network.memory_width();
         let mut last_checkpoint = Instant::now();
         let (mut updates, mut starved) = (0u64, 0u64);
-        let mut window = (Instant::now(), 0usize);
-        let done = |t: &Trainer| self.settings.max_steps.is_some_and(|m| t.step >= m);
+        let mut window = (Instant::now(), 0usize, 0u64);
+        let mut updates_per_s = 0.0;
+        let max_steps = self.settings.max_steps;
+        let done = move |t: &Trainer| max_steps.is_some_and(|m| t.step >= m);
         // The step whose weights workers have: `serve` published the starting ones.
         let mut published = self.trainer.step;
         let mut frozen = match self.frozen.take() {
@@ -232,15 +241,18 @@ impl TrainerThread {
             updates += 1;
             starved += waited as u64;
             window.1 += samples;
+            window.2 += 1;
             let elapsed = window.0.elapsed().as_secs_f64();
             if elapsed >= 2.0 || status.samples_per_s == 0.0 {
                 status.samples_per_s = window.1 as f64 / elapsed.max(1e-9);
-                window = (Instant::now(), 0);
+                updates_per_s = window.2 as f64 / elapsed.max(1e-9);
+                window = (Instant::now(), 0, 0);
             }
             status.step = self.trainer.step;
             status.loss = stats.loss;
             status.starved_fraction = starved as f64 / updates as f64;
             self.status.send_replace(status.clone());
+            self.write_scalars(&status, updates_per_s);
             if self
                 .trainer
                 .step
@@ -277,7 +289,49 @@ impl TrainerThread {
         }
         status.finished = true;
         self.status.send_replace(status);
+        if let Some(events) = &mut self.events
+            && let Err(e) = events.flush()
+        {
+            tracing::warn!(error = %e, "cannot write the TensorBoard event file");
+        }
         Ok(())
+    }
+
+    /// The update's scalars into the TensorBoard event file. A failed write is logged
+    /// and ends the file, never the training.
+    fn write_scalars(&mut self, status: &TrainerStatus, updates_per_s: f64) {
+        let Some(events) = &mut self.events else {
+            return;
+        };
+        let r = self.replay.counters();
+        let loss: Vec<(String, f64)> = status
+            .loss
+            .named()
+            .into_iter()
+            .map(|(name, v)| (format!("loss/{name}"), v))
+            .collect();
+        let mut values: Vec<(&str, f64)> = loss.iter().map(|(t, v)| (t.as_str(), *v)).collect();
+        values.extend([
+            ("train/samples_per_s", status.samples_per_s),
+            ("train/updates_per_s", updates_per_s),
+            ("train/starved_fraction", status.starved_fraction),
+            ("train/policy_lag", status.policy_lag),
+            ("train/policy_lag_max", status.policy_lag_max as f64),
+            ("replay/steps", r.steps_held as f64),
+            (
+                "replay/fill",
+                r.bytes_held as f64 / r.capacity_bytes.max(1) as f64,
+            ),
+            ("intake/shards_accepted", r.shards_accepted as f64),
+            ("intake/shards_duplicate", r.shards_duplicate as f64),
+            ("intake/shards_rejected", r.shards_rejected as f64),
+            ("intake/steps_received", r.steps_received as f64),
+            ("intake/steps_trained", r.steps_drawn as f64),
+        ]);
+        if let Err(e) = events.scalars(status.step, &values) {
+            tracing::warn!(error = %e, file = %events.path().display(), "cannot write the TensorBoard event file; no more scalars go to it");
+            self.events = None;
+        }
     }
 }
 

@@ -70,6 +70,9 @@ pub struct ValidShard {
     pub max_depth_m: f32,
     pub observations: Vec<StoredObservation>,
     pub steps: Vec<Step>,
+    /// The payload as it arrived, which the observations are slices of (so keeping it
+    /// costs no memory): what a saved replay writes back out (`saved_replay`).
+    pub payload: Bytes,
     /// Memory the shard holds in the replay.
     pub bytes: usize,
 }
@@ -237,6 +240,7 @@ pub fn validate(shard: &Shard, limits: &Limits) -> Result<ValidShard, Rejection>
         max_depth_m: data.max_depth_m,
         observations,
         steps,
+        payload: shard.payload.clone(),
         bytes,
     })
 }

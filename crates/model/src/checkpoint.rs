@@ -119,7 +119,11 @@ pub fn save(
 /// Writes `files` and `meta.json` (`meta` with the files' digests) into a hidden temporary
 /// sibling of `dir`, every file and the directory fsynced, then renames it to `dir`,
 /// replacing a checkpoint of that name, and syncs the parent so that the rename lasts.
-fn write_atomically(dir: &Path, files: &[(&str, &[u8])], mut meta: CheckpointMeta) -> Result<()> {
+pub(crate) fn write_atomically(
+    dir: &Path,
+    files: &[(&str, &[u8])],
+    mut meta: CheckpointMeta,
+) -> Result<()> {
     let parent = match dir.parent() {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),

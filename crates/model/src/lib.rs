@@ -18,6 +18,7 @@
 //! - [`bench`]: the speed figures.
 
 pub mod acting;
+pub mod averaging;
 pub mod backbone;
 pub mod bench;
 pub mod checkpoint;

@@ -41,8 +41,10 @@ impl Interceptor for AttachToken {
 
 /// What a caller may do. Workers push shards and read the policy; clients ask for status,
 /// checkpoints and evaluations. A token of one role is refused (PERMISSION_DENIED) on the
-/// other's calls, so a leaked worker credential cannot download the model and a client's
-/// cannot feed the learner.
+/// other's calls. A worker token does read the current weights, since the policy a worker
+/// acts with is them (`GetPolicy`, `WatchPolicy`); it cannot list or download checkpoints
+/// (optimiser state, the run's history), read the status or ask for evaluations. A
+/// client's token cannot feed the learner.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Role {
     Worker,
@@ -86,6 +88,57 @@ impl Tokens {
 
     /// Whether `authorization` (the header's value) may call `path`; the error says why not.
     pub fn check(&self, path: &str, authorization: Option<&[u8]>) -> Result<(), Status> {
+        TokenDigests::of(self).check(path, authorization)
+    }
+
+    /// Whether any of the tokens is the documentation's example, `EXAMPLE_TOKEN`.
+    pub fn holds_example(&self) -> bool {
+        [&self.any, &self.worker, &self.client]
+            .iter()
+            .any(|t| t.as_deref() == Some(EXAMPLE_TOKEN))
+    }
+}
+
+/// The token the documentation once used as an example. A service given it refuses to
+/// start unless told it runs insecure on loopback: anyone can read the example.
+pub const EXAMPLE_TOKEN: &str = "change-me";
+
+/// The SHA-256 of each expected `authorization` value (`Bearer <token>`), computed once:
+/// a presented value is hashed and compared with each digest, all 32 bytes, so the time a
+/// check takes tells nothing about an expected token's bytes or its length.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct TokenDigests {
+    any: Option<[u8; 32]>,
+    worker: Option<[u8; 32]>,
+    client: Option<[u8; 32]>,
+}
+
+fn bearer_digest(token: &Option<String>) -> Option<[u8; 32]> {
+    token
+        .as_ref()
+        .map(|t| digest(format!("Bearer {t}").as_bytes()))
+}
+
+fn digest(bytes: &[u8]) -> [u8; 32] {
+    use sha2::Digest;
+    sha2::Sha256::digest(bytes).into()
+}
+
+impl TokenDigests {
+    pub fn of(tokens: &Tokens) -> Self {
+        Self {
+            any: bearer_digest(&tokens.any),
+            worker: bearer_digest(&tokens.worker),
+            client: bearer_digest(&tokens.client),
+        }
+    }
+
+    fn is_open(&self) -> bool {
+        self.any.is_none() && self.worker.is_none() && self.client.is_none()
+    }
+
+    /// See `Tokens::check`.
+    pub fn check(&self, path: &str, authorization: Option<&[u8]>) -> Result<(), Status> {
         if self.is_open() {
             return Ok(());
         }
@@ -94,11 +147,9 @@ impl Tokens {
                 "authorization: a bearer token is required",
             ));
         };
-        let matches = |token: &Option<String>| {
-            token.as_ref().is_some_and(|t| {
-                let expected = format!("Bearer {t}");
-                constant_time_eq(presented, expected.as_bytes())
-            })
+        let presented = digest(presented);
+        let matches = |expected: &Option<[u8; 32]>| {
+            expected.is_some_and(|e| constant_time_eq(&presented, &e))
         };
         // Every configured token is compared, whichever matches, so that the time taken
         // tells nothing about which one (or how much of one) was right.
@@ -121,11 +172,8 @@ impl Tokens {
     }
 }
 
-/// Equality whose time depends on the lengths only, not on where the bytes differ.
-pub fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
-    if a.len() != b.len() {
-        return false;
-    }
+/// Equality of two digests whose time does not depend on where they differ.
+pub fn constant_time_eq(a: &[u8; 32], b: &[u8; 32]) -> bool {
     a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
 }
 
@@ -134,14 +182,14 @@ pub fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
 #[derive(Debug, Clone)]
 pub struct RoleGate<S> {
     inner: S,
-    tokens: std::sync::Arc<Tokens>,
+    tokens: std::sync::Arc<TokenDigests>,
 }
 
 impl<S> RoleGate<S> {
     pub fn new(inner: S, tokens: Tokens) -> Self {
         Self {
             inner,
-            tokens: std::sync::Arc::new(tokens),
+            tokens: std::sync::Arc::new(TokenDigests::of(&tokens)),
         }
     }
 }
@@ -338,9 +386,29 @@ mod tests {
 
     #[test]
     fn constant_time_equality_is_equality() {
-        assert!(constant_time_eq(b"abc", b"abc"));
-        assert!(!constant_time_eq(b"abc", b"abd"));
-        assert!(!constant_time_eq(b"abc", b"ab"));
-        assert!(constant_time_eq(b"", b""));
+        let (a, b) = (digest(b"abc"), digest(b"abd"));
+        assert!(constant_time_eq(&a, &a));
+        assert!(!constant_time_eq(&a, &b));
+        // Tokens of other lengths, a prefix of the expected one among them, are refused.
+        let tokens = Tokens::single(Some("secret".into()));
+        for presented in [
+            "Bearer secre",
+            "Bearer secret!",
+            "Bearer ",
+            "",
+            "Bearer secret\0",
+        ] {
+            assert!(
+                tokens
+                    .check("/neonav.v1.Learner/GetStatus", Some(presented.as_bytes()))
+                    .is_err(),
+                "{presented:?}"
+            );
+        }
+        assert!(
+            tokens
+                .check("/neonav.v1.Learner/GetStatus", Some(b"Bearer secret"))
+                .is_ok()
+        );
     }
 }

@@ -4,6 +4,7 @@
 
 pub mod auth;
 pub mod serving;
+pub mod tensorboard;
 
 #[allow(clippy::all, missing_docs)]
 pub mod v1 {
@@ -32,12 +33,54 @@ pub fn check_worker_id(id: &str) -> Result<(), String> {
     Ok(())
 }
 
+/// An encoded ShardData payload as a `Shard` from `worker_id` in `incarnation`, numbered
+/// `sequence`, with its CRC-32C: how workers send a shard and how a saved replay stores one.
+pub fn seal(
+    worker_id: &str,
+    incarnation: u64,
+    sequence: u64,
+    payload: prost::bytes::Bytes,
+) -> v1::Shard {
+    v1::Shard {
+        worker_id: worker_id.to_string(),
+        incarnation,
+        sequence,
+        payload_crc32c: Some(crc32c(&payload)),
+        payload_sha256: Default::default(),
+        payload,
+    }
+}
+
 /// CRC-32C (Castagnoli), the checksum `Shard.payload_crc32c` carries: the one definition
 /// workers seal with and the learner checks against.
 pub fn crc32c(bytes: &[u8]) -> u32 {
     // CRC-32/ISCSI is CRC-32C's catalogue name; its 32-bit value comes back in a u64.
     crc_fast::checksum(crc_fast::CrcAlgorithm::Crc32Iscsi, bytes) as u32
 }
+
+/// A random non-zero number no other process, and no earlier life of this one, draws:
+/// from the operating system's randomness (through std's hasher keys), the clock and the
+/// process id, so that it holds whatever the clocks say. Worker incarnations and learner
+/// run ids are drawn with it.
+pub fn unique_u64() -> u64 {
+    use std::hash::{BuildHasher, Hasher};
+    let mut hasher = std::collections::hash_map::RandomState::new().build_hasher();
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos())
+        .unwrap_or(0);
+    hasher.write_u128(nanos);
+    hasher.write_u32(std::process::id());
+    hasher.finish().max(1)
+}
+
+/// The most shards a worker may hold unacked (`--window`). The learner's de-duplication
+/// window follows from it: a worker also queues as many for its uplink and numbers one more
+/// per rollout thread, so no shard it can still send lies further below its newest.
+pub const MAX_UNACKED_SHARDS: usize = 1024;
+
+/// The most rollout threads one worker may run (`--threads`).
+pub const MAX_ROLLOUT_THREADS: usize = 256;
 
 /// Large enough for a shard of 64×64 RGB-D observations and for policy and checkpoint
 /// chunks; set on every server and client instead of tonic's 4 MiB default.

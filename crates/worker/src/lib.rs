@@ -161,8 +161,19 @@ impl Shared {
     fn open(config: &WorkerConfig, device: Device) -> Result<Self> {
         neonav_proto::check_worker_id(&config.id)
             .map_err(|e| WorkerError::Config(format!("--id: {e}")))?;
-        if config.threads == 0 {
-            return Err(WorkerError::Config("--threads must be at least 1".into()));
+        if config.threads == 0 || config.threads > neonav_proto::MAX_ROLLOUT_THREADS {
+            return Err(WorkerError::Config(format!(
+                "--threads must be 1 to {}, got {}",
+                neonav_proto::MAX_ROLLOUT_THREADS,
+                config.threads
+            )));
+        }
+        let window = config.uplink.window;
+        if window == 0 || window > neonav_proto::MAX_UNACKED_SHARDS {
+            return Err(WorkerError::Config(format!(
+                "--window must be 1 to {} (the learner recognises resends only that far back), got {window}",
+                neonav_proto::MAX_UNACKED_SHARDS
+            )));
         }
         let dataset = Dataset::open(&config.data)?;
         let scenes = dataset.load_split("train")?;
@@ -273,4 +284,44 @@ async fn futures_join<T>(
         out.push(h.await);
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A window or thread count past what the learner's de-duplication covers is refused
+    /// before the dataset is read, naming the flag.
+    #[test]
+    fn windows_and_threads_past_the_learners_bounds_are_refused() {
+        let config = WorkerConfig::new(
+            "http://127.0.0.1:1".into(),
+            "no-such-data".into(),
+            "w".into(),
+        );
+        for (window, threads, flag) in [
+            (neonav_proto::MAX_UNACKED_SHARDS + 1, 1, "--window"),
+            (0, 1, "--window"),
+            (32, neonav_proto::MAX_ROLLOUT_THREADS + 1, "--threads"),
+        ] {
+            let mut config = config.clone();
+            config.uplink.window = window;
+            config.threads = threads;
+            let err = Shared::open(&config, Device::flex())
+                .err()
+                .expect("refused")
+                .to_string();
+            assert!(err.contains(flag), "{err}");
+        }
+        let mut fits = config.clone();
+        fits.uplink.window = neonav_proto::MAX_UNACKED_SHARDS;
+        let err = Shared::open(&fits, Device::flex())
+            .err()
+            .expect("no dataset")
+            .to_string();
+        assert!(
+            !err.contains("--window"),
+            "the largest window is allowed: {err}"
+        );
+    }
 }

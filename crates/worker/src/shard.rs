@@ -18,37 +18,25 @@ pub struct Sender {
 }
 
 impl Sender {
-    /// `worker_id` in a new incarnation: a random non-zero number, drawn from the
-    /// operating system's randomness (through std's hasher keys), the clock and the process
-    /// id, so that two processes, or one process before and after a restart, never share
-    /// one, whatever their clocks say.
+    /// `worker_id` in a new incarnation: a random non-zero number
+    /// (`neonav_proto::unique_u64`), so that two processes, or one process before and after a
+    /// restart, never share one.
     pub fn new(worker_id: &str) -> Self {
-        use std::hash::{BuildHasher, Hasher};
-        let mut hasher = std::collections::hash_map::RandomState::new().build_hasher();
-        let nanos = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_nanos())
-            .unwrap_or(0);
-        hasher.write_u128(nanos);
-        hasher.write_u32(std::process::id());
         Self {
             worker_id: worker_id.into(),
-            incarnation: hasher.finish().max(1),
+            incarnation: neonav_proto::unique_u64(),
         }
     }
 }
 
 /// Wraps an encoded payload with its checksum.
 pub fn seal(sender: &Sender, sequence: u64, data: &ShardData) -> Shard {
-    let payload = data.encode_to_vec();
-    Shard {
-        worker_id: sender.worker_id.clone(),
-        incarnation: sender.incarnation,
+    neonav_proto::seal(
+        &sender.worker_id,
+        sender.incarnation,
         sequence,
-        payload_crc32c: Some(neonav_proto::crc32c(&payload)),
-        payload_sha256: Default::default(),
-        payload: payload.into(),
-    }
+        data.encode_to_vec().into(),
+    )
 }
 
 /// The payload for consecutive `steps` that all come from `scene`; RGB only `with_rgb`.

@@ -51,6 +51,9 @@ pub struct UplinkCounters {
     pub connects: u64,
     /// Unacked shards held now.
     pub pending: u64,
+    /// Acks whose status settled nothing (kept and sent again).
+    #[serde(default)]
+    pub unsettled: u64,
 }
 
 /// Exponential backoff with full jitter.
@@ -77,6 +80,14 @@ pub struct Uplink {
     pub inbox: mpsc::Receiver<Shard>,
     pub counters: watch::Sender<UplinkCounters>,
     pub seed: u64,
+}
+
+/// Whether an ack settled its shard (see `Uplink::acked`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Settled {
+    Yes,
+    /// The status it carried.
+    No(i32),
 }
 
 enum StreamEnd {
@@ -169,22 +180,44 @@ impl Uplink {
         Some(shard)
     }
 
-    fn acked(pending: &mut VecDeque<Shard>, ack: &ShardAck, counters: &mut UplinkCounters) {
-        if let Some(i) = pending
-            .iter()
-            .position(|s| s.sequence == ack.sequence && s.worker_id == ack.worker_id)
+    /// Settles the shard `ack` answers: accepted, a duplicate or rejected, it leaves the
+    /// pending set. Any other status (unspecified, or one this worker does not know, such as
+    /// a later learner's "retry later") settles nothing: the shard stays pending and
+    /// `Unsettled` asks for a reconnect, after which it is sent again.
+    fn acked(
+        pending: &mut VecDeque<Shard>,
+        ack: &ShardAck,
+        counters: &mut UplinkCounters,
+    ) -> Settled {
+        let outcome = match AckStatus::try_from(ack.status) {
+            Ok(AckStatus::Accepted) => {
+                counters.accepted += 1;
+                Settled::Yes
+            }
+            Ok(AckStatus::Duplicate) => {
+                counters.duplicate += 1;
+                Settled::Yes
+            }
+            Ok(AckStatus::Rejected) => {
+                counters.rejected += 1;
+                tracing::error!(sequence = ack.sequence, field = %ack.field, reason = %ack.message, "the learner rejected a shard");
+                Settled::Yes
+            }
+            Ok(AckStatus::Unspecified) | Err(_) => {
+                counters.unsettled += 1;
+                tracing::warn!(sequence = ack.sequence, status = ack.status, reason = %ack.message, "an ack that settles nothing; the shard is kept and sent again");
+                Settled::No(ack.status)
+            }
+        };
+        if outcome == Settled::Yes
+            && let Some(i) = pending
+                .iter()
+                .position(|s| s.sequence == ack.sequence && s.worker_id == ack.worker_id)
         {
             pending.remove(i);
         }
-        match AckStatus::try_from(ack.status) {
-            Ok(AckStatus::Accepted) => counters.accepted += 1,
-            Ok(AckStatus::Duplicate) => counters.duplicate += 1,
-            _ => {
-                counters.rejected += 1;
-                tracing::error!(sequence = ack.sequence, field = %ack.field, reason = %ack.message, "the learner rejected a shard");
-            }
-        }
         counters.pending = pending.len() as u64;
+        outcome
     }
 
     async fn stream(
@@ -240,9 +273,14 @@ impl Uplink {
                 }
                 ack = acks.message() => match ack {
                     Ok(Some(ack)) => {
-                        backoff.reset();
                         last_ack = tokio::time::Instant::now();
-                        Self::acked(pending, &ack, counters);
+                        if let Settled::No(status) = Self::acked(pending, &ack, counters) {
+                            self.counters.send_replace(*counters);
+                            return StreamEnd::Broken(format!(
+                                "ack status {status} settles nothing; resending after a pause"
+                            ));
+                        }
+                        backoff.reset();
                     }
                     Ok(None) => return StreamEnd::Broken("the learner closed the stream".into()),
                     Err(status) => return StreamEnd::Broken(status.to_string()),
@@ -250,5 +288,55 @@ impl Uplink {
             }
             self.counters.send_replace(*counters);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn shard(sequence: u64) -> Shard {
+        Shard {
+            worker_id: "w".into(),
+            sequence,
+            ..Default::default()
+        }
+    }
+
+    fn ack(sequence: u64, status: i32) -> ShardAck {
+        ShardAck {
+            worker_id: "w".into(),
+            sequence,
+            status,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn an_ack_that_settles_nothing_keeps_its_shard_pending() {
+        let mut pending: VecDeque<Shard> = (1..=3).map(shard).collect();
+        let mut counters = UplinkCounters::default();
+        for status in [AckStatus::Unspecified as i32, 7] {
+            assert_eq!(
+                Uplink::acked(&mut pending, &ack(2, status), &mut counters),
+                Settled::No(status)
+            );
+            assert_eq!(pending.len(), 3, "status {status} keeps the shard");
+        }
+        assert_eq!(counters.unsettled, 2);
+        for (sequence, status) in [
+            (2, AckStatus::Accepted),
+            (1, AckStatus::Duplicate),
+            (3, AckStatus::Rejected),
+        ] {
+            let settled = Uplink::acked(&mut pending, &ack(sequence, status as i32), &mut counters);
+            assert_eq!(settled, Settled::Yes);
+        }
+        assert!(pending.is_empty());
+        assert_eq!(
+            (counters.accepted, counters.duplicate, counters.rejected),
+            (1, 1, 1)
+        );
+        assert_eq!(counters.pending, 0);
     }
 }

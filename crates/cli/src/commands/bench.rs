@@ -15,15 +15,40 @@ fn device_name(kind: DeviceKind) -> String {
     format!("{kind:?}").to_lowercase()
 }
 
+/// Minor page faults of the whole process so far: what memory handed back and mapped
+/// again each step costs shows here.
+fn minor_faults() -> u64 {
+    // SAFETY: getrusage writes into the struct it is given and reads nothing else.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut usage) } == 0 {
+        usage.ru_minflt as u64
+    } else {
+        0
+    }
+}
+
 fn bench_train(
     preset: &str,
     batch: usize,
     iters: usize,
     kind: DeviceKind,
+    on_thread: bool,
     as_json: bool,
 ) -> Result<()> {
     let cfg = NetworkConfig::preset(preset)?;
-    let speed = neonav_model::bench::training_speed(&cfg, batch, iters, &device(kind)?.autodiff())?;
+    let dev = device(kind)?.autodiff();
+    let faults_before = minor_faults();
+    let speed = if on_thread {
+        std::thread::Builder::new()
+            .name("trainer".into())
+            .spawn(move || neonav_model::bench::training_speed(&cfg, batch, iters, &dev))
+            .context("cannot start the bench's thread")?
+            .join()
+            .map_err(|_| anyhow::anyhow!("the bench's thread panicked"))??
+    } else {
+        neonav_model::bench::training_speed(&cfg, batch, iters, &dev)?
+    };
+    let faults = minor_faults().saturating_sub(faults_before);
     if !as_json {
         println!(
             "preset {preset}, batch {batch}, {kind:?}: median step {:.3} s",
@@ -34,7 +59,8 @@ fn bench_train(
     println!(
         "{}",
         json!({"impl": "neonav", "preset": preset, "batch": batch, "device": device_name(kind),
-               "threads": rayon::current_num_threads(),
+               "threads": rayon::current_num_threads(), "on_thread": on_thread,
+               "minor_faults": faults,
                "train_samples_per_s": round(speed.train_samples_per_s)})
     );
     Ok(())
@@ -118,6 +144,9 @@ pub enum BenchCommand {
     /// against the same bytes over a bare loopback TCP socket; JSON keys
     /// `ingest_mb_per_s`, `raw_tcp_mb_per_s`.
     Ingest(crate::commands::ingest_bench::IngestArgs),
+    /// A full replay written at a clean stop and read back at start (validated); JSON keys
+    /// `save_s`, `restore_s`.
+    Replay(crate::commands::replay_bench::ReplayBenchArgs),
     /// Training speed: samples/s of forward + backward + RMSprop over a batch of random
     /// inputs (each sample: 4 views, a target and a next view), as the PyTorch reference.
     Train {
@@ -134,6 +163,10 @@ pub enum BenchCommand {
         iters: usize,
         #[arg(long, value_enum, default_value_t = DeviceKind::Cpu)]
         device: DeviceKind,
+        /// Run the updates on a thread of their own, as the learner's trainer does, rather
+        /// than on the main thread (glibc serves them from another arena there).
+        #[arg(long)]
+        on_thread: bool,
         #[arg(long)]
         json: bool,
     },
@@ -167,6 +200,7 @@ pub enum BenchCommand {
 pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
         BenchCommand::Ingest(args) => crate::commands::ingest_bench::bench_ingest(args),
+        BenchCommand::Replay(args) => crate::commands::replay_bench::bench_replay(args),
         BenchCommand::Train {
             recipe: Some(path),
             iters,
@@ -179,9 +213,10 @@ pub fn run(cmd: BenchCommand) -> Result<()> {
             batch,
             iters,
             device,
+            on_thread,
             json,
             recipe: None,
-        } => bench_train(&preset, batch, iters, device, json),
+        } => bench_train(&preset, batch, iters, device, on_thread, json),
         BenchCommand::Act {
             preset,
             iters,

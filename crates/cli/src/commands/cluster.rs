@@ -11,7 +11,7 @@ use neonav_cluster::{LocalCluster, LocalSpec};
 use neonav_proto::v1::RequestEvaluationRequest;
 
 use crate::commands::evaluation::{evaluator_client, print_evaluation, wait_for};
-use crate::commands::plumbing::{Auth, answered, runtime, shutdown_signal};
+use crate::commands::plumbing::{Auth, answered, runtime, stop_signal};
 use crate::commands::recipe::RecipeArgs;
 use crate::commands::service::intake_summary;
 use crate::progress;
@@ -42,6 +42,10 @@ pub struct LocalArgs {
     /// afterwards (`neonav eval --checkpoint …` on each).
     #[arg(long)]
     keep_checkpoints: Option<usize>,
+    /// The learner's replay in MiB (default 512): smaller keeps the steps it trains on
+    /// fresher, so the policy that acted lags the trained weights less.
+    #[arg(long)]
+    replay_mb: Option<usize>,
     #[command(flatten)]
     recipe: RecipeArgs,
     /// Start the learner from this checkpoint's weights (fine-tuning).
@@ -68,6 +72,10 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
             args.data.display()
         );
     }
+    // Caught from here on: a stop signal while the services start is answered once they
+    // have (the cluster is dropped, stopping each), never by ending this process at once.
+    let rt = runtime()?;
+    let stop = stop_signal(&rt)?;
     let mut cluster = LocalCluster::start(&LocalSpec {
         data: args.data.clone(),
         run: args.run.clone(),
@@ -75,6 +83,7 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
         steps: args.steps,
         checkpoint_every: args.checkpoint_every,
         keep_checkpoints: args.keep_checkpoints,
+        replay_mb: args.replay_mb,
         recipe,
         init_from: args.init_from.clone(),
         token: args.auth.token.clone(),
@@ -89,13 +98,15 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
             None => println!("{:<10} (log {})", service.name(), service.log().display()),
         }
     }
+    // The learner's scalars and the evaluator's results, as TensorBoard event files.
+    println!("watch it: tensorboard --logdir {}", args.run.display());
     // A stop signal ends the command like an error would: the cluster is dropped on the
     // way out, which stops every process it started (without this, SIGTERM would end this
     // process at once and leave its learner, workers and evaluator running).
-    runtime()?.block_on(async {
+    rt.block_on(async {
         tokio::select! {
             done = train_and_evaluate(&mut cluster, &args) => done,
-            () = shutdown_signal() => {
+            () = stop => {
                 anyhow::bail!("stopped by a signal; stopping the learner, the workers and the evaluator")
             }
         }

@@ -17,7 +17,7 @@ use tokio_stream::StreamExt;
 
 use crate::commands::device::{DeviceKind, device};
 use crate::commands::plumbing::{
-    Auth, MetricsArgs, ServerTlsArgs, answered, runtime, shutdown_signal,
+    Auth, ExampleTokenArgs, MetricsArgs, ServerTlsArgs, answered, runtime, stop_signal,
 };
 use crate::progress;
 use crate::results::{EpisodeRow, metrics_table, write_episodes_csv};
@@ -48,15 +48,25 @@ pub struct EvaluatorArgs {
     /// The stop threshold of follow mode's evaluations, in [0, 1).
     #[arg(long, default_value_t = neonav_model::acting::agent::DEFAULT_STOP_THRESHOLD)]
     follow_stop_threshold: f32,
+    /// Seconds a job may keep failing to reach the learner (it tries again, behind the
+    /// jobs queued after it) before it fails with the last error.
+    #[arg(long, default_value_t = neonav_evaluator::DEFAULT_RETRY_DEADLINE.as_secs())]
+    job_retry_deadline_secs: u64,
     #[command(flatten)]
     auth: Auth,
     #[command(flatten)]
     metrics: MetricsArgs,
     #[command(flatten)]
     tls: ServerTlsArgs,
+    #[command(flatten)]
+    example_token: ExampleTokenArgs,
 }
 
 pub fn run_evaluator(args: EvaluatorArgs) -> Result<()> {
+    args.example_token.check(
+        &neonav_proto::auth::Tokens::single(args.auth.token.clone()),
+        &args.listen,
+    )?;
     let config = EvaluatorConfig {
         learner: args.learner,
         token: args.auth.token.clone(),
@@ -71,9 +81,11 @@ pub fn run_evaluator(args: EvaluatorArgs) -> Result<()> {
             every: Duration::from_secs(args.follow_every.max(1)),
             stop_threshold: args.follow_stop_threshold,
         }),
+        retry_deadline: Duration::from_secs(args.job_retry_deadline_secs),
     };
     let dev = device(DeviceKind::Cpu)?;
     let rt = runtime()?;
+    let stop = stop_signal(&rt)?;
     let result = rt.block_on(async move {
         let listener = tokio::net::TcpListener::bind(&args.listen)
             .await
@@ -81,7 +93,7 @@ pub fn run_evaluator(args: EvaluatorArgs) -> Result<()> {
         args.metrics.install()?;
         println!("evaluator listening on {}", listener.local_addr()?);
         std::io::stdout().flush()?;
-        neonav_evaluator::serve(config, listener, dev, shutdown_signal())
+        neonav_evaluator::serve(config, listener, dev, stop)
             .await
             .context("evaluator")
     });
@@ -173,6 +185,7 @@ pub fn evaluation_json(e: &Evaluation, with_rows: bool) -> serde_json::Value {
     };
     let mut v = serde_json::json!({
         "job_id": e.job_id, "checkpoint": e.checkpoint, "step": e.step, "variant": e.variant,
+        "run_id": e.run_id, "checkpoint_sha256": e.checkpoint_sha256,
         "split": e.split, "tasks": e.tasks, "seed": e.seed, "greedy": e.greedy,
         "stop_threshold": e.stop_threshold,
         "state": state_name(e.state), "episodes_done": e.episodes_done,

@@ -8,6 +8,7 @@ pub mod ingest_bench;
 pub mod navigate;
 pub mod plumbing;
 pub mod recipe;
+pub mod replay_bench;
 pub mod scenes;
 pub mod service;
 pub mod train;

@@ -5,7 +5,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use clap::Args;
 
 pub use neonav_proto::answered;
@@ -43,27 +43,32 @@ impl MetricsArgs {
     }
 }
 
-/// Resolves on Ctrl-C or SIGTERM.
-pub async fn shutdown_signal() {
+/// Resolves on Ctrl-C or SIGTERM, caught from the moment this is called rather than from
+/// the future's first poll. Until a process listens, these signals end it at once (their
+/// default action): a learner told to stop before its serve loop polled would die
+/// without its final checkpoint, and `cluster local` would leave its children running.
+/// So every command calls this before it announces itself or starts anything.
+pub fn stop_signal(
+    rt: &tokio::runtime::Runtime,
+) -> Result<impl std::future::Future<Output = ()> + Send + 'static> {
+    let _inside = rt.enter();
     #[cfg(unix)]
     {
         use tokio::signal::unix::{SignalKind, signal};
-        match signal(SignalKind::terminate()) {
-            Ok(mut term) => {
-                tokio::select! {
-                    _ = tokio::signal::ctrl_c() => {}
-                    _ = term.recv() => {}
-                }
+        let mut term = signal(SignalKind::terminate()).context("cannot listen for SIGTERM")?;
+        let mut interrupt = signal(SignalKind::interrupt()).context("cannot listen for Ctrl-C")?;
+        Ok(async move {
+            tokio::select! {
+                _ = term.recv() => {}
+                _ = interrupt.recv() => {}
             }
-            Err(e) => {
-                tracing::warn!(error = %e, "cannot listen for SIGTERM; Ctrl-C only");
-                let _ = tokio::signal::ctrl_c().await;
-            }
-        }
+        })
     }
     #[cfg(not(unix))]
     {
-        let _ = tokio::signal::ctrl_c().await;
+        Ok(async {
+            let _ = tokio::signal::ctrl_c().await;
+        })
     }
 }
 
@@ -91,6 +96,41 @@ impl Auth {
     /// How to reach the service at `url` as this caller.
     pub fn remote(&self, url: &str) -> Result<neonav_proto::Remote> {
         Ok(neonav_proto::Remote::new(url, self.token.clone()).with_tls_ca(self.ca_pem()?))
+    }
+}
+
+/// A server's consent to the documentation's example token.
+#[derive(Args, Clone, Debug, Default)]
+pub struct ExampleTokenArgs {
+    /// Accept the example token `change-me` (anyone can read it): only with --listen on a
+    /// loopback address, for trying the service out on one machine.
+    #[arg(long)]
+    pub insecure_example_token: bool,
+}
+
+impl ExampleTokenArgs {
+    /// Refuses `tokens` holding the example token, unless it was allowed and `listen` is a
+    /// loopback address.
+    pub fn check(&self, tokens: &neonav_proto::auth::Tokens, listen: &str) -> Result<()> {
+        if !tokens.holds_example() {
+            return Ok(());
+        }
+        let loopback = listen
+            .parse::<std::net::SocketAddr>()
+            .is_ok_and(|a| a.ip().is_loopback());
+        match (self.insecure_example_token, loopback) {
+            (true, true) => {
+                tracing::warn!(%listen, "serving with the example token; anyone who has read the docs can call this service");
+                Ok(())
+            }
+            (true, false) => bail!(
+                "--insecure-example-token is only for a loopback --listen (127.0.0.1:PORT or [::1]:PORT), not {listen}; create a token of your own (openssl rand -hex 32)"
+            ),
+            (false, _) => bail!(
+                "a token is the example {:?}, which anyone can read; create one of your own (openssl rand -hex 32), or pass --insecure-example-token with a loopback --listen",
+                neonav_proto::auth::EXAMPLE_TOKEN
+            ),
+        }
     }
 }
 

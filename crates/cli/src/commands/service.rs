@@ -13,7 +13,7 @@ use neonav_worker::WorkerConfig;
 
 use crate::commands::device::{DeviceKind, device};
 use crate::commands::plumbing::{
-    Auth, MetricsArgs, ServerTlsArgs, answered, runtime, shutdown_signal,
+    Auth, ExampleTokenArgs, MetricsArgs, ServerTlsArgs, answered, runtime, stop_signal,
 };
 use crate::commands::recipe::{RecipeArgs, WorkerRecipeArgs};
 use crate::commands::train::init_checkpoint;
@@ -68,6 +68,8 @@ pub struct LearnerArgs {
     metrics: MetricsArgs,
     #[command(flatten)]
     tls: ServerTlsArgs,
+    #[command(flatten)]
+    example_token: ExampleTokenArgs,
 }
 
 /// Tokens of one role each, beside `--token` (which may call everything).
@@ -96,12 +98,14 @@ pub fn run_learner(args: LearnerArgs) -> Result<()> {
     config.token = args.auth.token.clone();
     config.worker_token = args.roles.worker_token.clone();
     config.client_token = args.roles.client_token.clone();
+    args.example_token.check(&config.tokens(), &args.listen)?;
     config.tls = args.tls.load()?;
     if !args.max_reuse.is_finite() || args.max_reuse <= 0.0 {
         bail!("--max-reuse must be positive");
     }
     let dev = device(args.device)?.autodiff();
     let rt = runtime()?;
+    let stop = stop_signal(&rt)?;
     rt.block_on(async move {
         let listener = tokio::net::TcpListener::bind(&args.listen)
             .await
@@ -111,7 +115,7 @@ pub fn run_learner(args: LearnerArgs) -> Result<()> {
         // One line on stdout that scripts (and `cluster local`) wait for.
         println!("learner listening on {addr}");
         std::io::stdout().flush()?;
-        neonav_learner::serve(config, listener, dev, shutdown_signal())
+        neonav_learner::serve(config, listener, dev, stop)
             .await
             .context("learner")
     })
@@ -153,15 +157,17 @@ pub fn run_worker(args: WorkerArgs) -> Result<()> {
     let mut config = WorkerConfig::new(args.learner, args.data, args.id);
     config.threads = args.threads;
     config.rollout = args.recipe.resolve()?.rollout;
-    config.uplink.window = args.window.max(1);
+    config.uplink.window = args.window;
     config.max_shards = args.max_shards;
     config.drain_deadline = std::time::Duration::from_secs(args.drain_deadline_secs);
     config.seed = args.seed;
     config.token = args.auth.token.clone();
     config.tls_ca = args.auth.ca_pem()?;
     let dev = device(DeviceKind::Cpu)?;
-    let counters = runtime()?
-        .block_on(neonav_worker::run(config, dev, shutdown_signal()))
+    let rt = runtime()?;
+    let stop = stop_signal(&rt)?;
+    let counters = rt
+        .block_on(neonav_worker::run(config, dev, stop))
         .context("worker")?;
     println!("{}", serde_json::to_string(&counters)?);
     Ok(())
@@ -204,7 +210,7 @@ pub fn run_status(args: StatusArgs) -> Result<()> {
                     "preset": s.preset, "loss": loss,
                     "policy_lag": s.policy_lag, "policy_lag_max": s.policy_lag_max,
                     "steps_trained": s.steps_trained, "ingest_holds": s.ingest_holds,
-                    "ingest_held_s": s.ingest_held_s,
+                    "ingest_held_s": s.ingest_held_s, "shards_restored": s.shards_restored,
                 })
             );
         } else {
@@ -222,10 +228,11 @@ pub fn run_status(args: StatusArgs) -> Result<()> {
             );
             println!("steps: {}", intake_summary(&s));
             println!(
-                "replay: {} steps, {:.1} of {:.0} MiB",
+                "replay: {} steps, {:.1} of {:.0} MiB ({} shards restored at start)",
                 s.replay_steps,
                 s.replay_bytes as f64 / 1048576.0,
-                s.replay_capacity_bytes as f64 / 1048576.0
+                s.replay_capacity_bytes as f64 / 1048576.0,
+                s.shards_restored
             );
             println!(
                 "policy version {}, lag {:.1} versions (at most {}), latest checkpoint {}",
@@ -288,19 +295,43 @@ pub enum CheckpointCommand {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Write the mean of several local checkpoints' weights (one run's, same network) as a
+    /// checkpoint of its own without optimiser state: a candidate to evaluate like any
+    /// other. Float weights are averaged; the meta is the last checkpoint's, with the
+    /// sources listed.
+    Average {
+        /// Checkpoint directories, two or more (repeat the flag).
+        #[arg(long = "checkpoint", required = true, num_args = 1)]
+        checkpoints: Vec<PathBuf>,
+        /// The directory to create (refused if it exists).
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 pub fn run_checkpoint(cmd: CheckpointCommand) -> Result<()> {
-    if let CheckpointCommand::Export { checkpoint, out } = &cmd {
-        let src = crate::commands::train::resolve_checkpoint(checkpoint)?;
-        let dir = neonav_model::checkpoint::export_weights(&src, out)
-            .with_context(|| format!("exporting {}", src.display()))?;
-        println!("{}", dir.display());
-        return Ok(());
+    match &cmd {
+        CheckpointCommand::Export { checkpoint, out } => {
+            let src = crate::commands::train::resolve_checkpoint(checkpoint)?;
+            let dir = neonav_model::checkpoint::export_weights(&src, out)
+                .with_context(|| format!("exporting {}", src.display()))?;
+            println!("{}", dir.display());
+            return Ok(());
+        }
+        CheckpointCommand::Average { checkpoints, out } => {
+            let device = burn::tensor::Device::flex();
+            let dir = neonav_model::averaging::average_weights(checkpoints, out, &device)
+                .with_context(|| format!("averaging {} checkpoints", checkpoints.len()))?;
+            println!("{}", dir.display());
+            return Ok(());
+        }
+        _ => {}
     }
     runtime()?.block_on(async move {
         match cmd {
-            CheckpointCommand::Export { .. } => unreachable!("handled above"),
+            CheckpointCommand::Export { .. } | CheckpointCommand::Average { .. } => {
+                unreachable!("handled above")
+            }
             CheckpointCommand::List {
                 learner,
                 json,

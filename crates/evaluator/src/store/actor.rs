@@ -9,7 +9,7 @@ use tokio::sync::{mpsc, oneshot};
 
 use super::queries::Store;
 use super::schema;
-use super::{Job, JobPage, JobSpec, JobWithRows, MAX_PAGE_SIZE, Row, State};
+use super::{CheckpointKey, Job, JobPage, JobSpec, JobWithRows, MAX_PAGE_SIZE, Row, State};
 use crate::error::{EvaluatorError, Result};
 
 enum Command {
@@ -37,7 +37,7 @@ enum Command {
         reply: oneshot::Sender<Result<JobPage>>,
     },
     Unfinished(oneshot::Sender<Result<Vec<Job>>>),
-    Evaluated(oneshot::Sender<Result<BTreeSet<String>>>),
+    Evaluated(oneshot::Sender<Result<BTreeSet<CheckpointKey>>>),
 }
 
 #[derive(Clone)]
@@ -212,8 +212,8 @@ impl StoreHandle {
     pub async fn unfinished(&self) -> Result<Vec<Job>> {
         self.ask(Command::Unfinished).await
     }
-    /// Checkpoint ids that have a job.
-    pub async fn evaluated(&self) -> Result<BTreeSet<String>> {
+    /// The checkpoints (name, meta.json hash) that have a job.
+    pub async fn evaluated(&self) -> Result<BTreeSet<CheckpointKey>> {
         self.ask(Command::Evaluated).await
     }
 }

@@ -57,7 +57,14 @@ pub struct JobSpec {
     pub greedy: bool,
     /// The target checker's probability above which the agent stops.
     pub stop_threshold: f32,
+    /// Which weights `checkpoint` named when the job was accepted: the learner run and the
+    /// SHA-256 of the checkpoint's meta.json (empty in jobs stored before they were kept).
+    pub run_id: String,
+    pub checkpoint_sha256: String,
 }
+
+/// A checkpoint as follow mode tells them apart: its name and its meta.json's SHA-256.
+pub type CheckpointKey = (String, String);
 
 /// A job as stored.
 #[derive(Debug, Clone, PartialEq)]

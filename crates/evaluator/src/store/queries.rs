@@ -8,10 +8,10 @@ use neonav_env::metrics::Metrics;
 use rusqlite::{Connection, OptionalExtension, params};
 
 use super::schema::RESUMMARISE;
-use super::{Job, JobPage, JobSpec, JobWithRows, Row, State};
+use super::{CheckpointKey, Job, JobPage, JobSpec, JobWithRows, Row, State};
 
 /// The columns a `Job` is read from (`job_from_row`), the done count from the summaries.
-const JOB_COLUMNS: &str = "id, checkpoint, split, tasks, seed, greedy, state, step, variant, total, error, created, (SELECT COALESCE(SUM(episodes), 0) FROM scene_summaries s WHERE s.job = jobs.id) AS episodes_done, stop_threshold, seq";
+const JOB_COLUMNS: &str = "id, checkpoint, split, tasks, seed, greedy, state, step, variant, total, error, created, (SELECT COALESCE(SUM(episodes), 0) FROM scene_summaries s WHERE s.job = jobs.id) AS episodes_done, stop_threshold, run_id, checkpoint_sha256, seq";
 
 fn job_from_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<Job> {
     let code: i64 = r.get("state")?;
@@ -33,6 +33,8 @@ fn job_from_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<Job> {
             seed: r.get::<_, i64>("seed")? as u64,
             greedy: r.get::<_, i64>("greedy")? != 0,
             stop_threshold: r.get::<_, f64>("stop_threshold")? as f32,
+            run_id: r.get("run_id")?,
+            checkpoint_sha256: r.get("checkpoint_sha256")?,
         },
         state,
         step: r.get::<_, i64>("step")? as u64,
@@ -62,8 +64,8 @@ impl Store {
             .map(|d| d.as_secs() as i64)
             .unwrap_or(0);
         self.conn.execute(
-            "INSERT INTO jobs (id, checkpoint, split, tasks, seed, greedy, state, created, stop_threshold) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
-            params![id, spec.checkpoint, spec.split, spec.tasks, spec.seed as i64, spec.greedy as i64, State::Queued.code(), created, f64::from(spec.stop_threshold)],
+            "INSERT INTO jobs (id, checkpoint, split, tasks, seed, greedy, state, created, stop_threshold, run_id, checkpoint_sha256) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11)",
+            params![id, spec.checkpoint, spec.split, spec.tasks, spec.seed as i64, spec.greedy as i64, State::Queued.code(), created, f64::from(spec.stop_threshold), spec.run_id, spec.checkpoint_sha256],
         )?;
         self.job(&id)?.ok_or(rusqlite::Error::QueryReturnedNoRows)
     }
@@ -137,12 +139,16 @@ impl Store {
         .collect()
     }
 
-    /// Checkpoint ids that have a job.
-    pub fn evaluated_checkpoints(&self) -> rusqlite::Result<BTreeSet<String>> {
+    /// The checkpoints (name and meta.json hash) that have a job; a job stored before the
+    /// hash was kept gives an empty one, which matches no checkpoint.
+    pub fn evaluated_checkpoints(&self) -> rusqlite::Result<BTreeSet<CheckpointKey>> {
         let mut stmt = self
             .conn
-            .prepare_cached("SELECT DISTINCT checkpoint FROM jobs")?;
-        stmt.query_map([], |r| r.get("checkpoint"))?.collect()
+            .prepare_cached("SELECT DISTINCT checkpoint, checkpoint_sha256 FROM jobs")?;
+        stmt.query_map([], |r| {
+            Ok((r.get("checkpoint")?, r.get("checkpoint_sha256")?))
+        })?
+        .collect()
     }
 
     /// One job's per-scene metrics, from its summaries.

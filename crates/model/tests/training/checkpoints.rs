@@ -144,3 +144,90 @@ fn a_killed_run_resumes_with_its_step_and_optimiser_state() {
     let lines = std::fs::read_to_string(run.path().join("metrics.jsonl")).unwrap();
     assert_eq!(lines.lines().count(), 6);
 }
+
+/// The mean of two checkpoints: every float weight the mean of theirs, the later one's
+/// step, the sources listed, weights only; another network, or one source, is refused.
+#[test]
+fn checkpoints_average_into_one_that_loads() {
+    let dev = Device::flex().autodiff();
+    let root = tempfile::tempdir().unwrap();
+    let mut sources = Vec::new();
+    let mut weights = Vec::new();
+    for step in [10, 20] {
+        let mut trainer = tiny_trainer(&dev);
+        trainer.step = step;
+        sources
+            .push(checkpoint::save(root.path(), &trainer, "tiny", serde_json::json!({})).unwrap());
+        weights.push(checkpoint::weights_bytes(&trainer.model, Path::new("x")).unwrap());
+    }
+    let out = root.path().join("mean");
+    neonav_model::averaging::average_weights(&sources, &out, &dev).unwrap();
+    let (model, meta) = checkpoint::load_model(&out, &dev).unwrap();
+    assert_eq!(meta.step, 20);
+    assert_eq!(meta.extra["averaged_from"].as_array().unwrap().len(), 2);
+    let mean = checkpoint::weights_bytes(&model, Path::new("x")).unwrap();
+    let parse = |bytes| safetensors::SafeTensors::deserialize(bytes).unwrap();
+    let floats = |data: &[u8]| -> Vec<f32> {
+        data.chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect()
+    };
+    let (a, b, m) = (parse(&weights[0]), parse(&weights[1]), parse(&mean));
+    let mut averaged = 0;
+    for (name, tensor) in m.tensors() {
+        if tensor.dtype() != safetensors::Dtype::F32 {
+            continue;
+        }
+        let (x, y) = (a.tensor(&name).unwrap(), b.tensor(&name).unwrap());
+        let expected: Vec<f32> = floats(x.data())
+            .iter()
+            .zip(floats(y.data()))
+            .map(|(p, q)| ((*p as f64 + q as f64) / 2.0) as f32)
+            .collect();
+        assert_eq!(floats(tensor.data()), expected, "{name}");
+        if x.data() != y.data() {
+            averaged += 1;
+        }
+    }
+    assert!(
+        averaged > 3,
+        "the two sources differ, so the mean is new: {averaged}"
+    );
+    let err = checkpoint::load_trainer(&out, &dev)
+        .err()
+        .expect("weights only")
+        .to_string();
+    assert!(err.contains("--init-from"), "{err}");
+
+    let err = neonav_model::averaging::average_weights(&sources, &out, &dev).unwrap_err();
+    assert!(err.to_string().contains("already exists"), "{err}");
+    let err =
+        neonav_model::averaging::average_weights(&sources[..1], &root.path().join("one"), &dev)
+            .unwrap_err();
+    assert!(err.to_string().contains("at least two"), "{err}");
+    let mut network = NetworkConfig::preset("tiny").unwrap();
+    network.variant = neonav_model::config::Variant::NoVg;
+    let mut other = Trainer::new(
+        network,
+        LossConfig::reference(),
+        OptimConfig::default(),
+        &dev,
+    )
+    .unwrap();
+    other.step = 30;
+    let other_root = tempfile::tempdir().unwrap();
+    let other_dir =
+        checkpoint::save(other_root.path(), &other, "tiny", serde_json::json!({})).unwrap();
+    let err = neonav_model::averaging::average_weights(
+        &[sources[0].clone(), other_dir],
+        &root.path().join("mixed"),
+        &dev,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains("another network") && err.contains("variant"),
+        "{err}"
+    );
+    assert!(!root.path().join("mixed").exists());
+}
