@@ -7,17 +7,20 @@
 #    pooled grid (recipes/navigator.json) from scratch: a learner, WORKERS workers sending
 #    expert-labelled states of HOMES training homes, and an evaluator, for STEPS updates,
 #    every CHECKPOINT_EVERY-th checkpoint kept.
-# 3. Every CHECKPOINT_EVERY-th checkpoint is evaluated on VAL_TASKS tasks of the
+# 3. Every CHECKPOINT_EVERY-th checkpoint is evaluated on the first VAL_TASKS tasks of the
 #    validation homes (seed 1); the best by validation SR is exported (weights only) and
-#    replaces MODEL, with the CNN copied to ENCODER_MODEL, only if it beats MODEL on the same
-#    tasks; otherwise it stays in OUT/candidate. The test split plays no part in the choice.
+#    replaces MODEL, with the CNN copied to ENCODER_MODEL, only if it beats MODEL on the
+#    validation tasks the choice did not see (VAL_TASKS+1 to CONFIRM_TASKS): the best of
+#    many on one set of tasks scores high there by luck as well as by merit. Otherwise it
+#    stays in OUT/candidate. The test split plays no part in the choice.
 # 4. The export is evaluated once on the default benchmark's test split (TEST_TASKS), and on
 #    homes of a third seed with and without depth noise; DOC (docs/navigator.md) gets the
 #    tables and MODEL.md the budget, seed and commit.
 #   experiments/navigator.sh                 # about 2 hours on 2 cores
 #   ENCODER_STEPS=50 STEPS=200 CHECKPOINT_EVERY=100 OUT=/tmp/nav MODEL=/tmp/nav/model ENCODER_MODEL=/tmp/nav/encoder DOC=/tmp/nav/page.md experiments/navigator.sh
 # STAGES picks what to do (default "pretrain train export evaluate page"); RECIPE another
-# pooled recipe to train with the encoder (recipes/memory.json for the recurrent policy).
+# pooled recipe to train with the encoder (recipes/memory.json for the recurrent policy);
+# REPLAY_MB the learner's replay in MiB.
 # BIN and COMMIT as experiments/common.sh says.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -28,7 +31,11 @@ ENCODER_STEPS=${ENCODER_STEPS:-5000}
 STEPS=${STEPS:-14000}
 CHECKPOINT_EVERY=${CHECKPOINT_EVERY:-2000}
 WORKERS=${WORKERS:-2}
+# The learner's replay in MiB (empty: the learner's 512). Smaller holds fresher steps.
+REPLAY_MB=${REPLAY_MB:-}
 VAL_TASKS=${VAL_TASKS:-300}
+# The validation tasks up to this one that the choice did not see confirm it against MODEL.
+CONFIRM_TASKS=${CONFIRM_TASKS:-500}
 TEST_TASKS=${TEST_TASKS:-1000}
 FRESH_TASKS=${FRESH_TASKS:-500}
 SEED=${SEED:-0}
@@ -40,7 +47,8 @@ DOC=${DOC:-docs/navigator.md}
 FRESH_DATA=${FRESH_DATA:-data/fresh}
 NOISY_DATA=${NOISY_DATA:-data/fresh-noise}
 STAGES=${STAGES:-pretrain train export evaluate page}
-RECIPE=${RECIPE:-recipes/navigator.json}
+# Read before common.sh, whose RECIPE is the flag set of the single-process experiments.
+RECIPE_FILE=${RECIPE:-recipes/navigator.json}
 source experiments/common.sh
 RUN="$OUT/cluster"
 
@@ -58,9 +66,10 @@ esac
 case " $STAGES " in *" train "*)
   rm -rf "${RUN:?}"
   start=$(date +%s)
-  "$BIN" cluster local --data "data/homes$HOMES" --run "$RUN" --recipe "$RECIPE" \
+  "$BIN" cluster local --data "data/homes$HOMES" --run "$RUN" --recipe "$RECIPE_FILE" \
     --backbone "$ENCODER" --steps "$STEPS" --workers "$WORKERS" \
     --checkpoint-every "$CHECKPOINT_EVERY" --keep-checkpoints 1000 --eval-tasks 100 \
+    ${REPLAY_MB:+--replay-mb "$REPLAY_MB"} \
     | tee "$RUN.out"
   echo $(( $(date +%s) - start )) > "$RUN.seconds"
 esac
@@ -76,18 +85,30 @@ case " $STAGES " in *" export "*)
   done
   best=$(pages best-checkpoint "$OUT/val-")
   echo "$best" > "$OUT/best"
-  # The export replaces MODEL only when it beats it on the same validation tasks (SR, then
-  # SPL); otherwise it stays in OUT/candidate beside the model it did not beat.
+  # The export replaces MODEL only when it beats it (SR, then SPL) on the validation tasks
+  # after the first VAL_TASKS, which chose it; otherwise it stays in OUT/candidate.
   candidate="$OUT/candidate"
   rm -rf "${candidate:?}"
   "$BIN" checkpoint export --checkpoint "$RUN/learner/checkpoints/$best" --out "$candidate"
+  confirm() {
+    "$BIN" eval --checkpoint "$1" --data data/validation --split test --tasks "$CONFIRM_TASKS" \
+      --csv "$2.csv" --json > "$2"
+  }
+  confirm "$candidate" "$OUT/candidate.confirm.json"
   if [ -d "$MODEL" ]; then
-    evaluate "$MODEL" data/validation "$VAL_TASKS" "$OUT/shipped.val.json"
+    confirm "$MODEL" "$OUT/shipped.confirm.json"
   fi
-  if [ ! -d "$MODEL" ] || python3 - "$OUT/val-$best.json" "$OUT/shipped.val.json" <<'PY'
-import json, sys
-new, old = (json.load(open(f)) for f in sys.argv[1:3])
-sys.exit(0 if (new["success"], new["spl"]) > (old["success"], old["spl"]) else 1)
+  if [ ! -d "$MODEL" ] || python3 - "$VAL_TASKS" "$OUT/candidate.confirm.json.csv" "$OUT/shipped.confirm.json.csv" data/validation/tasks/test.json <<'PY'
+import csv, json, sys
+seen = int(sys.argv[1])
+order = {(t["scene"], str(t["id"])): i for i, t in enumerate(json.load(open(sys.argv[4]))["tasks"])}
+def unseen(path):
+    rows = [r for r in csv.DictReader(open(path)) if order[(r["scene"], r["task"])] >= seen]
+    n = len(rows)
+    return sum(float(r["success"]) for r in rows) / n, sum(float(r["spl"]) for r in rows) / n, n
+new, old = unseen(sys.argv[2]), unseen(sys.argv[3])
+print(f"on the {new[2]} validation tasks the choice did not see: candidate SR {new[0]:.3f} / SPL {new[1]:.3f}, shipped {old[0]:.3f} / {old[1]:.3f}")
+sys.exit(0 if new[:2] > old[:2] else 1)
 PY
   then
     rm -rf "${MODEL:?}" "${ENCODER_MODEL:?}"
@@ -103,9 +124,9 @@ The checkpoint that \`experiments/navigator.sh\` ships (weights only, the frozen
 
 - made by: \`experiments/navigator.sh\` at commit $COMMIT, seed $SEED
 - encoder: \`neonav encoder train --data data/homes$HOMES --homes $ENCODER_HOMES --steps $ENCODER_STEPS --seed $SEED\`, $(cat "$OUT/encoder.seconds" 2>/dev/null || echo "?") s
-- recipe: \`neonav cluster local --data data/homes$HOMES --recipe $RECIPE --backbone ENCODER --workers $WORKERS\`
+- recipe: \`neonav cluster local --data data/homes$HOMES --recipe $RECIPE_FILE --backbone ENCODER --workers $WORKERS${REPLAY_MB:+ --replay-mb $REPLAY_MB}\`
 - budget: $STEPS updates through the service, $(cat "$RUN.seconds") s on the machine that ran it ($(nproc) cores)
-- chosen: $best, the best SR of the checkpoints every $CHECKPOINT_EVERY updates on $VAL_TASKS tasks of the validation homes (data/validation, seed 1); the test split played no part
+- chosen: $best, the best SR of the checkpoints every $CHECKPOINT_EVERY updates on the first $VAL_TASKS tasks of the validation homes (data/validation, seed 1), confirmed against the model it replaced on tasks $((VAL_TASKS + 1))-$CONFIRM_TASKS there; the test split played no part
 MD
   else
     echo "$candidate" > "$OUT/shipped"
@@ -123,6 +144,6 @@ esac
 
 case " $STAGES " in *" page "*)
 use_commit
-write_through "$DOC" pages navigator "$OUT" "$COMMIT" "$STEPS" "$WORKERS" "$ENCODER" --recipe "$RECIPE"
+write_through "$DOC" pages navigator "$OUT" "$COMMIT" "$STEPS" "$WORKERS" "$ENCODER" --recipe "$RECIPE_FILE"
 echo "wrote $DOC"
 esac

@@ -114,16 +114,22 @@ def navigator_page(out, commit, steps, workers, encoder, recipe="recipes/navigat
           f"Then {steps} updates of `{recipe}` with it frozen, from scratch, through "
           f"`cluster local` with {workers} workers, {seconds} s. The chosen checkpoint is "
           f"{best}, the best on the validation homes; the test split played no part. "
-          + ("It beat the model shipped before it on the same validation tasks and is now "
-             f"{shipped}." if not shipped.endswith("/candidate") else
-             "It did not beat the shipped model on the same validation tasks (the first row), "
-             f"so that model stays and this one is in {shipped}."))
+          + ("It beat the model shipped before it on the validation tasks the choice did not "
+             f"see and is now {shipped}." if not shipped.endswith("/candidate") else
+             "It did not beat the shipped model on the validation tasks the choice did not "
+             f"see, so that model stays and this one is in {shipped}."))
     print(f"\n### validation homes (seed 1), the choice\n\n{BY_DISTANCE_HEAD.format(first='checkpoint')}")
-    shipped_val = f"{out}/shipped.val.json"
-    if os.path.exists(shipped_val):
-        print(row("the model shipped before", shipped_val))
     for name, path in validation_files(f"{out}/val-"):
         print(row(name, path))
+    confirmations = [(name, f"{out}/{file}") for name, file in
+                     [(best, "candidate.confirm.json"), ("the model shipped before", "shipped.confirm.json")]
+                     if os.path.exists(f"{out}/{file}")]
+    if confirmations:
+        print("\n### validation homes, every task (the confirmation compares the tasks after the "
+              f"choice's; `neonav eval --csv` beside each file has them one by one)\n\n"
+              f"{BY_DISTANCE_HEAD.format(first='model')}")
+        for name, path in confirmations:
+            print(row(name, path))
     for split, what in OTHER_SPLITS:
         print(f"\n### {what}\n\n{BY_DISTANCE_HEAD.format(first='checkpoint')}")
         print(row(best, f"{out}/{split}.json"))

@@ -445,3 +445,22 @@ fn the_shipped_encoder_fits_the_recipe_that_names_it() {
     // 8×8 pooled RGB-D and the CNN's 128 features.
     assert_eq!(model.phi.frozen_width(), 5 * 64 + 128);
 }
+
+#[test]
+fn every_recipe_file_in_recipes_is_a_recipe_whose_network_builds() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../recipes");
+    let mut seen = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().and_then(|e| e.to_str()) != Some("json") {
+            continue;
+        }
+        let recipe = Recipe::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        recipe
+            .network()
+            .init(&Device::flex())
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        seen += 1;
+    }
+    assert!(seen >= 7, "only {seen} recipe files in {}", dir.display());
+}
