@@ -212,6 +212,18 @@ fn the_recurrent_recipe_trains_through_the_learner_and_workers() {
     // Memory cannot train on independent states: refused before anything starts.
     let err = tiny_train_refused(data, &dir.path().join("x"), recipe, &["--expert-states"]);
     assert!(err.contains("expert_states"), "{err}");
+
+    // With burn-in the learner trains from the shards' carried states as well.
+    let mut with_burn_in: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(recipe).unwrap()).unwrap();
+    with_burn_in["rollout"]["burn_in"] = 2.into();
+    let burn_in_recipe = dir.path().join("burn-in.json");
+    std::fs::write(&burn_in_recipe, with_burn_in.to_string()).unwrap();
+    let cluster = dir.path().join("burn-in-cluster");
+    tiny_cluster_of_segments(data, &cluster, burn_in_recipe.to_str().unwrap(), &[]);
+    let (handed, meta) = cluster_recipe_and_newest_meta(&cluster);
+    assert_eq!(handed["rollout"]["burn_in"], 2, "{handed}");
+    assert!(meta["step"].as_u64().unwrap() >= 3, "{meta}");
 }
 
 /// `cluster local` of `recipe` on the tiny pooled preset for 3 updates of 2 rollout segments

@@ -200,6 +200,7 @@ impl TrainerThread {
         self.status.send_replace(status.clone());
         let modality = self.trainer.network.modality;
         let memory_width = self.trainer.network.memory_width();
+        let burn_in = self.recipe.rollout.burn_in;
         let mut last_checkpoint = Instant::now();
         let (mut updates, mut starved) = (0u64, 0u64);
         let mut window = (Instant::now(), 0usize, 0u64);
@@ -224,6 +225,7 @@ impl TrainerThread {
                 &draw,
                 modality,
                 memory_width,
+                burn_in,
                 frozen.as_mut(),
                 &self.trainer.device,
             )?;
@@ -341,6 +343,7 @@ fn batch_of(
     draw: &Draw,
     modality: Modality,
     memory_width: Option<usize>,
+    burn_in: usize,
     frozen: Option<&mut FrozenCache>,
     device: &Device,
 ) -> Result<(Batch, usize)> {
@@ -376,7 +379,7 @@ fn batch_of(
     // from the state its first step was acted with, and an actor-critic term bootstraps
     // from its last step.
     let lengths: Vec<usize> = draw.ranges.iter().map(|r| r.len()).collect();
-    batch = batch.in_segments(&refs, &lengths, memory_width, device)?;
+    batch = batch.in_segments(&refs, &lengths, memory_width, burn_in, device)?;
     Ok((batch, steps.len()))
 }
 

@@ -371,6 +371,19 @@ impl Recipe {
                 self.memory.as_str()
             )));
         }
+        if r.burn_in > 0 {
+            if !self.memory.is_recurrent() {
+                return Err(ModelError::Config(
+                    "rollout.burn_in refreshes a recurrent state, but memory is none; set memory or drop rollout.burn_in".into(),
+                ));
+            }
+            if self.actor_critic.is_some() || self.variant.generative() {
+                return Err(ModelError::Config(format!(
+                    "rollout.burn_in leaves out its steps from the action, collision and target-check terms only; it cannot be combined with actor_critic or variant {}'s generative terms",
+                    self.variant
+                )));
+            }
+        }
         if let Some(limit) = &self.rate_limit {
             limit.check()?;
         }

@@ -65,11 +65,15 @@ impl Batch {
     /// The batch with its rows read as segments of `lengths` consecutive steps (in row
     /// order, as `steps` are); with a recurrent state's `memory_width`, each unrolled from
     /// its first step's stored state.
+    ///
+    /// With `burn_in` > 0 the first `burn_in` steps of each segment whose state was carried
+    /// in, up to an episode start, weigh 0 in the loss (`burn_in_weights`).
     pub fn in_segments(
         mut self,
         steps: &[&Step],
         lengths: &[usize],
         memory_width: Option<usize>,
+        burn_in: usize,
         device: &Device,
     ) -> Result<Self> {
         if lengths.iter().sum::<usize>() != steps.len() {
@@ -95,6 +99,12 @@ impl Batch {
         if let Some(width) = memory_width {
             self.sequences = Some(Sequences::new(&segments, width, device)?);
         }
+        if burn_in > 0 {
+            let weights = burn_in_weights(&starts, lengths, burn_in);
+            let n = weights.len();
+            self.labels.row_weights =
+                Some(Tensor::from_data(TensorData::new(weights, [n]), device));
+        }
         self.layout = Some(SegmentLayout {
             lengths: lengths.to_vec(),
             outcomes: steps.iter().map(|s| s.outcome()).collect(),
@@ -104,6 +114,24 @@ impl Batch {
         });
         Ok(self)
     }
+}
+
+/// Each row's loss weight under a burn-in of `burn_in` steps: 0 for the first `burn_in`
+/// rows of a segment, unless an episode starts at or before the row within the segment
+/// (its state was then reset, not carried in, and needs no refreshing); 1 otherwise.
+/// `episode_starts` has one entry per row, the segments of `lengths` in row order.
+pub fn burn_in_weights(episode_starts: &[bool], lengths: &[usize], burn_in: usize) -> Vec<f32> {
+    let mut weights = Vec::with_capacity(episode_starts.len());
+    let mut first = 0;
+    for &len in lengths {
+        let mut reset = false;
+        for (offset, &start) in episode_starts[first..first + len].iter().enumerate() {
+            reset |= start;
+            weights.push(if reset || offset >= burn_in { 1.0 } else { 0.0 });
+        }
+        first += len;
+    }
+    weights
 }
 
 pub fn one_hot(actions: impl Iterator<Item = Option<usize>>, device: &Device) -> Tensor<2> {
@@ -233,6 +261,7 @@ pub fn make_batch<S: ImageSource>(
         previous: one_hot(steps.iter().map(|s| s.previous.map(|a| a.id())), device),
         label_onehot: one_hot(steps.iter().map(|s| Some(s.label.id())), device),
         labels: Labels {
+            row_weights: None,
             action: ints(steps.iter().map(|s| s.label.id() as i64).collect()),
             collision: Tensor::from_data(TensorData::new(collision, [b, NUM_ACTIONS]), device),
             stop: Tensor::from_data(
@@ -275,6 +304,7 @@ pub fn random_batch_of_images(channels: usize, side: usize, b: usize, device: &D
         previous: one_hot((0..b).map(|i| Some((i * 3) % NUM_ACTIONS)), device),
         label_onehot: one_hot(labels.iter().map(|&l| Some(l)), device),
         labels: Labels {
+            row_weights: None,
             action: ints(labels.iter().map(|&l| l as i64).collect()),
             collision: Tensor::random([b, NUM_ACTIONS], Distribution::Bernoulli(0.3), device),
             stop: Tensor::from_data(

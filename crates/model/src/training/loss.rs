@@ -63,6 +63,23 @@ pub struct Labels {
     pub collision: Tensor<2>,
     /// 1 where the step is inside the success region, [B].
     pub stop: Tensor<1>,
+    /// Each row's weight in the action, collision and target-check terms, [B] (`None`: 1
+    /// for every row): 0 for a burn-in step (`RolloutConfig::burn_in`).
+    pub row_weights: Option<Tensor<1>>,
+}
+
+/// Cross-entropy of logits [B, C] against class ids [B], rows weighted by `row_weights`
+/// [B] and normalised by their sum (0 when every weight is 0).
+pub fn weighted_cross_entropy(
+    logits: Tensor<2>,
+    labels: Tensor<1, Int>,
+    row_weights: Tensor<1>,
+) -> Tensor<1> {
+    let [b, _] = logits.dims();
+    let picked = log_softmax(logits, 1)
+        .gather(1, labels.reshape([b, 1]))
+        .reshape([b]);
+    (picked * row_weights.clone()).sum().neg() / row_weights.sum().clamp_min(1e-6)
 }
 
 /// Mean cross-entropy of logits [B, C] against class ids [B].
@@ -93,7 +110,7 @@ pub fn weighted_bce_with_logits(
     let per_row = (pos - logits * targets + softplus_neg_abs)
         .mean_dim(1)
         .reshape([b]);
-    (per_row * row_weights.clone()).sum() / row_weights.sum()
+    (per_row * row_weights.clone()).sum() / row_weights.sum().clamp_min(1e-6)
 }
 
 pub fn mse(a: Tensor<2>, b: Tensor<2>) -> Tensor<1> {
@@ -128,11 +145,17 @@ pub fn loss(
     layout: Option<&SegmentLayout>,
 ) -> Result<(Tensor<1>, LossTerms)> {
     let mut terms = LossTerms::default();
-    let action = cross_entropy(out.logits.clone(), labels.action.clone());
+    let action = match &labels.row_weights {
+        None => cross_entropy(out.logits.clone(), labels.action.clone()),
+        Some(w) => weighted_cross_entropy(out.logits.clone(), labels.action.clone(), w.clone()),
+    };
     terms.action = scalar(&action);
     let mut total = action * weights.action;
     if let Some(c) = &out.collision {
-        let l = bce_with_logits(c.clone(), labels.collision.clone());
+        let l = match &labels.row_weights {
+            None => bce_with_logits(c.clone(), labels.collision.clone()),
+            Some(w) => weighted_bce_with_logits(c.clone(), labels.collision.clone(), w.clone()),
+        };
         terms.collision = scalar(&l);
         total = total + l * weights.collision;
     }
@@ -140,11 +163,15 @@ pub fn loss(
         let [b] = labels.stop.dims();
         let stop = labels.stop.clone().reshape([b, 1]);
         let target = Tensor::cat(vec![stop.clone().neg() + 1.0, stop], 1);
-        let l = if weights.stop_weight == 1.0 {
-            bce_with_logits(t.clone(), target)
-        } else {
-            let rows = labels.stop.clone() * (weights.stop_weight - 1.0) + 1.0;
-            weighted_bce_with_logits(t.clone(), target, rows)
+        let l = match (&labels.row_weights, weights.stop_weight == 1.0) {
+            (None, true) => bce_with_logits(t.clone(), target),
+            (row_weights, _) => {
+                let mut rows = labels.stop.clone() * (weights.stop_weight - 1.0) + 1.0;
+                if let Some(w) = row_weights {
+                    rows = rows * w.clone();
+                }
+                weighted_bce_with_logits(t.clone(), target, rows)
+            }
         };
         terms.target_check = scalar(&l);
         total = total + l * weights.target_check;

@@ -119,6 +119,16 @@ pub struct RolloutConfig {
     /// trajectories a recurrent policy needs.
     #[serde(default)]
     pub sampled_states: usize,
+    /// The first this many steps of a segment whose recurrent state was carried in (not
+    /// reset at an episode start) refresh that state with the weights being trained and
+    /// carry no loss (R2D2's burn-in): the carried state was computed by the policy that
+    /// acted, through the service several versions older than the one trained.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub burn_in: usize,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 /// Sampled states lie at most this many actions from the success region (the test tasks'
@@ -142,6 +152,7 @@ impl Default for RolloutConfig {
             sampled_states: 0,
             expert_mix_final: None,
             expert_mix_updates: 0,
+            burn_in: 0,
         }
     }
 }
@@ -165,6 +176,12 @@ impl RolloutConfig {
             return Err(ModelError::Config(
                 "rollout.segments and rollout.segment_len must be at least 1".into(),
             ));
+        }
+        if self.burn_in > 0 && self.burn_in >= self.segment_len {
+            return Err(ModelError::Config(format!(
+                "rollout.burn_in {} leaves no step of a segment of rollout.segment_len {} to train on; make it smaller",
+                self.burn_in, self.segment_len
+            )));
         }
         for (name, value) in [
             ("expert_mix", Some(self.expert_mix)),

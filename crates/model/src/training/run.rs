@@ -209,6 +209,7 @@ pub fn train(
             &steps,
             &lengths,
             network.memory_width(),
+            recipe.rollout.burn_in,
             device,
         )?;
         let stats = trainer.update(&batch)?;

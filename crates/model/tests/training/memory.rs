@@ -1,6 +1,7 @@
 //! The recurrent state: unrolled over segments with resets where episodes begin, stepped
 //! by an agent as the network steps it, forgotten at an episode's start, carried by the
-//! collector from one segment to the next, trained, and refused on a resume without it.
+//! collector from one segment to the next, trained, and refused on a resume without it;
+//! burn-in steps that refresh a carried state and carry no loss.
 
 use burn::module::Module;
 use burn::tensor::{Distribution, Tensor, TensorData};
@@ -258,4 +259,108 @@ fn a_recurrent_run_trains_and_a_resume_without_memory_is_refused() {
     states_only.recipe.rollout.expert_states = true;
     let err = states_only.recipe.check().unwrap_err().to_string();
     assert!(err.contains("expert_states"), "{err}");
+}
+
+#[test]
+fn burn_in_steps_weigh_nothing_until_an_episode_starts_and_a_run_with_them_trains() {
+    use burn::tensor::Int;
+    use neonav_model::training::batch::burn_in_weights;
+    use neonav_model::training::loss::{cross_entropy, weighted_cross_entropy};
+    // A segment carried in, one carried in whose episode ends at its second row (a new one
+    // starts at the third), and a sampled state that begins an episode.
+    let starts = [false, false, false, false, false, true, false, false, true];
+    assert_eq!(
+        burn_in_weights(&starts, &[4, 4, 1], 2),
+        vec![0.0, 0.0, 1.0, 1.0, 0.0, 1.0, 1.0, 1.0, 1.0]
+    );
+    assert_eq!(burn_in_weights(&starts, &[4, 4, 1], 0), vec![1.0; 9]);
+
+    // The weighted cross-entropy reads only the rows that weigh.
+    let dev = Device::flex();
+    let logits = Tensor::<2>::random([4, 7], Distribution::Normal(0.0, 1.0), &dev);
+    let labels = |l: [i64; 4]| Tensor::<1, Int>::from_data(TensorData::new(l.to_vec(), [4]), &dev);
+    let weights = Tensor::<1>::from_data(TensorData::new(vec![0f32, 0.0, 1.0, 1.0], [4]), &dev);
+    let value = |t: Tensor<1>| t.into_scalar::<f32>();
+    let masked = |l| {
+        value(weighted_cross_entropy(
+            logits.clone(),
+            labels(l),
+            weights.clone(),
+        ))
+    };
+    let base = masked([0, 1, 2, 3]);
+    assert_eq!(
+        base,
+        masked([5, 6, 2, 3]),
+        "a burn-in row's label changes nothing"
+    );
+    assert_ne!(base, masked([0, 1, 4, 3]), "a trained row's label counts");
+    let ones = Tensor::<1>::from_data(TensorData::new(vec![1f32; 4], [4]), &dev);
+    let all = value(weighted_cross_entropy(
+        logits.clone(),
+        labels([0, 1, 2, 3]),
+        ones,
+    ));
+    let plain = value(cross_entropy(logits.clone(), labels([0, 1, 2, 3])));
+    assert!((all - plain).abs() < 1e-5, "{all} against {plain}");
+    // The trained rows' own mean.
+    let rows = value(cross_entropy(
+        logits.clone().slice([2..4, 0..7]),
+        Tensor::<1, Int>::from_data(TensorData::new(vec![2i64, 3], [2]), &dev),
+    ));
+    assert!((base - rows).abs() < 1e-5, "{base} against {rows}");
+
+    // A recurrent run with burn-in trains, and its checkpoint records it.
+    let (_data, _run, mut o) = tiny_run(4);
+    o.steps = 2;
+    o.checkpoint_every = 2;
+    o.eval_every = 2;
+    o.eval_tasks = 2;
+    o.recipe.memory = Memory::Gru;
+    o.recipe.rollout.segments = 2;
+    o.recipe.rollout.segment_len = 4;
+    o.recipe.rollout.continue_episodes = true;
+    o.recipe.rollout.sampled_states = 2;
+    o.recipe.rollout.burn_in = 2;
+    o.recipe.variant = neonav_model::config::Variant::NoVg;
+    o.recipe.check().unwrap();
+    let autodiff = Device::flex().autodiff();
+    let trainer = train(&o, &autodiff, |p| assert!(p.loss.total.is_finite())).unwrap();
+    assert_eq!(trainer.step, 2);
+    let (_, meta) = checkpoint::latest_valid(&checkpoints_dir(&o.run))
+        .unwrap()
+        .unwrap();
+    let rollout: RolloutConfig = serde_json::from_value(meta.extra["rollout"].clone()).unwrap();
+    assert_eq!(rollout.burn_in, 2);
+
+    // Refused, naming the field: no step left to train on, no state to refresh, and the
+    // terms it does not mask.
+    let mut whole = o.clone();
+    whole.recipe.rollout.burn_in = 4;
+    let err = whole.recipe.check().unwrap_err().to_string();
+    assert!(
+        err.contains("rollout.burn_in 4") && err.contains("segment_len 4"),
+        "{err}"
+    );
+    let mut reactive = o.clone();
+    reactive.recipe.memory = Memory::None;
+    let err = reactive.recipe.check().unwrap_err().to_string();
+    assert!(
+        err.contains("rollout.burn_in") && err.contains("memory"),
+        "{err}"
+    );
+    let mut with_term = o.clone();
+    with_term.recipe.actor_critic = Some(Default::default());
+    let err = with_term.recipe.check().unwrap_err().to_string();
+    assert!(
+        err.contains("rollout.burn_in") && err.contains("actor_critic"),
+        "{err}"
+    );
+    let mut generative = o.clone();
+    generative.recipe.variant = neonav_model::config::Variant::Ours;
+    let err = generative.recipe.check().unwrap_err().to_string();
+    assert!(
+        err.contains("rollout.burn_in") && err.contains("generative"),
+        "{err}"
+    );
 }
