@@ -223,18 +223,25 @@ fn the_collector_carries_each_streams_state_across_segments() {
     }
 }
 
-#[test]
-fn a_recurrent_run_trains_and_a_resume_without_memory_is_refused() {
-    let (_data, _run, mut o) = tiny_run(4);
+/// Two updates of the recurrent tiny recipe: 2 segments of `segment_len` steps continued
+/// across updates and 2 sampled states, a checkpoint and an evaluation at the second.
+fn recurrent_tiny_run(segment_len: usize) -> (tempfile::TempDir, tempfile::TempDir, TrainOptions) {
+    let (data, run, mut o) = tiny_run(4);
     o.steps = 2;
     o.checkpoint_every = 2;
     o.eval_every = 2;
     o.eval_tasks = 2;
     o.recipe.memory = Memory::Gru;
     o.recipe.rollout.segments = 2;
-    o.recipe.rollout.segment_len = 3;
+    o.recipe.rollout.segment_len = segment_len;
     o.recipe.rollout.continue_episodes = true;
     o.recipe.rollout.sampled_states = 2;
+    (data, run, o)
+}
+
+#[test]
+fn a_recurrent_run_trains_and_a_resume_without_memory_is_refused() {
+    let (_data, _run, o) = recurrent_tiny_run(3);
     let dev = Device::flex().autodiff();
     let trainer = train(&o, &dev, |p| assert!(p.loss.total.is_finite())).unwrap();
     assert_eq!(trainer.step, 2);
@@ -311,16 +318,7 @@ fn burn_in_steps_weigh_nothing_until_an_episode_starts_and_a_run_with_them_train
     assert!((base - rows).abs() < 1e-5, "{base} against {rows}");
 
     // A recurrent run with burn-in trains, and its checkpoint records it.
-    let (_data, _run, mut o) = tiny_run(4);
-    o.steps = 2;
-    o.checkpoint_every = 2;
-    o.eval_every = 2;
-    o.eval_tasks = 2;
-    o.recipe.memory = Memory::Gru;
-    o.recipe.rollout.segments = 2;
-    o.recipe.rollout.segment_len = 4;
-    o.recipe.rollout.continue_episodes = true;
-    o.recipe.rollout.sampled_states = 2;
+    let (_data, _run, mut o) = recurrent_tiny_run(4);
     o.recipe.rollout.burn_in = 2;
     o.recipe.variant = neonav_model::config::Variant::NoVg;
     o.recipe.check().unwrap();
