@@ -92,6 +92,11 @@ fn recipe_prints_what_a_file_and_flags_resolve_to_and_check_args_parses_without_
 }
 
 /// The transfer recipe's flags on the tiny preset.
+/// The shipped model's recipe, under the tiny flags where `cluster local`'s own (the main
+/// job's, with the shipped encoder of 64×64 images) cannot run.
+const TRANSFER_RECIPE_FILE: &str =
+    concat!(env!("CARGO_MANIFEST_DIR"), "/../../recipes/transfer.json");
+
 const TINY_RECIPE: [&str; 13] = [
     "--preset",
     "tiny-pooled",
@@ -157,6 +162,24 @@ fn the_recipe_trains_exports_and_fine_tunes_through_the_learner_and_workers() {
     assert!(err.contains("fusion"), "{err}");
     assert!(fails(&[&args[..], &["--resume"]].concat()).contains("--resume"));
 
+    // The main job's recipe names the shipped encoder by a path relative to the
+    // repository: from anywhere else cluster local refuses it before starting anything.
+    let elsewhere = dir.path().join("nothing-started");
+    let refused = Command::new(env!("CARGO_BIN_EXE_neonav"))
+        .current_dir(dir.path())
+        .args(["cluster", "local", "--data", data, "--run"])
+        .arg(&elsewhere)
+        .env("NEONAV_LOG", "warn")
+        .output()
+        .unwrap();
+    assert!(!refused.status.success());
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        err.contains("models/encoder") && err.contains("repository root"),
+        "{err}"
+    );
+    assert!(!elsewhere.exists(), "nothing was started");
+
     // The learner starts from the export and one worker sends it sampled states.
     let cluster = dir.path().join("cluster");
     let cluster = cluster.to_str().unwrap();
@@ -175,12 +198,14 @@ fn the_recipe_trains_exports_and_fine_tunes_through_the_learner_and_workers() {
         "4",
         "--init-from",
         export,
+        "--recipe",
+        TRANSFER_RECIPE_FILE,
     ];
     args.extend(TINY_RECIPE);
     let out = ok(&args);
     assert!(out.contains("overall"), "{out}");
-    // Without --recipe, cluster local starts from the shipped model's recipe, the flags on
-    // top, and hands every process that one file.
+    // cluster local starts from the recipe file, the flags on top, and hands every process
+    // that one file.
     let (handed, meta) = cluster_recipe_and_newest_meta(&dir.path().join("cluster"));
     assert_eq!(handed["stop_weight"], 2.0, "{handed}");
     assert_eq!(handed["optim"]["learning_rate"], 1e-3, "{handed}");
@@ -361,6 +386,8 @@ fn endless_tiny_cluster(dir: &std::path::Path) -> std::process::Child {
             "1",
             "--steps",
             "1000000",
+            "--recipe",
+            TRANSFER_RECIPE_FILE,
             "--preset",
             "tiny-pooled",
         ])

@@ -20,7 +20,8 @@ fi
 out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
 "$BIN" scenes generate --out "$out/bench" --preset tiny --train 2 --test 1 --tasks 50 > /dev/null
-NEONAV_LOG=warn "$BIN" cluster local --data "$out/bench" --run "$out/run" --preset tiny \
+NEONAV_LOG=warn "$BIN" cluster local --data "$out/bench" --run "$out/run" \
+  --recipe recipes/transfer.json --preset tiny \
   --workers 1 --steps "$STEPS" --eval-tasks 10 | tee "$out/printed"
 grep -q "^watch it: tensorboard --logdir $out/run\$" "$out/printed"
 "$VENV/bin/python" tests/tensorboard/read_events.py "$out/run" "$out/printed"

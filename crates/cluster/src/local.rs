@@ -16,8 +16,11 @@ use crate::process::{Launcher, Service};
 /// What to start.
 #[derive(Debug, Clone)]
 pub struct LocalSpec {
-    /// Dataset directory; the default benchmark is generated there when it is missing.
+    /// Dataset directory; the default benchmark is generated there when it is missing,
+    /// with `train_homes` training homes (its test homes and tasks do not depend on them).
     pub data: PathBuf,
+    /// Training homes of a benchmark generated into `data` (`None`: the generator's 8).
+    pub train_homes: Option<usize>,
     /// Run directory: `learner/`, `evaluator/`, `logs/` and `recipe.json`.
     pub run: PathBuf,
     pub workers: usize,
@@ -68,16 +71,17 @@ impl LocalCluster {
         }
         let launcher = Launcher::current(&spec.run.join("logs"), spec.token.clone())?;
         if !spec.data.join("dataset.json").is_file() {
-            tracing::info!(data = %spec.data.display(), "generating the default benchmark");
-            launcher.run_to_end(
-                "generating the benchmark",
-                &[
-                    s("scenes"),
-                    s("generate"),
-                    s("--out"),
-                    s(spec.data.display()),
-                ],
-            )?;
+            tracing::info!(data = %spec.data.display(), train_homes = ?spec.train_homes, "generating the default benchmark");
+            let mut generate = vec![
+                s("scenes"),
+                s("generate"),
+                s("--out"),
+                s(spec.data.display()),
+            ];
+            if let Some(homes) = spec.train_homes {
+                generate.extend([s("--train"), s(homes)]);
+            }
+            launcher.run_to_end("generating the benchmark", &generate)?;
         }
         let recipe_file = spec.run.join("recipe.json");
         spec.recipe.save(&recipe_file)?;

@@ -13,8 +13,12 @@ use neonav_env::scene::{NUM_HEADINGS, yaw_difference_deg};
 use neonav_env::{Action, Scene};
 
 fn tiny_dataset(dir: &Path, seed: u64) {
+    tiny_dataset_with(dir, seed, 2);
+}
+
+fn tiny_dataset_with(dir: &Path, seed: u64, train: usize) {
     let opts = GenerateOptions {
-        train: 2,
+        train,
         test: 1,
         seed,
         tasks_per_split: 150,
@@ -67,6 +71,30 @@ fn same_seed_gives_byte_identical_files_and_another_seed_does_not() {
         fa["scenes/train_000/scene.json"],
         fc["scenes/train_000/scene.json"]
     );
+}
+
+/// `cluster local` generates its benchmark with more training homes than the default and
+/// evaluates on its test split, which must be the default benchmark's, home for home and
+/// task for task, for its figures to compare with every other one on that split.
+#[test]
+fn the_test_split_does_not_depend_on_the_number_of_training_homes() {
+    let (two, five) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    tiny_dataset_with(two.path(), 11, 2);
+    tiny_dataset_with(five.path(), 11, 5);
+    let (f2, f5) = (files(two.path()), files(five.path()));
+    let test_files: Vec<&String> = f2
+        .keys()
+        .filter(|k| k.starts_with("scenes/test_") || k.as_str() == "tasks/test.json")
+        .collect();
+    assert!(test_files.len() > 1, "{test_files:?}");
+    for k in test_files {
+        assert!(
+            f2[k] == f5[k],
+            "{k} changes with the number of training homes"
+        );
+    }
+    assert!(f5.contains_key("scenes/train_004/scene.json"));
+    assert!(f2["tasks/train.json"] != f5["tasks/train.json"]);
 }
 
 fn check_graph(scene: &Scene, step: f64) {

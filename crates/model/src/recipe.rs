@@ -22,6 +22,8 @@ use crate::training::trainer::OptimConfig;
 
 /// `recipes/transfer.json`, the recipe of the shipped model.
 const TRANSFER_RECIPE: &str = include_str!("../../../recipes/transfer.json");
+/// `recipes/main-job.json`, what `cluster local` trains unless told otherwise.
+const MAIN_JOB_RECIPE: &str = include_str!("../../../recipes/main-job.json");
 
 /// The network's size.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -346,10 +348,18 @@ impl Recipe {
         Ok(recipe)
     }
 
-    /// The shipped model's recipe (`recipes/transfer.json`), built into the binary: what
-    /// `cluster local` trains unless told otherwise.
+    /// The shipped model's recipe (`recipes/transfer.json`), built into the binary.
     pub fn transfer() -> Result<Recipe> {
         Self::parse(TRANSFER_RECIPE, "recipes/transfer.json")
+    }
+
+    /// The main job's recipe (`recipes/main-job.json`), built into the binary: what
+    /// `cluster local` trains unless told otherwise. The transfer recipe with the shipped
+    /// learned encoder (`models/encoder`, frozen, its features cached per view) and a rate
+    /// that falls to nothing over the main job's 2,500 updates, so that a run of a few
+    /// minutes ends on settled weights rather than wherever a constant rate left them.
+    pub fn main_job() -> Result<Recipe> {
+        Self::parse(MAIN_JOB_RECIPE, "recipes/main-job.json")
     }
 
     /// Writes the recipe as JSON (what `load` reads).

@@ -464,3 +464,21 @@ fn every_recipe_file_in_recipes_is_a_recipe_whose_network_builds() {
     }
     assert!(seen >= 7, "only {seen} recipe files in {}", dir.display());
 }
+
+#[test]
+fn the_main_jobs_recipe_is_the_navigator_recipe_with_a_rate_that_decays_over_its_updates() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let main_job = Recipe::main_job().unwrap();
+    assert_eq!(
+        Recipe::load(&root.join("recipes/main-job.json")).unwrap(),
+        main_job,
+        "the binary holds the file"
+    );
+    // The shipped encoder, read from where the README's commands run.
+    let named = main_job.backbone.as_ref().expect("a backbone");
+    assert!(root.join(&named.weights).is_dir(), "{}", named.weights);
+    let mut navigator = Recipe::load(&root.join("recipes/navigator.json")).unwrap();
+    assert_eq!(main_job.optim.decay_steps, Some(2500));
+    navigator.optim.decay_steps = main_job.optim.decay_steps;
+    assert_eq!(navigator, main_job);
+}

@@ -3,9 +3,10 @@
 //! evaluator evaluate the final checkpoint and prints it. Every process is stopped
 //! (SIGTERM, then killed) when the command ends, whichever way.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use neonav_cluster::{LocalCluster, LocalSpec};
 use neonav_proto::v1::RequestEvaluationRequest;
@@ -24,16 +25,24 @@ pub enum ClusterCommand {
 
 #[derive(Args)]
 pub struct LocalArgs {
-    /// Dataset directory; the default benchmark is generated there when it is missing.
-    #[arg(long, default_value = "data/benchmark")]
+    /// Dataset directory. When it is missing, the default benchmark is generated there
+    /// with --train-homes training homes: its 3 test homes and 1,000 test tasks are those of
+    /// `scenes generate` with its defaults (data/benchmark), whatever the training homes.
+    #[arg(long, default_value = "data/homes64")]
     data: PathBuf,
+    /// Training homes of a benchmark generated into --data (an existing one is used as it
+    /// is). Eight homes are learnt as eight maps; with 64 the main job's recipe found the
+    /// most goals in validation homes after its 2,500 updates (of 32, 64 and 128).
+    #[arg(long, default_value_t = 64, value_parser = clap::value_parser!(u32).range(1..))]
+    train_homes: u32,
     /// Run directory: checkpoints, the evaluator's store, each process's log.
     #[arg(long, default_value = "runs/cluster")]
     run: PathBuf,
     #[arg(long, default_value_t = 2)]
     workers: usize,
-    /// Training updates (a run directory with checkpoints continues from them).
-    #[arg(long, default_value_t = 300)]
+    /// Training updates (a run directory with checkpoints continues from them). The main
+    /// job's recipe lets its rate fall to nothing over 2,500 updates (`--lr-decay-steps`).
+    #[arg(long, default_value_t = 2500)]
     steps: u64,
     /// The learner checkpoints every this many updates (default: a quarter of --steps).
     #[arg(long)]
@@ -51,8 +60,8 @@ pub struct LocalArgs {
     /// Start the learner from this checkpoint's weights (fine-tuning).
     #[arg(long)]
     init_from: Option<PathBuf>,
-    /// Test tasks in the final evaluation.
-    #[arg(long, default_value_t = 100)]
+    /// Test tasks in the final evaluation (300: one standard error about 0.027 at SR 0.3).
+    #[arg(long, default_value_t = 300)]
     eval_tasks: u32,
     /// Every process requires (and sends) this token.
     #[command(flatten)]
@@ -61,14 +70,28 @@ pub struct LocalArgs {
 
 pub fn run(cmd: ClusterCommand) -> Result<()> {
     let ClusterCommand::Local(args) = cmd;
-    // The shipped model's recipe unless told otherwise: a newcomer's first run should show
-    // what neonav learns (`--recipe recipes/paper.json` gives the paper-faithful model).
+    let started = Instant::now();
+    // The main job's recipe unless told otherwise: a newcomer's first run should show
+    // what neonav learns within minutes (`--recipe recipes/paper.json` gives the
+    // paper-faithful model, `--recipe recipes/transfer.json` the shipped model's).
     let recipe = args
         .recipe
-        .resolve_over(neonav_model::Recipe::transfer()?)?;
+        .resolve_over(neonav_model::Recipe::main_job()?)?;
+    // Every process loads the frozen encoder from this path, relative to where they run:
+    // refused here, before anything starts, rather than in the learner's log.
+    if let Some(backbone) = &recipe.backbone {
+        neonav_model::backbone::read_meta(Path::new(&backbone.weights)).with_context(|| {
+            format!(
+                "the recipe's frozen encoder {}: run from the repository root (where \
+                 models/encoder is), or pass --backbone DIR or another --recipe",
+                backbone.weights
+            )
+        })?;
+    }
     if !args.data.join("dataset.json").is_file() {
         println!(
-            "generating the default benchmark in {}",
+            "generating the default benchmark with {} training homes in {}",
+            args.train_homes,
             args.data.display()
         );
     }
@@ -78,6 +101,7 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
     let stop = stop_signal(&rt)?;
     let mut cluster = LocalCluster::start(&LocalSpec {
         data: args.data.clone(),
+        train_homes: Some(args.train_homes as usize),
         run: args.run.clone(),
         workers: args.workers,
         steps: args.steps,
@@ -110,11 +134,17 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
                 anyhow::bail!("stopped by a signal; stopping the learner, the workers and the evaluator")
             }
         }
-    })
+    })?;
+    println!(
+        "{:.0} s end to end (generating, starting, training and evaluating)",
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
 }
 
 /// Trains to the last step, then has the evaluator evaluate the final checkpoint.
 async fn train_and_evaluate(cluster: &mut LocalCluster, args: &LocalArgs) -> Result<()> {
+    let training = Instant::now();
     let bar = progress::bar(args.steps, "train");
     let st = cluster
         .train(|st| {
@@ -129,8 +159,9 @@ async fn train_and_evaluate(cluster: &mut LocalCluster, args: &LocalArgs) -> Res
         .await?;
     bar.finish_and_clear();
     println!(
-        "trained {} updates: {} shards from {} workers, {:.0} samples/s, starved {:.1}%, policy lag {:.1} versions (at most {})",
+        "trained {} updates in {:.0} s: {} shards from {} workers, {:.0} samples/s, starved {:.1}%, policy lag {:.1} versions (at most {})",
         st.step,
+        training.elapsed().as_secs_f64(),
         st.shards_accepted,
         args.workers,
         st.samples_per_s,
@@ -152,7 +183,13 @@ async fn train_and_evaluate(cluster: &mut LocalCluster, args: &LocalArgs) -> Res
         }),
     )
     .await?;
+    let evaluating = Instant::now();
     let e = wait_for(&mut client, &job.job_id).await?;
     print_evaluation(&e);
+    println!(
+        "evaluated {} test tasks in {:.0} s",
+        args.eval_tasks,
+        evaluating.elapsed().as_secs_f64()
+    );
     Ok(())
 }
