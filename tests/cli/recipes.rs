@@ -91,12 +91,12 @@ fn recipe_prints_what_a_file_and_flags_resolve_to_and_check_args_parses_without_
     assert!(err.contains("--nope"), "{err}");
 }
 
-/// The transfer recipe's flags on the tiny preset.
 /// The shipped model's recipe, under the tiny flags where `cluster local`'s own (the main
 /// job's, with the shipped encoder of 64×64 images) cannot run.
 const TRANSFER_RECIPE_FILE: &str =
     concat!(env!("CARGO_MANIFEST_DIR"), "/../../recipes/transfer.json");
 
+/// The transfer recipe's flags on the tiny preset.
 const TINY_RECIPE: [&str; 13] = [
     "--preset",
     "tiny-pooled",
