@@ -20,7 +20,8 @@
 #   ENCODER_STEPS=50 STEPS=200 CHECKPOINT_EVERY=100 OUT=/tmp/nav MODEL=/tmp/nav/model ENCODER_MODEL=/tmp/nav/encoder DOC=/tmp/nav/page.md experiments/navigator.sh
 # STAGES picks what to do (default "pretrain train export evaluate page"); RECIPE another
 # pooled recipe to train with the encoder (recipes/memory.json for the recurrent policy);
-# REPLAY_MB the learner's replay in MiB.
+# REPLAY_MB the learner's replay in MiB; ENCODER=none trains the recipe on the pooled grid
+# alone (no CNN: nothing is pre-trained, and ENCODER_MODEL is left as it is when it ships).
 # BIN and COMMIT as experiments/common.sh says.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -51,6 +52,13 @@ STAGES=${STAGES:-pretrain train export evaluate page}
 RECIPE_FILE=${RECIPE:-recipes/navigator.json}
 source experiments/common.sh
 RUN="$OUT/cluster"
+if [ "$ENCODER" = none ]; then
+  BACKBONE_FLAG=()
+  STAGES=${STAGES// pretrain / }
+  STAGES=${STAGES#pretrain }
+else
+  BACKBONE_FLAG=(--backbone "$ENCODER")
+fi
 
 case " $STAGES " in *" pretrain "*|*" train "*|*" export "*|*" evaluate "*)
 use_binary
@@ -67,7 +75,7 @@ case " $STAGES " in *" train "*)
   rm -rf "${RUN:?}"
   start=$(date +%s)
   "$BIN" cluster local --data "data/homes$HOMES" --run "$RUN" --recipe "$RECIPE_FILE" \
-    --backbone "$ENCODER" --steps "$STEPS" --workers "$WORKERS" \
+    "${BACKBONE_FLAG[@]}" --steps "$STEPS" --workers "$WORKERS" \
     --checkpoint-every "$CHECKPOINT_EVERY" --keep-checkpoints 1000 --eval-tasks 100 \
     ${REPLAY_MB:+--replay-mb "$REPLAY_MB"} \
     | tee "$RUN.out"
@@ -111,10 +119,13 @@ print(f"on the {new[2]} validation tasks the choice did not see: candidate SR {n
 sys.exit(0 if new[:2] > old[:2] else 1)
 PY
   then
-    rm -rf "${MODEL:?}" "${ENCODER_MODEL:?}"
+    rm -rf "${MODEL:?}"
     cp -r "$candidate" "$MODEL"
-    mkdir -p "$ENCODER_MODEL"
-    cp "$ENCODER/backbone.json" "$ENCODER/backbone.safetensors" "$ENCODER_MODEL/"
+    if [ "$ENCODER" != none ]; then
+      rm -rf "${ENCODER_MODEL:?}"
+      mkdir -p "$ENCODER_MODEL"
+      cp "$ENCODER/backbone.json" "$ENCODER/backbone.safetensors" "$ENCODER_MODEL/"
+    fi
     echo "$MODEL" > "$OUT/shipped"
     cat > "$MODEL.md" <<MD
 # $(basename "$MODEL")
