@@ -20,7 +20,8 @@
 #   ENCODER_STEPS=50 STEPS=200 CHECKPOINT_EVERY=100 OUT=/tmp/nav MODEL=/tmp/nav/model ENCODER_MODEL=/tmp/nav/encoder DOC=/tmp/nav/page.md experiments/navigator.sh
 # STAGES picks what to do (default "pretrain train export evaluate page"); RECIPE another
 # pooled recipe to train with the encoder (recipes/memory.json for the recurrent policy);
-# REPLAY_MB the learner's replay in MiB; ENCODER=none trains the recipe on the pooled grid
+# STOP_THRESHOLD the stop threshold every checkpoint is evaluated at and the export records
+# (empty: each checkpoint's own, its recipe's); REPLAY_MB the learner's replay in MiB; ENCODER=none trains the recipe on the pooled grid
 # alone (no CNN: nothing is pre-trained, and ENCODER_MODEL is left as it is when it ships).
 # BIN and COMMIT as experiments/common.sh says.
 set -euo pipefail
@@ -97,7 +98,8 @@ case " $STAGES " in *" export "*)
   # after the first VAL_TASKS, which chose it; otherwise it stays in OUT/candidate.
   candidate="$OUT/candidate"
   rm -rf "${candidate:?}"
-  "$BIN" checkpoint export --checkpoint "$RUN/learner/checkpoints/$best" --out "$candidate"
+  "$BIN" checkpoint export --checkpoint "$RUN/learner/checkpoints/$best" --out "$candidate" \
+    ${STOP_THRESHOLD:+--stop-threshold "$STOP_THRESHOLD"}
   confirm() {
     "$BIN" eval --checkpoint "$1" --data data/validation --split test --tasks "$CONFIRM_TASKS" \
       --csv "$2.csv" --json > "$2"
@@ -127,17 +129,27 @@ PY
       cp "$ENCODER/backbone.json" "$ENCODER/backbone.safetensors" "$ENCODER_MODEL/"
     fi
     echo "$MODEL" > "$OUT/shipped"
+    if [ "$ENCODER" = none ]; then
+      made_of="the pooled grid alone, no CNN"
+      encoder_line="- encoder: none (the pooled grid alone)"
+      backbone_flag=""
+    else
+      made_of="the frozen CNN inside; the CNN alone in \`$ENCODER_MODEL\` for new runs"
+      encoder_line="- encoder: \`neonav encoder train --data data/homes$HOMES --homes $ENCODER_HOMES --steps $ENCODER_STEPS --seed $SEED\`, $(cat "$OUT/encoder.seconds" 2>/dev/null || echo "?") s"
+      backbone_flag=" --backbone ENCODER"
+    fi
     cat > "$MODEL.md" <<MD
 # $(basename "$MODEL")
 
-The checkpoint that \`experiments/navigator.sh\` ships (weights only, the frozen CNN inside;
-\`neonav checkpoint export\`), and the CNN alone in \`$ENCODER_MODEL\` for new runs.
+The checkpoint that \`experiments/navigator.sh\` ships (weights only, \`neonav checkpoint
+export\`; $made_of).
 
 - made by: \`experiments/navigator.sh\` at commit $COMMIT, seed $SEED
-- encoder: \`neonav encoder train --data data/homes$HOMES --homes $ENCODER_HOMES --steps $ENCODER_STEPS --seed $SEED\`, $(cat "$OUT/encoder.seconds" 2>/dev/null || echo "?") s
-- recipe: \`neonav cluster local --data data/homes$HOMES --recipe $RECIPE_FILE --backbone ENCODER --workers $WORKERS${REPLAY_MB:+ --replay-mb $REPLAY_MB}\`
+$encoder_line
+- recipe: \`neonav cluster local --data data/homes$HOMES --recipe $RECIPE_FILE$backbone_flag --workers $WORKERS${REPLAY_MB:+ --replay-mb $REPLAY_MB}\`
+- stop threshold: $(python3 -c "import json,sys; print(json.load(open(sys.argv[1])).get('stop_threshold', 0.5))" "$MODEL/meta.json"), recorded in its meta.json
 - budget: $STEPS updates through the service, $(cat "$RUN.seconds") s on the machine that ran it ($(nproc) cores)
-- chosen: $best, the best SR of the checkpoints every $CHECKPOINT_EVERY updates on the first $VAL_TASKS tasks of the validation homes (data/validation, seed 1), confirmed against the model it replaced on tasks $((VAL_TASKS + 1))-$CONFIRM_TASKS there; the test split played no part
+- chosen: $best, the best SR of the checkpoints every $CHECKPOINT_EVERY updates on the first $VAL_TASKS tasks of the validation homes (data/validation, seed 1)${STOP_THRESHOLD:+ at stop threshold $STOP_THRESHOLD}, confirmed against the model it replaced on tasks $((VAL_TASKS + 1))-$CONFIRM_TASKS there; the test split played no part
 MD
   else
     echo "$candidate" > "$OUT/shipped"

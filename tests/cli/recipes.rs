@@ -483,3 +483,140 @@ fn sigterm_while_cluster_local_starts_its_services_still_stops_each_one() {
     }
     stop_cluster_and_find_none_left(cluster, dir.path());
 }
+
+/// Whether every episode of an evaluation's CSV took exactly one action (the agent stopped
+/// at its first step, as a stop threshold of 0 makes it).
+fn every_episode_stops_at_once(csv: &Path) -> bool {
+    let text = std::fs::read_to_string(csv).unwrap();
+    text.lines()
+        .skip(1)
+        .all(|l| l.split(',').nth(5) == Some("1"))
+}
+
+/// `eval` of `checkpoint` on 6 tasks, with `extra` flags: its JSON and whether every
+/// episode stopped at its first step.
+fn eval_stops(
+    data: &str,
+    checkpoint: &Path,
+    csv: &Path,
+    extra: &[&str],
+) -> (serde_json::Value, bool) {
+    let mut args = vec![
+        "eval",
+        "--checkpoint",
+        checkpoint.to_str().unwrap(),
+        "--data",
+        data,
+        "--tasks",
+        "6",
+        "--json",
+        "--csv",
+        csv.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    let json = serde_json::from_str(&ok(&args)).unwrap();
+    (json, every_episode_stops_at_once(csv))
+}
+
+/// A recipe's stop threshold goes with the model: every checkpoint records it, `eval` acts
+/// with it unless `--stop-threshold` says otherwise, and an export can record another.
+#[test]
+fn a_recipes_stop_threshold_is_recorded_in_its_checkpoints_and_eval_acts_with_it() {
+    let dir = tempfile::tempdir().unwrap();
+    tiny(&dir.path().join("bench"));
+    let data = dir.path().join("bench");
+    let d = data.to_str().unwrap();
+    let recipe = dir.path().join("eager.json");
+    std::fs::write(
+        &recipe,
+        r#"{"preset": "tiny", "variant": "no-vg", "stop_threshold": 0.0}"#,
+    )
+    .unwrap();
+    let run = dir.path().join("run");
+    ok(&tiny_train(
+        d,
+        run.to_str().unwrap(),
+        "2",
+        &["--recipe", recipe.to_str().unwrap()],
+    ));
+    let checkpoint = run.join("checkpoints/step-0000000002");
+    let meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(checkpoint.join("meta.json")).unwrap()).unwrap();
+    assert_eq!(meta["stop_threshold"], 0.0, "{meta}");
+    let csv = dir.path().join("e.csv");
+
+    let (recorded, at_once) = eval_stops(d, &checkpoint, &csv, &[]);
+    assert_eq!(recorded["stop_threshold"], 0.0, "{recorded}");
+    assert!(
+        at_once,
+        "the recorded threshold 0 stops every episode at its first step"
+    );
+    let (flagged, at_once) = eval_stops(d, &checkpoint, &csv, &["--stop-threshold", "0.99"]);
+    assert!((flagged["stop_threshold"].as_f64().unwrap() - 0.99).abs() < 1e-6);
+    assert!(!at_once, "--stop-threshold 0.99 overrides the recorded 0");
+
+    // An export keeps the source's threshold, or records the one it is given.
+    let export = |out: &Path, extra: &[&str]| {
+        let mut args = vec![
+            "checkpoint".to_string(),
+            "export".into(),
+            "--checkpoint".into(),
+            checkpoint.display().to_string(),
+            "--out".into(),
+            out.display().to_string(),
+        ];
+        args.extend(extra.iter().map(|a| a.to_string()));
+        args
+    };
+    let kept = dir.path().join("kept");
+    ok(&as_refs(&export(&kept, &[])));
+    assert!(
+        eval_stops(d, &kept, &csv, &[]).1,
+        "the export keeps threshold 0"
+    );
+    let patient = dir.path().join("patient");
+    ok(&as_refs(&export(&patient, &["--stop-threshold", "0.99"])));
+    let (exported, at_once) = eval_stops(d, &patient, &csv, &[]);
+    assert!(
+        (exported["stop_threshold"].as_f64().unwrap() - 0.99).abs() < 1e-6,
+        "{exported}"
+    );
+    assert!(
+        !at_once,
+        "the export's recorded 0.99 is what eval acts with"
+    );
+
+    // Out of range, or for a variant without a target checker (nothing to record it for):
+    // refused, naming the field and the value or variant; nothing written.
+    for (name, recipe_text, named) in [
+        (
+            "bad",
+            r#"{"preset": "tiny", "variant": "no-vg", "stop_threshold": 1.5}"#,
+            "1.5",
+        ),
+        (
+            "no-tc",
+            r#"{"preset": "tiny", "variant": "no-tc", "stop_threshold": 0.7}"#,
+            "no-tc",
+        ),
+    ] {
+        let file = dir.path().join(format!("{name}.json"));
+        std::fs::write(&file, recipe_text).unwrap();
+        let run = dir.path().join(format!("{name}-run"));
+        let err = fails(&tiny_train(
+            d,
+            run.to_str().unwrap(),
+            "1",
+            &["--recipe", file.to_str().unwrap()],
+        ));
+        assert!(
+            err.contains("stop_threshold") && err.contains(named),
+            "{err}"
+        );
+        assert!(!run.join("checkpoints").exists());
+    }
+    let refused = dir.path().join("refused");
+    let err = fails(&as_refs(&export(&refused, &["--stop-threshold", "1"])));
+    assert!(err.contains("stop_threshold"), "{err}");
+    assert!(!refused.exists());
+}

@@ -37,6 +37,9 @@ pub struct LocalSpec {
     pub recipe: Recipe,
     /// Start the learner from this checkpoint's weights (fine-tuning).
     pub init_from: Option<PathBuf>,
+    /// The learner's `--device` (`None`: the CPU). Workers and the evaluator act on the
+    /// CPU: one decision at a time is not worth a GPU's launch latency.
+    pub learner_device: Option<String>,
     /// Every process requires (and sends) this token.
     pub token: Option<String>,
 }
@@ -108,6 +111,9 @@ impl LocalCluster {
         learner_args.extend(recipe_file_args(&recipe_file));
         if let Some(dir) = &spec.init_from {
             learner_args.extend([s("--init-from"), s(dir.display())]);
+        }
+        if let Some(device) = &spec.learner_device {
+            learner_args.extend([s("--device"), device.clone()]);
         }
         let learner = launcher.start("learner", &learner_args, true)?;
         let learner_url = learner.url().unwrap_or_default();

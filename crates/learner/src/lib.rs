@@ -187,12 +187,14 @@ pub async fn serve(
     let recipe = &config.recipe;
     let (network, start) = prepare(&config, &device)?;
     let Start {
-        trainer,
+        mut trainer,
         dedup,
         checkpoint,
         run_id,
     } = start;
     tracing::info!(%run_id, resumed_from = ?checkpoint, "learner run");
+    // The run's recipe says how its checkpoints' agents stop, resumed or not.
+    trainer.stop_threshold = recipe.stop_threshold;
     let limits = shard_limits(&config, &network);
     let checkpoints = checkpoints_dir(&config.run);
     let (dedup, restored) =

@@ -47,6 +47,18 @@ pub struct CheckpointMeta {
     pub files: std::collections::BTreeMap<String, FileDigest>,
     /// Anything the trainer wants to keep (data seed, samples seen, …).
     pub extra: serde_json::Value,
+    /// The target checker's probability above which this model's agent stops, from its
+    /// recipe or recorded at export (absent: `DEFAULT_STOP_THRESHOLD`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stop_threshold: Option<f32>,
+}
+
+impl CheckpointMeta {
+    /// The stop threshold the model acts with unless told otherwise.
+    pub fn acting_stop_threshold(&self) -> f32 {
+        self.stop_threshold
+            .unwrap_or(crate::acting::agent::DEFAULT_STOP_THRESHOLD)
+    }
 }
 
 pub fn sha256_hex(bytes: &[u8]) -> String {
@@ -107,6 +119,7 @@ pub fn save(
         optim: trainer.optim_config,
         files: Default::default(),
         extra,
+        stop_threshold: trainer.stop_threshold,
     };
     write_atomically(
         &final_dir,
@@ -373,6 +386,7 @@ pub fn load_trainer(dir: &Path, device: &Device) -> Result<(Trainer, CheckpointM
         loss: meta.loss.clone(),
         optim_config: meta.optim,
         device: device.clone(),
+        stop_threshold: meta.stop_threshold,
     };
     Ok((trainer, meta))
 }
@@ -399,11 +413,14 @@ pub fn resume_matching(
 }
 
 /// Writes the weights of the checkpoint at `src` (verified first) as a checkpoint of its
-/// own at `out`, without optimiser state; `meta.json` keeps the step, the configs and the
-/// source's `extra`, and records where it came from. Written as `save` writes (see
-/// `write_atomically`), so `out` is either the whole export or absent. Refuses to replace
-/// an existing `out`.
-pub fn export_weights(src: &Path, out: &Path) -> Result<PathBuf> {
+/// own at `out`, without optimiser state; `meta.json` keeps the step, the configs, the
+/// stop threshold (`stop_threshold` replaces it) and the source's `extra`, and records
+/// where it came from (for an export of an export, where the first came from). Written as `save` writes (see `write_atomically`), so `out` is
+/// either the whole export or absent. Refuses to replace an existing `out`.
+pub fn export_weights(src: &Path, out: &Path, stop_threshold: Option<f32>) -> Result<PathBuf> {
+    if let Some(threshold) = stop_threshold {
+        crate::acting::agent::check_stop_threshold(threshold)?;
+    }
     let mut checkpoint = read_verified(src)?;
     if out.exists() {
         return Err(ModelError::Config(format!(
@@ -413,10 +430,13 @@ pub fn export_weights(src: &Path, out: &Path) -> Result<PathBuf> {
     }
     let weights = take_file(&mut checkpoint, src, WEIGHTS)?;
     let mut meta = checkpoint.meta;
+    if stop_threshold.is_some() {
+        meta.stop_threshold = stop_threshold;
+    }
+    // An export of an export keeps where the weights were trained.
     if let serde_json::Value::Object(extra) = &mut meta.extra {
-        extra.insert(
-            "exported_from".into(),
-            serde_json::json!({ "step": meta.step, "dir": src.display().to_string() }),
+        extra.entry("exported_from").or_insert_with(
+            || serde_json::json!({ "step": meta.step, "dir": src.display().to_string() }),
         );
     }
     write_atomically(out, &[(WEIGHTS, &weights[..])], meta)?;

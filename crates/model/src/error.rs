@@ -18,6 +18,9 @@ pub enum ModelError {
     Checkpoint { path: PathBuf, reason: String },
     #[error("data: {0}")]
     Data(String),
+    /// The device asked for is not there (a build without it, or no adapter).
+    #[error("device: {0}")]
+    Device(String),
 }
 
 impl ModelError {

@@ -23,6 +23,7 @@ pub mod backbone;
 pub mod bench;
 pub mod checkpoint;
 pub mod config;
+pub mod device;
 pub mod error;
 pub mod layers;
 pub mod memory;

@@ -234,6 +234,12 @@ pub struct Recipe {
     /// A learned encoder's frozen CNN (`neonav encoder train`), whose features join the
     /// pooled grid: a pooled preset only.
     pub backbone: Option<BackboneRecipe>,
+    /// The target checker's probability above which the trained agent stops (absent: 0.5),
+    /// chosen on validation homes for the recipe. Every checkpoint records it, and `eval`,
+    /// `navigate` and `cluster local`'s evaluations act with it unless told otherwise: a
+    /// checker that says "reached" too readily ends episodes short of the goal.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stop_threshold: Option<f32>,
 }
 
 /// Where a recipe's frozen backbone comes from and its shape (checked against the file).
@@ -325,6 +331,7 @@ impl Default for Recipe {
             actor_critic: None,
             rate_limit: None,
             backbone: None,
+            stop_threshold: None,
         }
     }
 }
@@ -396,6 +403,15 @@ impl Recipe {
         }
         if let Some(limit) = &self.rate_limit {
             limit.check()?;
+        }
+        if let Some(threshold) = self.stop_threshold {
+            crate::acting::agent::check_stop_threshold(threshold)?;
+            if !self.variant.target_checker() {
+                return Err(ModelError::Config(format!(
+                    "stop_threshold is the target checker's, which variant {} has not",
+                    self.variant
+                )));
+            }
         }
         if self.backbone.is_some() && self.preset.network().pooled().is_none() {
             return Err(ModelError::Config(format!(

@@ -565,3 +565,87 @@ fn a_decaying_learning_rate_falls_linearly_and_stops_the_weights_at_its_end() {
         "an update past the decay moves nothing"
     );
 }
+
+/// Each parameter's gradient, or `None` where it has none, in the module's visiting order.
+struct GradientPresence<'a> {
+    grads: &'a burn::optim::GradientsParams,
+    found: Vec<Option<Vec<f32>>>,
+}
+
+impl burn::module::ModuleVisitor for GradientPresence<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
+        self.found.push(
+            self.grads
+                .get::<D>(param.id)
+                .map(|g| g.into_data().try_into_vec::<f32>().unwrap()),
+        );
+    }
+}
+
+fn gradients_of(model: &neonav_model::NeoNav, cfg: &NetworkConfig) -> Vec<Option<Vec<f32>>> {
+    use burn::module::Module;
+    use neonav_model::training::batch::random_batch;
+    use neonav_model::training::loss::loss;
+    use neonav_model::training::trainer::{LatentNoise, forward_batch_with};
+    let dev = device();
+    dev.seed(11);
+    let batch = random_batch(cfg, 4, &dev);
+    let noise = LatentNoise::draw(4, cfg.feature, &dev);
+    let (out, next) = forward_batch_with(model, &batch, noise);
+    let next = model.variant.generative().then_some(next.detach());
+    let config = neonav_model::LossConfig::reference();
+    let (total, _) = loss(&config, &out, next, &batch.labels, None).unwrap();
+    let grads = burn::optim::GradientsParams::from_grads(total.backward(), model);
+    let mut visitor = GradientPresence {
+        grads: &grads,
+        found: Vec::new(),
+    };
+    model.visit(&mut visitor);
+    visitor.found
+}
+
+/// A fresh network trains the same parameters as the same network loaded from its own
+/// weights (a resumed or fine-tuned run), with the same gradients: its zero-initialised
+/// biases among them. They once stayed at zero in every run trained from scratch.
+#[test]
+fn a_fresh_network_trains_every_parameter_a_loaded_one_does() {
+    use neonav_model::checkpoint::{model_from_weights, weights_bytes};
+    let dev = device();
+    for preset in ["tiny", "tiny-pooled"] {
+        let cfg = NetworkConfig::preset(preset).unwrap();
+        let mut fresh = cfg.init(&dev).unwrap();
+        fresh.power_iteration();
+        let origin = std::path::Path::new("in memory");
+        let bytes = weights_bytes(&fresh, origin).unwrap();
+        let loaded = model_from_weights(&cfg, bytes, &dev, origin).unwrap();
+        let of_fresh = gradients_of(&fresh, &cfg);
+        let of_loaded = gradients_of(&loaded, &cfg);
+        assert_eq!(of_fresh.len(), of_loaded.len());
+        let trained = of_fresh.iter().filter(|g| g.is_some()).count();
+        for (i, (a, b)) in of_fresh.iter().zip(&of_loaded).enumerate() {
+            assert_eq!(
+                a.is_some(),
+                b.is_some(),
+                "{preset}: parameter {i} is trained in one network and not the other"
+            );
+            if let (Some(a), Some(b)) = (a, b) {
+                let diff = a
+                    .iter()
+                    .zip(b)
+                    .map(|(x, y)| (x - y).abs())
+                    .fold(0f32, f32::max);
+                assert!(
+                    diff < 1e-5,
+                    "{preset}: parameter {i}'s gradients differ by {diff}"
+                );
+            }
+        }
+        // Weights and biases of every layer; only the spectral norm's u and v (and a pooled
+        // encoder's fixed input) are left out.
+        assert!(
+            trained * 2 > of_fresh.len(),
+            "{preset}: {trained} of {} trained",
+            of_fresh.len()
+        );
+    }
+}

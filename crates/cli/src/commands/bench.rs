@@ -12,7 +12,24 @@ use crate::commands::device::{DeviceKind, device};
 
 /// The device's name as the JSON lines and the PyTorch reference spell it.
 fn device_name(kind: DeviceKind) -> String {
-    format!("{kind:?}").to_lowercase()
+    kind.name().into()
+}
+
+/// For wgpu, the adapter the figure was measured on (and, on stderr, that a software
+/// device's figure says nothing about GPUs); `null` for the CPU.
+fn adapter_of(kind: DeviceKind) -> Result<serde_json::Value> {
+    if kind != DeviceKind::Wgpu {
+        return Ok(serde_json::Value::Null);
+    }
+    let adapter = neonav_model::device::wgpu_adapter()?;
+    if adapter.software {
+        eprintln!(
+            "wgpu adapter {} ({}) is a software device on the CPU: this figure measures the code \
+             path, nothing about GPUs",
+            adapter.name, adapter.api
+        );
+    }
+    Ok(json!({"name": adapter.name, "api": adapter.api, "software": adapter.software}))
 }
 
 /// Minor page faults of the whole process so far: what memory handed back and mapped
@@ -49,6 +66,7 @@ fn bench_train(
         neonav_model::bench::training_speed(&cfg, batch, iters, &dev)?
     };
     let faults = minor_faults().saturating_sub(faults_before);
+    let adapter = adapter_of(kind)?;
     if !as_json {
         println!(
             "preset {preset}, batch {batch}, {kind:?}: median step {:.3} s",
@@ -60,7 +78,7 @@ fn bench_train(
         "{}",
         json!({"impl": "neonav", "preset": preset, "batch": batch, "device": device_name(kind),
                "threads": rayon::current_num_threads(), "on_thread": on_thread,
-               "minor_faults": faults,
+               "minor_faults": faults, "adapter": adapter,
                "train_samples_per_s": round(speed.train_samples_per_s)})
     );
     Ok(())
@@ -76,6 +94,7 @@ fn bench_train_recipe(
         neonav_model::Recipe::load(path).with_context(|| format!("reading {}", path.display()))?;
     let speed =
         neonav_model::bench::recipe_training_speed(&recipe, iters, &device(kind)?.autodiff())?;
+    let adapter = adapter_of(kind)?;
     if !as_json {
         println!(
             "recipe {}, batch {}, {kind:?}: median step {:.4} s",
@@ -88,6 +107,7 @@ fn bench_train_recipe(
         "{}",
         json!({"impl": "neonav", "recipe": path.display().to_string(), "batch": speed.batch,
                "device": device_name(kind), "threads": rayon::current_num_threads(),
+               "adapter": adapter,
                "train_samples_per_s": (speed.train_samples_per_s * 100.0).round() / 100.0})
     );
     Ok(())

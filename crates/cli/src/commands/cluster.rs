@@ -11,6 +11,7 @@ use clap::{Args, Subcommand};
 use neonav_cluster::{LocalCluster, LocalSpec};
 use neonav_proto::v1::RequestEvaluationRequest;
 
+use crate::commands::device::{DeviceKind, device};
 use crate::commands::evaluation::{evaluator_client, print_evaluation, wait_for};
 use crate::commands::plumbing::{Auth, answered, runtime, stop_signal};
 use crate::commands::recipe::RecipeArgs;
@@ -60,6 +61,10 @@ pub struct LocalArgs {
     /// Start the learner from this checkpoint's weights (fine-tuning).
     #[arg(long)]
     init_from: Option<PathBuf>,
+    /// The learner's device: `wgpu` trains on a GPU (or a software Vulkan device) in a
+    /// build with `--features wgpu`. Workers and the evaluator act on the CPU.
+    #[arg(long, value_enum, default_value_t = DeviceKind::Cpu)]
+    device: DeviceKind,
     /// Test tasks in the final evaluation (300: one standard error about 0.027 at SR 0.3).
     #[arg(long, default_value_t = 300)]
     eval_tasks: u32,
@@ -88,6 +93,10 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
             )
         })?;
     }
+    // The learner would fail in its log where the device is not there: refused here instead.
+    if args.device != DeviceKind::Cpu {
+        device(args.device).context("--device")?;
+    }
     if !args.data.join("dataset.json").is_file() {
         println!(
             "generating the default benchmark with {} training homes in {}",
@@ -99,6 +108,7 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
     // have (the cluster is dropped, stopping each), never by ending this process at once.
     let rt = runtime()?;
     let stop = stop_signal(&rt)?;
+    let stop_threshold = recipe.stop_threshold;
     let mut cluster = LocalCluster::start(&LocalSpec {
         data: args.data.clone(),
         train_homes: Some(args.train_homes as usize),
@@ -110,6 +120,7 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
         replay_mb: args.replay_mb,
         recipe,
         init_from: args.init_from.clone(),
+        learner_device: (args.device != DeviceKind::Cpu).then(|| args.device.name().into()),
         token: args.auth.token.clone(),
     })?;
     for service in cluster.services() {
@@ -129,7 +140,7 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
     // process at once and leave its learner, workers and evaluator running).
     rt.block_on(async {
         tokio::select! {
-            done = train_and_evaluate(&mut cluster, &args) => done,
+            done = train_and_evaluate(&mut cluster, &args, stop_threshold) => done,
             () = stop => {
                 anyhow::bail!("stopped by a signal; stopping the learner, the workers and the evaluator")
             }
@@ -142,8 +153,13 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
     Ok(())
 }
 
-/// Trains to the last step, then has the evaluator evaluate the final checkpoint.
-async fn train_and_evaluate(cluster: &mut LocalCluster, args: &LocalArgs) -> Result<()> {
+/// Trains to the last step, then has the evaluator evaluate the final checkpoint at the
+/// recipe's `stop_threshold` (the evaluator's default where it has none).
+async fn train_and_evaluate(
+    cluster: &mut LocalCluster,
+    args: &LocalArgs,
+    stop_threshold: Option<f32>,
+) -> Result<()> {
     let training = Instant::now();
     let bar = progress::bar(args.steps, "train");
     let st = cluster
@@ -179,7 +195,8 @@ async fn train_and_evaluate(cluster: &mut LocalCluster, args: &LocalArgs) -> Res
             tasks: args.eval_tasks,
             seed: 0,
             greedy: false,
-            stop_threshold: None,
+            // As the trained checkpoint records it: the recipe's, chosen on validation homes.
+            stop_threshold,
         }),
     )
     .await?;

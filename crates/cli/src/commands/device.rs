@@ -7,26 +7,25 @@ use burn::tensor::Device;
 pub enum DeviceKind {
     /// burn's flex CPU backend.
     Cpu,
-    /// burn's wgpu backend (build with `--features wgpu`).
+    /// burn's wgpu backend (build with `--features wgpu`): a GPU, or a software Vulkan device.
     Wgpu,
 }
 
-/// The plain (inference) device for a kind.
-pub fn device(kind: DeviceKind) -> Result<Device> {
-    match kind {
-        DeviceKind::Cpu => Ok(Device::flex()),
-        DeviceKind::Wgpu => wgpu_device(),
+impl DeviceKind {
+    /// The name `--device` takes.
+    pub fn name(self) -> &'static str {
+        match self {
+            DeviceKind::Cpu => "cpu",
+            DeviceKind::Wgpu => "wgpu",
+        }
     }
 }
 
-#[cfg(feature = "wgpu")]
-fn wgpu_device() -> Result<Device> {
-    Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice))
-}
-
-#[cfg(not(feature = "wgpu"))]
-fn wgpu_device() -> Result<Device> {
-    anyhow::bail!(
-        "this neonav was built without the wgpu backend; rebuild with `cargo build --release --features wgpu`"
-    )
+/// The plain (inference) device for a kind; for wgpu, an error naming what to install
+/// where the machine has no adapter.
+pub fn device(kind: DeviceKind) -> Result<Device> {
+    Ok(match kind {
+        DeviceKind::Cpu => neonav_model::device::cpu(),
+        DeviceKind::Wgpu => neonav_model::device::wgpu()?,
+    })
 }

@@ -35,9 +35,10 @@ pub struct NavigateArgs {
     seed: u64,
     #[arg(long)]
     greedy: bool,
-    /// Stop when the target checker's probability of the goal being reached exceeds this.
-    #[arg(long, default_value_t = neonav_model::acting::agent::DEFAULT_STOP_THRESHOLD)]
-    stop_threshold: f32,
+    /// Stop when the target checker's probability of the goal being reached exceeds this
+    /// (default: the threshold the checkpoint records; else 0.5).
+    #[arg(long)]
+    stop_threshold: Option<f32>,
     #[arg(long, value_enum, default_value_t = DeviceKind::Cpu)]
     device: DeviceKind,
 }
@@ -78,7 +79,12 @@ pub fn run_navigate(args: NavigateArgs) -> Result<()> {
         mix_seed(&[args.seed, task.id as u64]),
         args.greedy,
     )?;
-    agent.set_stop_threshold(args.stop_threshold)?;
+    agent
+        .set_stop_threshold(
+            args.stop_threshold
+                .unwrap_or_else(|| meta.acting_stop_threshold()),
+        )
+        .context("--stop-threshold")?;
     let result = run_episode(
         scene,
         experts.target(task.target),

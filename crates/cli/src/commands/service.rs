@@ -294,6 +294,11 @@ pub enum CheckpointCommand {
         /// The directory to create (refused if it exists).
         #[arg(long)]
         out: PathBuf,
+        /// Record this stop threshold in the export (chosen on validation homes:
+        /// `neonav eval --stop-threshold` on each candidate); `eval` and `navigate` then act
+        /// with it. Default: the source's.
+        #[arg(long)]
+        stop_threshold: Option<f32>,
     },
     /// Write the mean of several local checkpoints' weights (one run's, same network) as a
     /// checkpoint of its own without optimiser state: a candidate to evaluate like any
@@ -311,9 +316,13 @@ pub enum CheckpointCommand {
 
 pub fn run_checkpoint(cmd: CheckpointCommand) -> Result<()> {
     match &cmd {
-        CheckpointCommand::Export { checkpoint, out } => {
+        CheckpointCommand::Export {
+            checkpoint,
+            out,
+            stop_threshold,
+        } => {
             let src = crate::commands::train::resolve_checkpoint(checkpoint)?;
-            let dir = neonav_model::checkpoint::export_weights(&src, out)
+            let dir = neonav_model::checkpoint::export_weights(&src, out, *stop_threshold)
                 .with_context(|| format!("exporting {}", src.display()))?;
             println!("{}", dir.display());
             return Ok(());

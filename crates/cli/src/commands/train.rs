@@ -149,9 +149,11 @@ pub struct EvalArgs {
     /// Take the most likely action instead of sampling.
     #[arg(long)]
     greedy: bool,
-    /// Stop when the target checker's probability of the goal being reached exceeds this.
-    #[arg(long, default_value_t = neonav_model::acting::agent::DEFAULT_STOP_THRESHOLD)]
-    stop_threshold: f32,
+    /// Stop when the target checker's probability of the goal being reached exceeds this
+    /// (default: the threshold the checkpoint records, from its recipe or its export; else
+    /// 0.5).
+    #[arg(long)]
+    stop_threshold: Option<f32>,
     #[arg(long)]
     json: bool,
     /// Write per-episode rows (scene, task, success, spl, …) to this CSV file.
@@ -199,27 +201,29 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
              a learned policy sees nothing there"
         );
     }
-    let (label, results) = match (&args.checkpoint, &args.variant) {
+    let (label, results, stop_threshold) = match (&args.checkpoint, &args.variant) {
         (Some(path), _) => evaluate_checkpoint(path, &args, &scenes, &pairs, tasks)?,
         (None, Some(v)) if v == "random" => (
             "random".to_string(),
             evaluate_random(&pairs, tasks, args.seed)?,
+            None,
         ),
         (None, Some(v)) => bail!("--variant {v:?}: only `random` runs without a checkpoint"),
         (None, None) => bail!("pass --checkpoint PATH or --variant random"),
     };
-    report_evaluation(&args, &label, &results)
+    report_evaluation(&args, &label, &results, stop_threshold)
 }
 
-/// A checkpoint's policy on `tasks`, with a progress bar: its label for the report and
-/// every episode. The checkpoint must take the split's image size.
+/// A checkpoint's policy on `tasks`, with a progress bar: its label for the report, every
+/// episode, and the stop threshold it acted with (`--stop-threshold`, else the
+/// checkpoint's). The checkpoint must take the split's image size.
 fn evaluate_checkpoint(
     path: &Path,
     args: &EvalArgs,
     scenes: &[Scene],
     pairs: &[(&Scene, &SceneExperts)],
     tasks: &[Task],
-) -> Result<(String, Vec<EpisodeResult>)> {
+) -> Result<(String, Vec<EpisodeResult>, Option<f32>)> {
     let dir = resolve_checkpoint(path)?;
     let dev = device(args.device)?;
     let (model, meta) =
@@ -236,6 +240,11 @@ fn evaluate_checkpoint(
             res
         );
     }
+    let stop_threshold = args
+        .stop_threshold
+        .unwrap_or_else(|| meta.acting_stop_threshold());
+    neonav_model::acting::agent::check_stop_threshold(stop_threshold)
+        .context("--stop-threshold")?;
     let bar = progress::bar(tasks.len() as u64, "episodes");
     let results = evaluate_model_parallel(
         &model,
@@ -243,19 +252,29 @@ fn evaluate_checkpoint(
         meta.network.modality,
         pairs,
         tasks,
-        Acting::new(args.seed, args.greedy).with_stop_threshold(args.stop_threshold),
+        Acting::new(args.seed, args.greedy).with_stop_threshold(stop_threshold),
         |chunk| {
             bar.inc(chunk.len() as u64);
             Ok(())
         },
     )?;
     bar.finish_and_clear();
-    let label = format!("{} ({}, step {})", dir.display(), meta.variant, meta.step);
-    Ok((label, results))
+    let label = format!(
+        "{} ({}, step {}, stop threshold {stop_threshold})",
+        dir.display(),
+        meta.variant,
+        meta.step
+    );
+    Ok((label, results, Some(stop_threshold)))
 }
 
 /// The evaluation as JSON or a table, and its episodes as CSV where asked.
-fn report_evaluation(args: &EvalArgs, label: &str, results: &[EpisodeResult]) -> Result<()> {
+fn report_evaluation(
+    args: &EvalArgs,
+    label: &str,
+    results: &[EpisodeResult],
+    stop_threshold: Option<f32>,
+) -> Result<()> {
     let summary = Summary::of(results);
     if let Some(csv) = &args.csv {
         write_episodes_csv(
@@ -275,7 +294,8 @@ fn report_evaluation(args: &EvalArgs, label: &str, results: &[EpisodeResult]) ->
         let mut v = serde_json::to_value(&summary)?;
         v["policy"] = json!(label);
         v["split"] = json!(args.split);
-        v["stop_threshold"] = json!(args.stop_threshold);
+        // As the threshold was written (0.85), not as its f32 widens (0.8500000238…).
+        v["stop_threshold"] = json!(stop_threshold.map(|t| (f64::from(t) * 1e6).round() / 1e6));
         println!("{}", serde_json::to_string(&v)?);
     } else {
         println!(

@@ -52,6 +52,35 @@ pub struct SegmentLayout {
 }
 
 impl Batch {
+    /// The same batch on `device`: one device's numbers held against another's on equal
+    /// inputs (the wgpu tests against flex). A batch read as segments is refused: its
+    /// segment layout is built for one device (`in_segments` builds it again on another).
+    pub fn to_device(&self, device: &Device) -> Result<Self> {
+        if self.sequences.is_some() || self.layout.is_some() {
+            return Err(ModelError::Data(
+                "a batch read as segments moves by reading its segments again on the device".into(),
+            ));
+        }
+        let labels = &self.labels;
+        Ok(Batch {
+            images: self.images.clone().to_device(device),
+            views: self.views.clone().to_device(device),
+            target: self.target.clone().to_device(device),
+            next: self.next.clone().to_device(device),
+            previous: self.previous.clone().to_device(device),
+            label_onehot: self.label_onehot.clone().to_device(device),
+            labels: Labels {
+                action: labels.action.clone().to_device(device),
+                collision: labels.collision.clone().to_device(device),
+                stop: labels.stop.clone().to_device(device),
+                row_weights: labels.row_weights.clone().map(|w| w.to_device(device)),
+            },
+            size: self.size,
+            sequences: None,
+            layout: None,
+        })
+    }
+
     /// The segments the rows form, when read as segments.
     pub fn sequences(&self) -> Option<&Sequences> {
         self.sequences.as_ref()

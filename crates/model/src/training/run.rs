@@ -103,7 +103,8 @@ pub fn checkpoints_dir(run: &Path) -> PathBuf {
     run.join("checkpoints")
 }
 
-/// Evaluates an inference copy of `model` on the first `count` tasks.
+/// Evaluates an inference copy of `model` on the first `count` tasks, stopping at
+/// `stop_threshold` (the recipe's, as `neonav eval` of its checkpoints acts).
 pub fn quick_eval(
     model: &crate::NeoNav,
     device: &Device,
@@ -111,6 +112,7 @@ pub fn quick_eval(
     scenes: &[(&Scene, &SceneExperts)],
     tasks: &[Task],
     seed: u64,
+    stop_threshold: f32,
 ) -> Result<Metrics> {
     let results = evaluate_model_parallel(
         model,
@@ -118,7 +120,7 @@ pub fn quick_eval(
         modality,
         scenes,
         tasks,
-        Acting::new(seed, false),
+        Acting::new(seed, false).with_stop_threshold(stop_threshold),
         |_| Ok(()),
     )?;
     Ok(Summary::of(&results).overall)
@@ -234,6 +236,9 @@ pub fn train(
                     &test_pairs,
                     &data.eval_tasks,
                     opts.seed,
+                    trainer
+                        .stop_threshold
+                        .unwrap_or(crate::acting::agent::DEFAULT_STOP_THRESHOLD),
                 )
             })
             .transpose()?;
@@ -368,6 +373,11 @@ fn open_trainer(opts: &TrainOptions, network: &NetworkConfig, device: &Device) -
     let recipe = &opts.recipe;
     let weights = recipe.loss_config()?;
     std::fs::create_dir_all(&opts.run).map_err(|e| ModelError::io(&opts.run, e))?;
+    // The run's recipe says how its checkpoints' agents stop, resumed or not.
+    let with_threshold = |mut trainer: Trainer| {
+        trainer.stop_threshold = recipe.stop_threshold;
+        trainer
+    };
     match (
         opts.resume,
         checkpoint::latest_valid(&checkpoints_dir(&opts.run))?,
@@ -383,6 +393,7 @@ fn open_trainer(opts: &TrainOptions, network: &NetworkConfig, device: &Device) -
             None => recipe.fresh_trainer(network, device, opts.seed),
         },
     }
+    .map(with_threshold)
 }
 
 /// Writes the trainer's checkpoint, with the recipe and the run's data and seed in its

@@ -107,6 +107,42 @@ pub fn rmsprop(cfg: &OptimConfig) -> ModuleOptimizer {
 /// Forward pass of a training batch; returns the outputs and φ(x_{t+1}). A batch read as
 /// segments unrolls a recurrent state through them.
 pub fn forward_batch(model: &NeoNav, batch: &Batch) -> (Outputs, Tensor<2>) {
+    let device = batch.images.device();
+    let noise = LatentNoise::draw(batch.size, model.feature, &device);
+    forward_batch_with(model, batch, noise)
+}
+
+/// The standard normal draws of one forward pass: for the posterior's latent and for the
+/// prior's given the label action, [B, F] each.
+#[derive(Debug, Clone)]
+pub struct LatentNoise {
+    pub posterior: Tensor<2>,
+    pub prior: Tensor<2>,
+}
+
+impl LatentNoise {
+    pub fn draw(b: usize, f: usize, device: &Device) -> Self {
+        Self {
+            posterior: Tensor::random([b, f], Distribution::Normal(0.0, 1.0), device),
+            prior: Tensor::random([b, f], Distribution::Normal(0.0, 1.0), device),
+        }
+    }
+
+    pub fn to_device(&self, device: &Device) -> Self {
+        Self {
+            posterior: self.posterior.clone().to_device(device),
+            prior: self.prior.clone().to_device(device),
+        }
+    }
+}
+
+/// `forward_batch` with the latent noise given: the same pass on two devices from one
+/// draw (each device's generator draws its own numbers).
+pub fn forward_batch_with(
+    model: &NeoNav,
+    batch: &Batch,
+    noise: LatentNoise,
+) -> (Outputs, Tensor<2>) {
     let feats = model.phi.forward(batch.images.clone());
     let f = model.feature;
     let b = batch.size;
@@ -116,10 +152,8 @@ pub fn forward_batch(model: &NeoNav, batch: &Batch) -> (Outputs, Tensor<2>) {
         .reshape([b, 4, f]);
     let target = feats.clone().select(0, batch.target.clone());
     let next = feats.select(0, batch.next.clone());
-    let device = views.device();
-    let eps = Tensor::random([b, f], Distribution::Normal(0.0, 1.0), &device);
-    let eps_prior = Tensor::random([b, f], Distribution::Normal(0.0, 1.0), &device);
-    let label = Some((batch.label_onehot.clone(), eps_prior));
+    let eps = noise.posterior;
+    let label = Some((batch.label_onehot.clone(), noise.prior));
     // `Batch::in_segments` made the sequences for exactly this batch's rows.
     let out = model.heads_with_state(
         views,
@@ -192,6 +226,8 @@ pub struct Trainer {
     pub loss: LossConfig,
     pub optim_config: OptimConfig,
     pub device: Device,
+    /// The recipe's stop threshold, recorded in every checkpoint (`None`: the default).
+    pub stop_threshold: Option<f32>,
 }
 
 /// What one update did.
@@ -219,6 +255,7 @@ impl Trainer {
             loss,
             optim_config,
             device: device.clone(),
+            stop_threshold: None,
         })
     }
 
