@@ -214,6 +214,12 @@ fn the_recipe_trains_exports_and_fine_tunes_through_the_learner_and_workers() {
     assert_eq!(meta["network"]["fusion"], "compare");
     assert_eq!(meta["network"]["modality"], "rgb-d");
     assert!(meta["step"].as_u64().unwrap() >= 3, "{meta}");
+    // The recipe's stop threshold: recorded by the learner, and the final evaluation's.
+    assert!(
+        (meta["stop_threshold"].as_f64().unwrap() - 0.85).abs() < 1e-6,
+        "{meta}"
+    );
+    assert!(out.contains("stop threshold 0.85"), "{out}");
 }
 
 /// The recurrent recipe through the distributed path: workers act with the learner's

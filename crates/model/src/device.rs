@@ -19,10 +19,10 @@ pub fn cpu() -> Device {
 /// The wgpu device on the best adapter the machine has (a GPU before a software device),
 /// brought up on first use; an error where the build lacks wgpu or no adapter answers.
 pub fn wgpu() -> Result<Device> {
-    wgpu_device()
+    wgpu_up().map(|(device, _)| device)
 }
 
-/// The adapter the wgpu device runs on, as its graphics API reports it.
+/// What the machine reports of an adapter.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Adapter {
     /// `"llvmpipe (LLVM 15.0.6, 256 bits)"`, `"NVIDIA H100 80GB HBM3"`.
@@ -34,68 +34,52 @@ pub struct Adapter {
     pub software: bool,
 }
 
-/// The adapter of the wgpu device, for figures printed beside it.
+/// The adapter the runtime chooses as the machine reports it (the runtime keeps its own
+/// to itself): the first GPU in the graphics APIs' order, else the first software device.
+/// Listed once, when the device comes up; for figures printed beside it.
 pub fn wgpu_adapter() -> Result<Adapter> {
-    wgpu_device()?;
-    wgpu_adapter_info()
+    wgpu_up().map(|(_, adapter)| adapter)
 }
 
 #[cfg(feature = "wgpu")]
-fn wgpu_device() -> Result<Device> {
+fn wgpu_up() -> Result<(Device, Adapter)> {
     use std::sync::OnceLock;
-    static DEVICE: OnceLock<std::result::Result<Device, String>> = OnceLock::new();
-    DEVICE
-        .get_or_init(|| {
-            Device::wgpu_options()
-                .init()
-                .map_err(|e| e.to_string())
-                .inspect(|_| {
-                    if let Ok(adapter) = wgpu_adapter_info() {
-                        tracing::info!(adapter = %adapter.name, api = %adapter.api,
-                            software = adapter.software, "wgpu device up");
-                    }
-                })
-        })
-        .clone()
-        .map_err(|e| {
-            ModelError::Device(format!(
-                "no wgpu adapter: {e}. A GPU needs its Vulkan (or Metal, DirectX 12, OpenGL) driver; \
-                 on a machine without one, Debian's mesa-vulkan-drivers gives a software Vulkan device; \
-                 or run on the CPU with --device cpu"
-            ))
-        })
+    static UP: OnceLock<std::result::Result<(Device, Adapter), String>> = OnceLock::new();
+    UP.get_or_init(|| {
+        let device = Device::wgpu_options().init().map_err(|e| e.to_string())?;
+        let adapter = best_adapter().ok_or("the runtime came up, but no adapter is listed")?;
+        tracing::info!(adapter = %adapter.name, api = %adapter.api,
+            software = adapter.software, "wgpu device up");
+        Ok((device, adapter))
+    })
+    .clone()
+    .map_err(|e| {
+        ModelError::Device(format!(
+            "no wgpu adapter: {e}. A GPU needs its Vulkan (or Metal, DirectX 12, OpenGL) driver; \
+             on a machine without one, Debian's mesa-vulkan-drivers gives a software Vulkan device; \
+             or run on the CPU with --device cpu"
+        ))
+    })
 }
 
 #[cfg(feature = "wgpu")]
-fn wgpu_adapter_info() -> Result<Adapter> {
+fn best_adapter() -> Option<Adapter> {
     use burn::backend::wgpu::wgpu as api;
-    // The instance is asked afresh: the runtime keeps its own adapter to itself. It lists the
-    // adapters of every API in the order the runtime prefers them (a GPU first).
     let instance = api::Instance::new(api::InstanceDescriptor::new_without_display_handle());
     let adapters =
         futures_lite::future::block_on(instance.enumerate_adapters(api::Backends::all()));
     let mut infos: Vec<api::AdapterInfo> = adapters.iter().map(|a| a.get_info()).collect();
     infos.sort_by_key(|i| matches!(i.device_type, api::DeviceType::Cpu));
-    infos
-        .first()
-        .map(|i| Adapter {
-            name: i.name.clone(),
-            api: format!("{:?}", i.backend),
-            software: matches!(i.device_type, api::DeviceType::Cpu),
-        })
-        .ok_or_else(|| ModelError::Device("no wgpu adapter".into()))
+    infos.first().map(|i| Adapter {
+        name: i.name.clone(),
+        api: format!("{:?}", i.backend),
+        software: matches!(i.device_type, api::DeviceType::Cpu),
+    })
 }
 
 #[cfg(not(feature = "wgpu"))]
-fn wgpu_device() -> Result<Device> {
+fn wgpu_up() -> Result<(Device, Adapter)> {
     Err(ModelError::Device(
         "this neonav was built without the wgpu backend; rebuild with `--features wgpu`".into(),
-    ))
-}
-
-#[cfg(not(feature = "wgpu"))]
-fn wgpu_adapter_info() -> Result<Adapter> {
-    Err(ModelError::Device(
-        "this neonav was built without the wgpu backend".into(),
     ))
 }

@@ -10,11 +10,6 @@ use neonav_model::NetworkConfig;
 
 use crate::commands::device::{DeviceKind, device};
 
-/// The device's name as the JSON lines and the PyTorch reference spell it.
-fn device_name(kind: DeviceKind) -> String {
-    kind.name().into()
-}
-
 /// For wgpu, the adapter the figure was measured on (and, on stderr, that a software
 /// device's figure says nothing about GPUs); `null` for the CPU.
 fn adapter_of(kind: DeviceKind) -> Result<serde_json::Value> {
@@ -76,7 +71,7 @@ fn bench_train(
     let round = |x: f64| (x * 100.0).round() / 100.0;
     println!(
         "{}",
-        json!({"impl": "neonav", "preset": preset, "batch": batch, "device": device_name(kind),
+        json!({"impl": "neonav", "preset": preset, "batch": batch, "device": kind.name(),
                "threads": rayon::current_num_threads(), "on_thread": on_thread,
                "minor_faults": faults, "adapter": adapter,
                "train_samples_per_s": round(speed.train_samples_per_s)})
@@ -106,7 +101,7 @@ fn bench_train_recipe(
     println!(
         "{}",
         json!({"impl": "neonav", "recipe": path.display().to_string(), "batch": speed.batch,
-               "device": device_name(kind), "threads": rayon::current_num_threads(),
+               "device": kind.name(), "threads": rayon::current_num_threads(),
                "adapter": adapter,
                "train_samples_per_s": (speed.train_samples_per_s * 100.0).round() / 100.0})
     );
@@ -126,7 +121,7 @@ fn bench_act(preset: &str, iters: usize, kind: DeviceKind, as_json: bool) -> Res
     let round = |ms: f64| (ms * 10000.0).round() / 10000.0;
     println!(
         "{}",
-        json!({"impl": "neonav", "preset": preset, "device": device_name(kind),
+        json!({"impl": "neonav", "preset": preset, "device": kind.name(),
                "threads": rayon::current_num_threads(),
                "decision_ms": round(l.decision_ms), "decision_tensor_ms": round(l.decision_tensor_ms),
                "decision_cached_ms": round(l.decision_cached_ms),

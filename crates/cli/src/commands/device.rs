@@ -12,7 +12,7 @@ pub enum DeviceKind {
 }
 
 impl DeviceKind {
-    /// The name `--device` takes.
+    /// The name `--device` takes, as the JSON lines and the PyTorch reference spell it.
     pub fn name(self) -> &'static str {
         match self {
             DeviceKind::Cpu => "cpu",
