@@ -75,7 +75,8 @@ ensure_fresh_homes() {
 # evaluate CHECKPOINT DATA TASKS FILE: `neonav eval --json` of DATA's test split into FILE.
 evaluate() {
   "$BIN" eval --checkpoint "$1" --data "$2" --split test --tasks "$3" --json \
-    ${STOP_THRESHOLD:+--stop-threshold "$STOP_THRESHOLD"} > "$4"
+    ${STOP_THRESHOLD:+--stop-threshold "$STOP_THRESHOLD"} \
+    ${REVISIT_PENALTY:+--revisit-penalty "$REVISIT_PENALTY"} ${GREEDY:+--greedy} > "$4"
 }
 
 # pretrain_encoder HOMES ENCODER_HOMES STEPS SEED ENCODER LOG: the learned encoder's CNN

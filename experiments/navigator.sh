@@ -21,7 +21,9 @@
 # STAGES picks what to do (default "pretrain train export evaluate page"); RECIPE another
 # pooled recipe to train with the encoder (recipes/memory.json for the recurrent policy);
 # STOP_THRESHOLD the stop threshold every checkpoint is evaluated at and the export records
-# (empty: each checkpoint's own, its recipe's); REPLAY_MB the learner's replay in MiB; ENCODER=none trains the recipe on the pooled grid
+# (empty: each checkpoint's own, its recipe's); REVISIT_PENALTY likewise the revisit penalty
+# (`neonav eval --revisit-penalty`; empty: each checkpoint's own); GREEDY=1 acts greedily
+# (`--greedy`) in every evaluation and records it in the export; REPLAY_MB the learner's replay in MiB; ENCODER=none trains the recipe on the pooled grid
 # alone (no CNN: nothing is pre-trained, and ENCODER_MODEL is left as it is when it ships).
 # BIN and COMMIT as experiments/common.sh says.
 set -euo pipefail
@@ -99,7 +101,10 @@ case " $STAGES " in *" export "*)
   candidate="$OUT/candidate"
   rm -rf "${candidate:?}"
   "$BIN" checkpoint export --checkpoint "$RUN/learner/checkpoints/$best" --out "$candidate" \
-    ${STOP_THRESHOLD:+--stop-threshold "$STOP_THRESHOLD"}
+    ${STOP_THRESHOLD:+--stop-threshold "$STOP_THRESHOLD"} \
+    ${REVISIT_PENALTY:+--revisit-penalty "$REVISIT_PENALTY"} ${GREEDY:+--greedy true}
+  # Each model as it acts by what its meta.json records: to compare at one setting, export
+  # MODEL with it first.
   confirm() {
     "$BIN" eval --checkpoint "$1" --data data/validation --split test --tasks "$CONFIRM_TASKS" \
       --csv "$2.csv" --json > "$2"
@@ -147,9 +152,9 @@ export\`; $made_of).
 - made by: \`experiments/navigator.sh\` at commit $COMMIT, seed $SEED
 $encoder_line
 - recipe: \`neonav cluster local --data data/homes$HOMES --recipe $RECIPE_FILE$backbone_flag --workers $WORKERS${REPLAY_MB:+ --replay-mb $REPLAY_MB}\`
-- stop threshold: $(python3 -c "import json,sys; print(json.load(open(sys.argv[1])).get('stop_threshold', 0.5))" "$MODEL/meta.json"), recorded in its meta.json
+- stop threshold: $(python3 -c "import json,sys; print(json.load(open(sys.argv[1])).get('stop_threshold', 0.5))" "$MODEL/meta.json"), revisit penalty: $(python3 -c "import json,sys; print(json.load(open(sys.argv[1])).get('revisit_penalty', 0))" "$MODEL/meta.json"), greedy: $(python3 -c "import json,sys; print(json.load(open(sys.argv[1])).get('greedy', False))" "$MODEL/meta.json"), recorded in its meta.json
 - budget: $STEPS updates through the service, $(cat "$RUN.seconds") s on the machine that ran it ($(nproc) cores)
-- chosen: $best, the best SR of the checkpoints every $CHECKPOINT_EVERY updates on the first $VAL_TASKS tasks of the validation homes (data/validation, seed 1)${STOP_THRESHOLD:+ at stop threshold $STOP_THRESHOLD}, confirmed against the model it replaced on tasks $((VAL_TASKS + 1))-$CONFIRM_TASKS there; the test split played no part
+- chosen: $best, the best SR of the checkpoints every $CHECKPOINT_EVERY updates on the first $VAL_TASKS tasks of the validation homes (data/validation, seed 1)${STOP_THRESHOLD:+ at stop threshold $STOP_THRESHOLD}${REVISIT_PENALTY:+, revisit penalty $REVISIT_PENALTY}${GREEDY:+, greedy}, confirmed against the model it replaced on tasks $((VAL_TASKS + 1))-$CONFIRM_TASKS there; the test split played no part
 MD
   else
     echo "$candidate" > "$OUT/shipped"

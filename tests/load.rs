@@ -97,6 +97,7 @@ async fn evaluate_and_watch(url: String, seed: u64) -> i32 {
             greedy: false,
             // Every episode stops at once: the load is the service's, not the model's.
             stop_threshold: Some(0.0),
+            revisit_penalty: None,
         })
         .await
         .unwrap()

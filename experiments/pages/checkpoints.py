@@ -105,19 +105,42 @@ def encoder_page(out, commit, steps, arms, encoder):
     arms_tables(out, arms, "arm")
 
 
+def acting_summary(path):
+    """How the evaluation in `path` acted ("stop threshold 0.85, revisit penalty 1, greedy"),
+    or None where the file is missing or names none of it."""
+    if not os.path.exists(path):
+        return None
+    e = load_json(path)
+    if e.get("stop_threshold") is None:
+        return None
+    parts = [f"stop threshold {e['stop_threshold']:g}"]
+    if e.get("revisit_penalty"):
+        parts.append(f"revisit penalty {e['revisit_penalty']:g}")
+    parts.append("greedy moves" if e.get("greedy") else "sampled moves")
+    return ", ".join(parts)
+
+
 def navigator_page(out, commit, steps, workers, encoder, recipe="recipes/navigator.json"):
     best = read_text(f"{out}/best")
     seconds = read_text(f"{out}/cluster.seconds")
     shipped = read_text(f"{out}/shipped")
     print("# The model made through the service\n")
-    print(f"Written by `experiments/navigator.sh` (commit {commit}). {encoder_summary(encoder)} "
-          f"Then {steps} updates of `{recipe}` with it frozen, from scratch, through "
-          f"`cluster local` with {workers} workers, {seconds} s. The chosen checkpoint is "
+    if encoder == "none":
+        trained = (f"No learned encoder (`ENCODER=none`): {steps} updates of `{recipe}` on "
+                   "the pooled grid alone")
+    else:
+        trained = (f"{encoder_summary(encoder)} Then {steps} updates of `{recipe}` with it "
+                   "frozen")
+    print(f"Written by `experiments/navigator.sh` (commit {commit}). {trained}, from scratch, "
+          f"through `cluster local` with {workers} workers, {seconds} s. The chosen checkpoint is "
           f"{best}, the best on the validation homes; the test split played no part. "
           + ("It beat the model shipped before it on the validation tasks the choice did not "
              f"see and is now {shipped}." if not shipped.endswith("/candidate") else
              "It did not beat the shipped model on the validation tasks the choice did not "
              f"see, so that model stays and this one is in {shipped}."))
+    acting = acting_summary(f"{out}/test.json")
+    if acting:
+        print(f"\nEvery evaluation below acts with {acting}.")
     print(f"\n### validation homes (seed 1), the choice\n\n{BY_DISTANCE_HEAD.format(first='checkpoint')}")
     for name, path in validation_files(f"{out}/val-"):
         print(row(name, path))

@@ -524,6 +524,20 @@ fn eval_stops(
     (json, every_episode_stops_at_once(csv))
 }
 
+/// `checkpoint export` of `checkpoint` into `out`, with `extra` flags.
+fn export_args(checkpoint: &Path, out: &Path, extra: &[&str]) -> Vec<String> {
+    let mut args = vec![
+        "checkpoint".to_string(),
+        "export".into(),
+        "--checkpoint".into(),
+        checkpoint.display().to_string(),
+        "--out".into(),
+        out.display().to_string(),
+    ];
+    args.extend(extra.iter().map(|a| a.to_string()));
+    args
+}
+
 /// A recipe's stop threshold goes with the model: every checkpoint records it, `eval` acts
 /// with it unless `--stop-threshold` says otherwise, and an export can record another.
 #[test]
@@ -562,18 +576,7 @@ fn a_recipes_stop_threshold_is_recorded_in_its_checkpoints_and_eval_acts_with_it
     assert!(!at_once, "--stop-threshold 0.99 overrides the recorded 0");
 
     // An export keeps the source's threshold, or records the one it is given.
-    let export = |out: &Path, extra: &[&str]| {
-        let mut args = vec![
-            "checkpoint".to_string(),
-            "export".into(),
-            "--checkpoint".into(),
-            checkpoint.display().to_string(),
-            "--out".into(),
-            out.display().to_string(),
-        ];
-        args.extend(extra.iter().map(|a| a.to_string()));
-        args
-    };
+    let export = |out: &Path, extra: &[&str]| export_args(&checkpoint, out, extra);
     let kept = dir.path().join("kept");
     ok(&as_refs(&export(&kept, &[])));
     assert!(
@@ -625,4 +628,94 @@ fn a_recipes_stop_threshold_is_recorded_in_its_checkpoints_and_eval_acts_with_it
     let err = fails(&as_refs(&export(&refused, &["--stop-threshold", "1"])));
     assert!(err.contains("stop_threshold"), "{err}");
     assert!(!refused.exists());
+}
+
+/// A recipe's greedy choice and revisit penalty go with the model like its threshold: every
+/// checkpoint records them, `eval` acts with them unless `--sample` or `--revisit-penalty`
+/// says otherwise, and an export can record others.
+#[test]
+fn a_recipes_greedy_choice_and_revisit_penalty_are_recorded_and_acted_on() {
+    let dir = tempfile::tempdir().unwrap();
+    tiny(&dir.path().join("bench"));
+    let data = dir.path().join("bench");
+    let d = data.to_str().unwrap();
+    let recipe = dir.path().join("greedy.json");
+    std::fs::write(
+        &recipe,
+        r#"{"preset": "tiny", "variant": "no-vg", "greedy": true, "revisit_penalty": 2.0}"#,
+    )
+    .unwrap();
+    let run = dir.path().join("run");
+    ok(&tiny_train(
+        d,
+        run.to_str().unwrap(),
+        "2",
+        &["--recipe", recipe.to_str().unwrap()],
+    ));
+    let checkpoint = run.join("checkpoints/step-0000000002");
+    let meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(checkpoint.join("meta.json")).unwrap()).unwrap();
+    assert_eq!(meta["greedy"], true, "{meta}");
+    assert_eq!(meta["revisit_penalty"], 2.0, "{meta}");
+    let csv = dir.path().join("e.csv");
+    let rows = |path: &Path| std::fs::read_to_string(path).unwrap();
+
+    let (recorded, _) = eval_stops(d, &checkpoint, &csv, &[]);
+    assert_eq!(recorded["greedy"], true, "{recorded}");
+    assert_eq!(recorded["revisit_penalty"], 2.0, "{recorded}");
+    // Greedy episodes depend on no sampling seed.
+    let seed_zero = rows(&csv);
+    eval_stops(d, &checkpoint, &csv, &["--seed", "5"]);
+    assert_eq!(rows(&csv), seed_zero, "greedy acting ignores the seed");
+    let (flagged, _) = eval_stops(
+        d,
+        &checkpoint,
+        &csv,
+        &["--sample", "--revisit-penalty", "0"],
+    );
+    assert_eq!(flagged["greedy"], false, "{flagged}");
+    assert_eq!(flagged["revisit_penalty"], 0.0, "{flagged}");
+
+    let export = |out: &Path, extra: &[&str]| export_args(&checkpoint, out, extra);
+    let sampling = dir.path().join("sampling");
+    ok(&as_refs(&export(
+        &sampling,
+        &["--greedy", "false", "--revisit-penalty", "0.5"],
+    )));
+    let (exported, _) = eval_stops(d, &sampling, &csv, &[]);
+    assert_eq!(exported["greedy"], false, "{exported}");
+    assert_eq!(exported["revisit_penalty"], 0.5, "{exported}");
+
+    // A penalty below 0 is refused, in a recipe, an export and a flag, naming the field;
+    // nothing is written.
+    let file = dir.path().join("bad.json");
+    std::fs::write(
+        &file,
+        r#"{"preset": "tiny", "variant": "no-vg", "revisit_penalty": -1.0}"#,
+    )
+    .unwrap();
+    let bad_run = dir.path().join("bad-run");
+    let err = fails(&tiny_train(
+        d,
+        bad_run.to_str().unwrap(),
+        "1",
+        &["--recipe", file.to_str().unwrap()],
+    ));
+    assert!(err.contains("revisit_penalty"), "{err}");
+    assert!(!bad_run.join("checkpoints").exists());
+    let refused = dir.path().join("refused");
+    let err = fails(&as_refs(&export(&refused, &["--revisit-penalty=-1"])));
+    assert!(err.contains("revisit_penalty"), "{err}");
+    assert!(!refused.exists());
+    let err = fails(&[
+        "eval",
+        "--checkpoint",
+        checkpoint.to_str().unwrap(),
+        "--data",
+        d,
+        "--tasks",
+        "2",
+        "--revisit-penalty=-1",
+    ]);
+    assert!(err.contains("--revisit-penalty"), "{err}");
 }

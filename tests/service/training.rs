@@ -124,6 +124,7 @@ fn two_workers_train_a_learner_and_a_checkpoint_downloads_verified() {
     let z: serde_json::Value = serde_json::from_slice(&at_zero.stdout).unwrap();
     assert_eq!(z["state"], "done", "{z}");
     assert_eq!(z["stop_threshold"], 0.0, "{z}");
+    assert_eq!(z["revisit_penalty"], 0.0, "the default penalty: {z}");
     assert_every_episode_stopped_at_once(
         &eval_url,
         z["job_id"].as_str().unwrap(),
@@ -147,6 +148,25 @@ fn two_workers_train_a_learner_and_a_checkpoint_downloads_verified() {
     assert!(!bad_threshold.status.success());
     let err = String::from_utf8_lossy(&bad_threshold.stderr);
     assert!(err.contains("stop_threshold"), "{err}");
+    let bad_penalty = Command::new(BIN)
+        .args([
+            "eval",
+            "request",
+            "--tasks",
+            "12",
+            "--revisit-penalty=-1",
+            "--evaluator",
+            &eval_url,
+        ])
+        .output()
+        .unwrap();
+    assert!(!bad_penalty.status.success());
+    let err = String::from_utf8_lossy(&bad_penalty.stderr);
+    // tonic prints INVALID_ARGUMENT as "Client specified an invalid argument".
+    assert!(
+        err.contains("invalid argument") && err.contains("revisit_penalty"),
+        "{err}"
+    );
     let bad = Command::new(BIN)
         .args([
             "eval",

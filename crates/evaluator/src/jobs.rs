@@ -307,7 +307,8 @@ impl Runner {
                 &pairs,
                 &remaining,
                 Acting::new(job.spec.seed, job.spec.greedy)
-                    .with_stop_threshold(job.spec.stop_threshold),
+                    .with_stop_threshold(job.spec.stop_threshold)
+                    .with_revisit_penalty(job.spec.revisit_penalty),
                 |results| {
                     metrics::counter!("neonav_evaluator_episodes_total")
                         .increment(results.len() as u64);

@@ -104,6 +104,7 @@ async fn follow(service: EvaluatorService, follow: Follow) {
                     seed: follow.seed,
                     greedy: false,
                     stop_threshold: follow.stop_threshold,
+                    revisit_penalty: neonav_model::acting::agent::DEFAULT_REVISIT_PENALTY,
                     run_id: c.run_id.clone(),
                     checkpoint_sha256: c.sha256.clone(),
                 };

@@ -6,7 +6,9 @@ use std::collections::BTreeMap;
 use std::time::Duration;
 
 use neonav_env::metrics::{Metrics as EpisodeMetrics, Summary};
-use neonav_model::acting::agent::{DEFAULT_STOP_THRESHOLD, check_stop_threshold};
+use neonav_model::acting::agent::{
+    DEFAULT_REVISIT_PENALTY, DEFAULT_STOP_THRESHOLD, check_revisit_penalty, check_stop_threshold,
+};
 use neonav_model::checkpoint;
 use neonav_proto::v1::evaluator_server::Evaluator;
 use neonav_proto::v1::{
@@ -71,6 +73,7 @@ pub fn evaluation(
         seed: job.spec.seed,
         greedy: job.spec.greedy,
         stop_threshold: job.spec.stop_threshold,
+        revisit_penalty: job.spec.revisit_penalty,
         state: job_state(job.state) as i32,
         episodes_done: job.episodes_done,
         episodes_total: job.episodes_total,
@@ -168,6 +171,9 @@ impl Evaluator for EvaluatorService {
         let stop_threshold = r.stop_threshold.unwrap_or(DEFAULT_STOP_THRESHOLD);
         check_stop_threshold(stop_threshold)
             .map_err(|e| Status::invalid_argument(format!("stop_threshold: {e}")))?;
+        let revisit_penalty = r.revisit_penalty.unwrap_or(DEFAULT_REVISIT_PENALTY);
+        check_revisit_penalty(revisit_penalty)
+            .map_err(|e| Status::invalid_argument(format!("revisit_penalty: {e}")))?;
         let info = self
             .resolve(if r.checkpoint.is_empty() {
                 "latest"
@@ -190,6 +196,7 @@ impl Evaluator for EvaluatorService {
                 seed: r.seed,
                 greedy: r.greedy,
                 stop_threshold,
+                revisit_penalty,
                 run_id: info.run_id,
                 checkpoint_sha256: info.sha256,
             })

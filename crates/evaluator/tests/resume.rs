@@ -43,6 +43,7 @@ fn spec(checkpoint: &str, sha: &str, tasks: u32) -> JobSpec {
         seed: 3,
         greedy: false,
         stop_threshold: neonav_model::acting::agent::DEFAULT_STOP_THRESHOLD,
+        revisit_penalty: neonav_model::acting::agent::DEFAULT_REVISIT_PENALTY,
         run_id: "run-a".into(),
         checkpoint_sha256: sha.into(),
     }

@@ -13,6 +13,7 @@ fn spec(checkpoint: &str) -> JobSpec {
         seed: 0,
         greedy: false,
         stop_threshold: neonav_model::acting::agent::DEFAULT_STOP_THRESHOLD,
+        revisit_penalty: neonav_model::acting::agent::DEFAULT_REVISIT_PENALTY,
         run_id: String::new(),
         checkpoint_sha256: String::new(),
     }
@@ -107,7 +108,7 @@ async fn listed_metrics_equal_those_of_the_stored_rows() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_store_written_before_the_stop_threshold_reads_its_jobs_at_the_default() {
+async fn a_store_written_before_the_stop_threshold_reads_its_jobs_at_the_defaults() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("results.sqlite");
     {
@@ -140,8 +141,10 @@ async fn a_store_written_before_the_stop_threshold_reads_its_jobs_at_the_default
         old.spec.stop_threshold,
         neonav_model::acting::agent::DEFAULT_STOP_THRESHOLD
     );
+    assert_eq!(old.spec.revisit_penalty, 0.0);
     let mut asked = spec("step-0000000200");
     asked.stop_threshold = 0.3;
+    asked.revisit_penalty = 1.5;
     let new = store.create(asked.clone()).await.unwrap();
     assert_eq!(new.id, "eval-000002");
     assert_eq!(new.spec, asked);

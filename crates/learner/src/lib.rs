@@ -193,8 +193,8 @@ pub async fn serve(
         run_id,
     } = start;
     tracing::info!(%run_id, resumed_from = ?checkpoint, "learner run");
-    // The run's recipe says how its checkpoints' agents stop, resumed or not.
-    trainer.stop_threshold = recipe.stop_threshold;
+    // The run's recipe says how its checkpoints' agents act, resumed or not.
+    trainer.acting = recipe.acting();
     let limits = shard_limits(&config, &network);
     let checkpoints = checkpoints_dir(&config.run);
     let (dedup, restored) =

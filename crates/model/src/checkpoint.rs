@@ -51,13 +51,64 @@ pub struct CheckpointMeta {
     /// recipe or recorded at export (absent: `DEFAULT_STOP_THRESHOLD`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub stop_threshold: Option<f32>,
+    /// The logit a move loses per earlier time the agent took it from the same panorama
+    /// (see `Agent`), from its recipe or recorded at export (absent: none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub revisit_penalty: Option<f32>,
+    /// Whether the agent takes the most likely move instead of sampling, from its recipe or
+    /// recorded at export (absent: it samples).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub greedy: Option<bool>,
 }
 
 impl CheckpointMeta {
-    /// The stop threshold the model acts with unless told otherwise.
-    pub fn acting_stop_threshold(&self) -> f32 {
-        self.stop_threshold
-            .unwrap_or(crate::acting::agent::DEFAULT_STOP_THRESHOLD)
+    /// How the model acts unless told otherwise, as recorded.
+    pub fn recorded_acting(&self) -> ActingRecord {
+        ActingRecord {
+            stop_threshold: self.stop_threshold,
+            revisit_penalty: self.revisit_penalty,
+            greedy: self.greedy,
+        }
+    }
+}
+
+/// What a checkpoint records of how its model acts (from its recipe, or set at export),
+/// each absent where the default holds: stop at `DEFAULT_STOP_THRESHOLD`, no revisit
+/// penalty, sample.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ActingRecord {
+    pub stop_threshold: Option<f32>,
+    pub revisit_penalty: Option<f32>,
+    pub greedy: Option<bool>,
+}
+
+impl ActingRecord {
+    /// The acting this record makes, defaults filled in, sampling with `seed`.
+    pub fn acting(&self, seed: u64) -> crate::acting::evaluate::Acting {
+        use crate::acting::agent::{DEFAULT_REVISIT_PENALTY, DEFAULT_STOP_THRESHOLD};
+        crate::acting::evaluate::Acting::new(seed, self.greedy.unwrap_or(false))
+            .with_stop_threshold(self.stop_threshold.unwrap_or(DEFAULT_STOP_THRESHOLD))
+            .with_revisit_penalty(self.revisit_penalty.unwrap_or(DEFAULT_REVISIT_PENALTY))
+    }
+
+    /// Each setting that is there is one an agent takes.
+    pub fn check(&self) -> Result<()> {
+        if let Some(threshold) = self.stop_threshold {
+            crate::acting::agent::check_stop_threshold(threshold)?;
+        }
+        if let Some(penalty) = self.revisit_penalty {
+            crate::acting::agent::check_revisit_penalty(penalty)?;
+        }
+        Ok(())
+    }
+
+    /// This record with `other`'s settings where `other` has them.
+    pub fn overridden_by(self, other: ActingRecord) -> ActingRecord {
+        ActingRecord {
+            stop_threshold: other.stop_threshold.or(self.stop_threshold),
+            revisit_penalty: other.revisit_penalty.or(self.revisit_penalty),
+            greedy: other.greedy.or(self.greedy),
+        }
     }
 }
 
@@ -119,7 +170,9 @@ pub fn save(
         optim: trainer.optim_config,
         files: Default::default(),
         extra,
-        stop_threshold: trainer.stop_threshold,
+        stop_threshold: trainer.acting.stop_threshold,
+        revisit_penalty: trainer.acting.revisit_penalty,
+        greedy: trainer.acting.greedy,
     };
     write_atomically(
         &final_dir,
@@ -386,7 +439,7 @@ pub fn load_trainer(dir: &Path, device: &Device) -> Result<(Trainer, CheckpointM
         loss: meta.loss.clone(),
         optim_config: meta.optim,
         device: device.clone(),
-        stop_threshold: meta.stop_threshold,
+        acting: meta.recorded_acting(),
     };
     Ok((trainer, meta))
 }
@@ -414,13 +467,11 @@ pub fn resume_matching(
 
 /// Writes the weights of the checkpoint at `src` (verified first) as a checkpoint of its
 /// own at `out`, without optimiser state; `meta.json` keeps the step, the configs, the
-/// stop threshold (`stop_threshold` replaces it) and the source's `extra`, and records
+/// stop threshold, revisit penalty and greedy choice (`acting` replaces them where set) and the source's `extra`, and records
 /// where it came from (for an export of an export, where the first came from). Written as `save` writes (see `write_atomically`), so `out` is
 /// either the whole export or absent. Refuses to replace an existing `out`.
-pub fn export_weights(src: &Path, out: &Path, stop_threshold: Option<f32>) -> Result<PathBuf> {
-    if let Some(threshold) = stop_threshold {
-        crate::acting::agent::check_stop_threshold(threshold)?;
-    }
+pub fn export_weights(src: &Path, out: &Path, acting: ActingRecord) -> Result<PathBuf> {
+    acting.check()?;
     let mut checkpoint = read_verified(src)?;
     if out.exists() {
         return Err(ModelError::Config(format!(
@@ -430,9 +481,10 @@ pub fn export_weights(src: &Path, out: &Path, stop_threshold: Option<f32>) -> Re
     }
     let weights = take_file(&mut checkpoint, src, WEIGHTS)?;
     let mut meta = checkpoint.meta;
-    if stop_threshold.is_some() {
-        meta.stop_threshold = stop_threshold;
-    }
+    let recorded = meta.recorded_acting().overridden_by(acting);
+    meta.stop_threshold = recorded.stop_threshold;
+    meta.revisit_penalty = recorded.revisit_penalty;
+    meta.greedy = recorded.greedy;
     // An export of an export keeps where the weights were trained.
     if let serde_json::Value::Object(extra) = &mut meta.extra {
         extra.entry("exported_from").or_insert_with(

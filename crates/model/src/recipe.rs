@@ -240,6 +240,15 @@ pub struct Recipe {
     /// checker that says "reached" too readily ends episodes short of the goal.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub stop_threshold: Option<f32>,
+    /// The logit a move loses per earlier time the agent took it from the same panorama
+    /// (`Agent`'s revisit penalty; absent: none), chosen on validation homes like the
+    /// threshold and recorded in every checkpoint the same way.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub revisit_penalty: Option<f32>,
+    /// Whether the trained agent takes the most likely move instead of sampling (absent:
+    /// it samples), recorded in every checkpoint.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub greedy: Option<bool>,
 }
 
 /// Where a recipe's frozen backbone comes from and its shape (checked against the file).
@@ -332,6 +341,8 @@ impl Default for Recipe {
             rate_limit: None,
             backbone: None,
             stop_threshold: None,
+            revisit_penalty: None,
+            greedy: None,
         }
     }
 }
@@ -376,6 +387,15 @@ impl Recipe {
         std::fs::write(path, text + "\n").map_err(|e| ModelError::io(path, e))
     }
 
+    /// How this recipe's trained agent acts, as its checkpoints record it.
+    pub fn acting(&self) -> crate::checkpoint::ActingRecord {
+        crate::checkpoint::ActingRecord {
+            stop_threshold: self.stop_threshold,
+            revisit_penalty: self.revisit_penalty,
+            greedy: self.greedy,
+        }
+    }
+
     /// Refuses settings no run can train with, naming the field.
     pub fn check(&self) -> Result<()> {
         self.optim.check()?;
@@ -404,14 +424,12 @@ impl Recipe {
         if let Some(limit) = &self.rate_limit {
             limit.check()?;
         }
-        if let Some(threshold) = self.stop_threshold {
-            crate::acting::agent::check_stop_threshold(threshold)?;
-            if !self.variant.target_checker() {
-                return Err(ModelError::Config(format!(
-                    "stop_threshold is the target checker's, which variant {} has not",
-                    self.variant
-                )));
-            }
+        self.acting().check()?;
+        if self.stop_threshold.is_some() && !self.variant.target_checker() {
+            return Err(ModelError::Config(format!(
+                "stop_threshold is the target checker's, which variant {} has not",
+                self.variant
+            )));
         }
         if self.backbone.is_some() && self.preset.network().pooled().is_none() {
             return Err(ModelError::Config(format!(

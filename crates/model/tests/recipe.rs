@@ -264,13 +264,13 @@ fn an_export_holds_the_weights_only_and_a_new_run_starts_from_it() {
         .unwrap();
     let out = tempfile::tempdir().unwrap();
     let export = out.path().join("model");
-    checkpoint::export_weights(&src, &export, None).unwrap();
+    checkpoint::export_weights(&src, &export, Default::default()).unwrap();
     let meta = checkpoint::verify(&export).unwrap();
     assert!(meta.files.contains_key(WEIGHTS) && !meta.files.contains_key(OPTIMIZER));
     assert!(!export.join(OPTIMIZER).exists());
     assert_eq!(meta.step, 1);
     // Exporting over an existing directory is refused.
-    assert!(checkpoint::export_weights(&src, &export, None).is_err());
+    assert!(checkpoint::export_weights(&src, &export, Default::default()).is_err());
     // The weights are the trained ones.
     let (model, _) = checkpoint::load_model(&export, &dev).unwrap();
     assert_eq!(

@@ -99,6 +99,27 @@ class BestCheckpoint(unittest.TestCase):
             self.assertEqual(row, "| a | 10 | 0.250 | 0.125 | 1.00 | 0.250 | 0.000 | 0.000 | 0.000 |")
 
 
+class ActingSummary(unittest.TestCase):
+    def write(self, folder, summary):
+        path = os.path.join(folder, "test.json")
+        with open(path, "w") as f:
+            json.dump(summary, f)
+        return path
+
+    def test_the_settings_an_evaluation_acted_with_are_named(self):
+        with tempfile.TemporaryDirectory() as folder:
+            path = self.write(folder, {"stop_threshold": 0.85, "revisit_penalty": 1.0, "greedy": True})
+            self.assertEqual(checkpoints.acting_summary(path),
+                             "stop threshold 0.85, revisit penalty 1, greedy moves")
+            path = self.write(folder, {"stop_threshold": 0.5, "revisit_penalty": 0.0, "greedy": False})
+            self.assertEqual(checkpoints.acting_summary(path), "stop threshold 0.5, sampled moves")
+
+    def test_an_evaluation_older_than_the_settings_or_missing_names_none(self):
+        with tempfile.TemporaryDirectory() as folder:
+            self.assertIsNone(checkpoints.acting_summary(self.write(folder, {"success": 0.5})))
+            self.assertIsNone(checkpoints.acting_summary(os.path.join(folder, "absent.json")))
+
+
 class CollisionCurve(unittest.TestCase):
     def curve(self, folder, summary, episodes=None):
         fixtures.write_json(f"{folder}/s.json", summary)

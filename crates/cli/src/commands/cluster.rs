@@ -108,7 +108,7 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
     // have (the cluster is dropped, stopping each), never by ending this process at once.
     let rt = runtime()?;
     let stop = stop_signal(&rt)?;
-    let stop_threshold = recipe.stop_threshold;
+    let acting = recipe.acting();
     let mut cluster = LocalCluster::start(&LocalSpec {
         data: args.data.clone(),
         train_homes: Some(args.train_homes as usize),
@@ -140,7 +140,7 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
     // process at once and leave its learner, workers and evaluator running).
     rt.block_on(async {
         tokio::select! {
-            done = train_and_evaluate(&mut cluster, &args, stop_threshold) => done,
+            done = train_and_evaluate(&mut cluster, &args, acting) => done,
             () = stop => {
                 anyhow::bail!("stopped by a signal; stopping the learner, the workers and the evaluator")
             }
@@ -153,12 +153,13 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
     Ok(())
 }
 
-/// Trains to the last step, then has the evaluator evaluate the final checkpoint at the
-/// recipe's `stop_threshold` (the evaluator's default where it has none).
+/// Trains to the last step, then has the evaluator evaluate the final checkpoint acting as
+/// the recipe says (stop threshold, revisit penalty, greedy; the evaluator's defaults
+/// where it says nothing).
 async fn train_and_evaluate(
     cluster: &mut LocalCluster,
     args: &LocalArgs,
-    stop_threshold: Option<f32>,
+    acting: neonav_model::checkpoint::ActingRecord,
 ) -> Result<()> {
     let training = Instant::now();
     let bar = progress::bar(args.steps, "train");
@@ -194,9 +195,10 @@ async fn train_and_evaluate(
             split: "test".into(),
             tasks: args.eval_tasks,
             seed: 0,
-            greedy: false,
             // As the trained checkpoint records it: the recipe's, chosen on validation homes.
-            stop_threshold,
+            greedy: acting.greedy.unwrap_or(false),
+            stop_threshold: acting.stop_threshold,
+            revisit_penalty: acting.revisit_penalty,
         }),
     )
     .await?;

@@ -15,6 +15,7 @@ use neonav_proto::v1::{
 };
 use tokio_stream::StreamExt;
 
+use crate::commands::acting::describe;
 use crate::commands::device::{DeviceKind, device};
 use crate::commands::plumbing::{
     Auth, ExampleTokenArgs, MetricsArgs, ServerTlsArgs, answered, runtime, stop_signal,
@@ -151,6 +152,10 @@ pub struct RequestArgs {
     /// this, in [0, 1) (the evaluator's default: 0.5).
     #[arg(long)]
     pub stop_threshold: Option<f32>,
+    /// Lower a move's logit by this for every time the agent took it before from the same
+    /// panorama (the evaluator's default: 0, none).
+    #[arg(long)]
+    pub revisit_penalty: Option<f32>,
     /// Follow the job to its end and print the results.
     #[arg(long)]
     pub wait: bool,
@@ -187,7 +192,7 @@ pub fn evaluation_json(e: &Evaluation, with_rows: bool) -> serde_json::Value {
         "job_id": e.job_id, "checkpoint": e.checkpoint, "step": e.step, "variant": e.variant,
         "run_id": e.run_id, "checkpoint_sha256": e.checkpoint_sha256,
         "split": e.split, "tasks": e.tasks, "seed": e.seed, "greedy": e.greedy,
-        "stop_threshold": e.stop_threshold,
+        "stop_threshold": e.stop_threshold, "revisit_penalty": e.revisit_penalty,
         "state": state_name(e.state), "episodes_done": e.episodes_done,
         "episodes_total": e.episodes_total, "error": e.error, "created": e.created,
         "overall": m(e.overall),
@@ -216,14 +221,18 @@ fn metrics_of(m: neonav_proto::v1::Metrics) -> Metrics {
 pub fn print_evaluation(e: &Evaluation) {
     let o = e.overall.unwrap_or_default();
     println!(
-        "{} {} of {} (step {}, {}), split {}, stop threshold {}: {} of {} episodes",
+        "{} {} of {} (step {}, {}), split {}, {}: {} of {} episodes",
         e.job_id,
         state_name(e.state),
         e.checkpoint,
         e.step,
         e.variant,
         e.split,
-        e.stop_threshold,
+        describe(
+            &neonav_model::acting::evaluate::Acting::new(e.seed, e.greedy)
+                .with_stop_threshold(e.stop_threshold)
+                .with_revisit_penalty(e.revisit_penalty)
+        ),
         e.episodes_done,
         e.episodes_total
     );
@@ -292,6 +301,7 @@ async fn request_remote(args: RequestArgs) -> Result<()> {
         seed: args.seed,
         greedy: args.greedy,
         stop_threshold: args.stop_threshold,
+        revisit_penalty: args.revisit_penalty,
     };
     let mut client = evaluator_client(&args.evaluator, &args.auth).await?;
     let r = answered(

@@ -1,3 +1,4 @@
+pub mod acting;
 pub mod bench;
 pub mod cluster;
 pub mod collisions;

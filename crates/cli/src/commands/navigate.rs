@@ -13,6 +13,7 @@ use neonav_env::rng::mix_seed;
 use neonav_model::acting::agent::Agent;
 use neonav_model::checkpoint;
 
+use crate::commands::acting::ActingArgs;
 use crate::commands::device::{DeviceKind, device};
 use crate::commands::train::resolve_checkpoint;
 
@@ -33,12 +34,8 @@ pub struct NavigateArgs {
     out: PathBuf,
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    #[arg(long)]
-    greedy: bool,
-    /// Stop when the target checker's probability of the goal being reached exceeds this
-    /// (default: the threshold the checkpoint records; else 0.5).
-    #[arg(long)]
-    stop_threshold: Option<f32>,
+    #[command(flatten)]
+    acting: ActingArgs,
     #[arg(long, value_enum, default_value_t = DeviceKind::Cpu)]
     device: DeviceKind,
 }
@@ -72,19 +69,15 @@ pub fn run_navigate(args: NavigateArgs) -> Result<()> {
     let dir = resolve_checkpoint(&args.checkpoint)?;
     let dev = device(args.device)?;
     let (model, meta) = checkpoint::load_model(&dir, &dev)?;
+    let acting = args.acting.resolve(args.seed, &meta)?;
     let mut agent = Agent::new(
         &model,
         &dev,
         meta.network.modality,
         mix_seed(&[args.seed, task.id as u64]),
-        args.greedy,
+        acting.greedy,
     )?;
-    agent
-        .set_stop_threshold(
-            args.stop_threshold
-                .unwrap_or_else(|| meta.acting_stop_threshold()),
-        )
-        .context("--stop-threshold")?;
+    agent.set_acting(&acting)?;
     let result = run_episode(
         scene,
         experts.target(task.target),

@@ -299,6 +299,16 @@ pub enum CheckpointCommand {
         /// with it. Default: the source's.
         #[arg(long)]
         stop_threshold: Option<f32>,
+        /// Record this revisit penalty in the export (chosen on validation homes like the
+        /// threshold: `neonav eval --revisit-penalty`); 0 turns it off. Default: the
+        /// source's.
+        #[arg(long)]
+        revisit_penalty: Option<f32>,
+        /// Record whether the agent takes the most likely move (`true`) or samples
+        /// (`false`), chosen on validation homes (`neonav eval --greedy`). Default: the
+        /// source's.
+        #[arg(long)]
+        greedy: Option<bool>,
     },
     /// Write the mean of several local checkpoints' weights (one run's, same network) as a
     /// checkpoint of its own without optimiser state: a candidate to evaluate like any
@@ -320,9 +330,16 @@ pub fn run_checkpoint(cmd: CheckpointCommand) -> Result<()> {
             checkpoint,
             out,
             stop_threshold,
+            revisit_penalty,
+            greedy,
         } => {
             let src = crate::commands::train::resolve_checkpoint(checkpoint)?;
-            let dir = neonav_model::checkpoint::export_weights(&src, out, *stop_threshold)
+            let acting = neonav_model::checkpoint::ActingRecord {
+                stop_threshold: *stop_threshold,
+                revisit_penalty: *revisit_penalty,
+                greedy: *greedy,
+            };
+            let dir = neonav_model::checkpoint::export_weights(&src, out, acting)
                 .with_context(|| format!("exporting {}", src.display()))?;
             println!("{}", dir.display());
             return Ok(());

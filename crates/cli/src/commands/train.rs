@@ -15,6 +15,7 @@ use neonav_model::checkpoint;
 use neonav_model::training::run::{TrainOptions, checkpoints_dir, train};
 use serde_json::json;
 
+use crate::commands::acting::{ActingArgs, describe};
 use crate::commands::device::{DeviceKind, device};
 use crate::commands::recipe::RecipeArgs;
 use crate::progress;
@@ -146,14 +147,8 @@ pub struct EvalArgs {
     tasks: usize,
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Take the most likely action instead of sampling.
-    #[arg(long)]
-    greedy: bool,
-    /// Stop when the target checker's probability of the goal being reached exceeds this
-    /// (default: the threshold the checkpoint records, from its recipe or its export; else
-    /// 0.5).
-    #[arg(long)]
-    stop_threshold: Option<f32>,
+    #[command(flatten)]
+    acting: ActingArgs,
     #[arg(long)]
     json: bool,
     /// Write per-episode rows (scene, task, success, spl, …) to this CSV file.
@@ -201,7 +196,7 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
              a learned policy sees nothing there"
         );
     }
-    let (label, results, stop_threshold) = match (&args.checkpoint, &args.variant) {
+    let (label, results, acting) = match (&args.checkpoint, &args.variant) {
         (Some(path), _) => evaluate_checkpoint(path, &args, &scenes, &pairs, tasks)?,
         (None, Some(v)) if v == "random" => (
             "random".to_string(),
@@ -211,19 +206,18 @@ pub fn run_eval(args: EvalArgs) -> Result<()> {
         (None, Some(v)) => bail!("--variant {v:?}: only `random` runs without a checkpoint"),
         (None, None) => bail!("pass --checkpoint PATH or --variant random"),
     };
-    report_evaluation(&args, &label, &results, stop_threshold)
+    report_evaluation(&args, &label, &results, acting)
 }
 
 /// A checkpoint's policy on `tasks`, with a progress bar: its label for the report, every
-/// episode, and the stop threshold it acted with (`--stop-threshold`, else the
-/// checkpoint's). The checkpoint must take the split's image size.
+/// episode, and how it acted (`ActingArgs::resolve`: the flags', else the checkpoint's). The checkpoint must take the split's image size.
 fn evaluate_checkpoint(
     path: &Path,
     args: &EvalArgs,
     scenes: &[Scene],
     pairs: &[(&Scene, &SceneExperts)],
     tasks: &[Task],
-) -> Result<(String, Vec<EpisodeResult>, Option<f32>)> {
+) -> Result<(String, Vec<EpisodeResult>, Option<Acting>)> {
     let dir = resolve_checkpoint(path)?;
     let dev = device(args.device)?;
     let (model, meta) =
@@ -240,11 +234,7 @@ fn evaluate_checkpoint(
             res
         );
     }
-    let stop_threshold = args
-        .stop_threshold
-        .unwrap_or_else(|| meta.acting_stop_threshold());
-    neonav_model::acting::agent::check_stop_threshold(stop_threshold)
-        .context("--stop-threshold")?;
+    let acting = args.acting.resolve(args.seed, &meta)?;
     let bar = progress::bar(tasks.len() as u64, "episodes");
     let results = evaluate_model_parallel(
         &model,
@@ -252,7 +242,7 @@ fn evaluate_checkpoint(
         meta.network.modality,
         pairs,
         tasks,
-        Acting::new(args.seed, args.greedy).with_stop_threshold(stop_threshold),
+        acting,
         |chunk| {
             bar.inc(chunk.len() as u64);
             Ok(())
@@ -260,12 +250,13 @@ fn evaluate_checkpoint(
     )?;
     bar.finish_and_clear();
     let label = format!(
-        "{} ({}, step {}, stop threshold {stop_threshold})",
+        "{} ({}, step {}, {})",
         dir.display(),
         meta.variant,
-        meta.step
+        meta.step,
+        describe(&acting)
     );
-    Ok((label, results, Some(stop_threshold)))
+    Ok((label, results, Some(acting)))
 }
 
 /// The evaluation as JSON or a table, and its episodes as CSV where asked.
@@ -273,7 +264,7 @@ fn report_evaluation(
     args: &EvalArgs,
     label: &str,
     results: &[EpisodeResult],
-    stop_threshold: Option<f32>,
+    acting: Option<Acting>,
 ) -> Result<()> {
     let summary = Summary::of(results);
     if let Some(csv) = &args.csv {
@@ -294,8 +285,11 @@ fn report_evaluation(
         let mut v = serde_json::to_value(&summary)?;
         v["policy"] = json!(label);
         v["split"] = json!(args.split);
-        // As the threshold was written (0.85), not as its f32 widens (0.8500000238…).
-        v["stop_threshold"] = json!(stop_threshold.map(|t| (f64::from(t) * 1e6).round() / 1e6));
+        // As the settings were written (0.85), not as their f32 widens (0.8500000238…).
+        let written = |x: f32| (f64::from(x) * 1e6).round() / 1e6;
+        v["stop_threshold"] = json!(acting.map(|a| written(a.stop_threshold)));
+        v["revisit_penalty"] = json!(acting.map(|a| written(a.revisit_penalty)));
+        v["greedy"] = json!(acting.map(|a| a.greedy));
         println!("{}", serde_json::to_string(&v)?);
     } else {
         println!(

@@ -57,6 +57,8 @@ pub struct JobSpec {
     pub greedy: bool,
     /// The target checker's probability above which the agent stops.
     pub stop_threshold: f32,
+    /// The logit a move loses per earlier time it was taken from the same panorama.
+    pub revisit_penalty: f32,
     /// Which weights `checkpoint` named when the job was accepted: the learner run and the
     /// SHA-256 of the checkpoint's meta.json (empty in jobs stored before they were kept).
     pub run_id: String,

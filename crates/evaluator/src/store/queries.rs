@@ -11,7 +11,7 @@ use super::schema::RESUMMARISE;
 use super::{CheckpointKey, Job, JobPage, JobSpec, JobWithRows, Row, State};
 
 /// The columns a `Job` is read from (`job_from_row`), the done count from the summaries.
-const JOB_COLUMNS: &str = "id, checkpoint, split, tasks, seed, greedy, state, step, variant, total, error, created, (SELECT COALESCE(SUM(episodes), 0) FROM scene_summaries s WHERE s.job = jobs.id) AS episodes_done, stop_threshold, run_id, checkpoint_sha256, seq";
+const JOB_COLUMNS: &str = "id, checkpoint, split, tasks, seed, greedy, state, step, variant, total, error, created, (SELECT COALESCE(SUM(episodes), 0) FROM scene_summaries s WHERE s.job = jobs.id) AS episodes_done, stop_threshold, run_id, checkpoint_sha256, seq, revisit_penalty";
 
 fn job_from_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<Job> {
     let code: i64 = r.get("state")?;
@@ -33,6 +33,7 @@ fn job_from_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<Job> {
             seed: r.get::<_, i64>("seed")? as u64,
             greedy: r.get::<_, i64>("greedy")? != 0,
             stop_threshold: r.get::<_, f64>("stop_threshold")? as f32,
+            revisit_penalty: r.get::<_, f64>("revisit_penalty")? as f32,
             run_id: r.get("run_id")?,
             checkpoint_sha256: r.get("checkpoint_sha256")?,
         },
@@ -64,8 +65,8 @@ impl Store {
             .map(|d| d.as_secs() as i64)
             .unwrap_or(0);
         self.conn.execute(
-            "INSERT INTO jobs (id, checkpoint, split, tasks, seed, greedy, state, created, stop_threshold, run_id, checkpoint_sha256) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11)",
-            params![id, spec.checkpoint, spec.split, spec.tasks, spec.seed as i64, spec.greedy as i64, State::Queued.code(), created, f64::from(spec.stop_threshold), spec.run_id, spec.checkpoint_sha256],
+            "INSERT INTO jobs (id, checkpoint, split, tasks, seed, greedy, state, created, stop_threshold, run_id, checkpoint_sha256, revisit_penalty) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12)",
+            params![id, spec.checkpoint, spec.split, spec.tasks, spec.seed as i64, spec.greedy as i64, State::Queued.code(), created, f64::from(spec.stop_threshold), spec.run_id, spec.checkpoint_sha256, f64::from(spec.revisit_penalty)],
         )?;
         self.job(&id)?.ok_or(rusqlite::Error::QueryReturnedNoRows)
     }

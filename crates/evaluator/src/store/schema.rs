@@ -73,11 +73,13 @@ pub(super) fn add_summaries(conn: &Connection) -> rusqlite::Result<()> {
 /// Columns added after the first schema (`SCHEMA`), with the definition that gives a store
 /// written before them its old behaviour (0.5 is `DEFAULT_STOP_THRESHOLD`, the only
 /// threshold there was). A new store gets them the same way.
-/// Jobs stored before the checkpoint's identity was kept read it as empty: unknown.
-const ADDED_JOB_COLUMNS: [(&str, &str); 3] = [
+/// Jobs stored before the checkpoint's identity was kept read it as empty: unknown; those
+/// stored before the revisit penalty ran without one.
+const ADDED_JOB_COLUMNS: [(&str, &str); 4] = [
     ("stop_threshold", "REAL NOT NULL DEFAULT 0.5"),
     ("run_id", "TEXT NOT NULL DEFAULT ''"),
     ("checkpoint_sha256", "TEXT NOT NULL DEFAULT ''"),
+    ("revisit_penalty", "REAL NOT NULL DEFAULT 0"),
 ];
 
 /// Adds to the `jobs` table the columns it lacks.

@@ -7,10 +7,18 @@
 //! `neonav`), sample among all seven actions. `greedy` takes the argmax instead, with the
 //! latent at the posterior mean.
 //!
+//! With a revisit penalty the agent also remembers, for the episode, which moves it took
+//! from each panorama it has seen (`visits`: known by its views' features, so identical
+//! images are one), and lowers a move's logit by the penalty for every time it was taken
+//! from the panorama in view. A reactive policy that wanders tends to come back
+//! to where it was and repeat itself; this pushes it to try what it has not, and a blocked
+//! move (the agent stays, so the panorama repeats) is not taken again and again.
+//!
 //! On the CPU (flex) a decision runs through a `DecisionPlan`, the heads packed for one-row
 //! products; elsewhere through the network's tensor operations. Both give the same numbers.
 
 use std::collections::HashMap;
+use std::hash::{Hash, Hasher};
 use std::sync::Arc;
 
 use burn::tensor::{Device, Tensor, TensorData};
@@ -20,6 +28,7 @@ use neonav_env::scene::{Modality, Scene};
 use neonav_env::{Action, NUM_ACTIONS, NUM_MOVES};
 
 use crate::acting::decision::DecisionPlan;
+use crate::acting::visits::{PanoramaDigests, VisitMemory};
 use crate::config::Fusion;
 use crate::error::{ModelError, Result};
 use crate::network::NeoNav;
@@ -28,6 +37,20 @@ use crate::training::pooled::PooledImages;
 
 /// The target checker's probability above which an agent stops, unless set otherwise.
 pub const DEFAULT_STOP_THRESHOLD: f32 = 0.5;
+
+/// The revisit penalty unless set: none, the policy as trained.
+pub const DEFAULT_REVISIT_PENALTY: f32 = 0.0;
+
+/// A revisit penalty lowers logits: finite and not negative.
+pub fn check_revisit_penalty(penalty: f32) -> Result<()> {
+    if penalty.is_finite() && penalty >= 0.0 {
+        Ok(())
+    } else {
+        Err(ModelError::Config(format!(
+            "revisit_penalty must be finite and at least 0, got {penalty}"
+        )))
+    }
+}
 
 /// A stop threshold is a probability the target checker can exceed: in [0, 1).
 pub fn check_stop_threshold(threshold: f32) -> Result<()> {
@@ -48,6 +71,8 @@ const FEATURE_BATCH: usize = 128;
 /// controller's first layer as the current view.
 struct CachedView {
     phi: Vec<f32>,
+    /// A digest of φ: the view as the visit memory knows it.
+    digest: u64,
     view_part: Vec<f32>,
     target_part: Vec<f32>,
     controller_part: Vec<f32>,
@@ -73,6 +98,10 @@ pub struct Agent<'m> {
     /// The move logits the last decision sampled from (with a target checker and not
     /// greedy); their softmax is computed only when a collector asks for it.
     move_logits: Option<[f32; NUM_MOVES]>,
+    /// Logit lowered per earlier time a move was taken from the panorama in view (0: off).
+    revisit_penalty: f32,
+    /// The moves this episode took from each panorama seen.
+    visits: VisitMemory,
 }
 
 impl<'m> Agent<'m> {
@@ -121,6 +150,8 @@ impl<'m> Agent<'m> {
             memory: None,
             pooled: HashMap::new(),
             move_logits: None,
+            revisit_penalty: DEFAULT_REVISIT_PENALTY,
+            visits: VisitMemory::default(),
         }
     }
 
@@ -138,9 +169,27 @@ impl<'m> Agent<'m> {
         self
     }
 
-    /// Forgets the recurrent state: the next decision is an episode's first.
+    /// Forgets the episode (the recurrent state and the panoramas seen): the next decision
+    /// is an episode's first.
     pub fn reset_memory(&mut self) {
         self.memory = None;
+        self.visits.clear();
+    }
+
+    /// Acts as `acting` says (greedy or not, stop threshold, revisit penalty); its seed is
+    /// left to `reseed`.
+    pub fn set_acting(&mut self, acting: &crate::acting::evaluate::Acting) -> Result<()> {
+        self.set_stop_threshold(acting.stop_threshold)?;
+        self.set_revisit_penalty(acting.revisit_penalty)?;
+        self.greedy = acting.greedy;
+        Ok(())
+    }
+
+    /// The logit a move loses per earlier time it was taken from the panorama in view.
+    pub fn set_revisit_penalty(&mut self, penalty: f32) -> Result<()> {
+        check_revisit_penalty(penalty)?;
+        self.revisit_penalty = penalty;
+        Ok(())
     }
 
     /// The target checker's probability above which the agent stops, in [0, 1).
@@ -218,10 +267,14 @@ impl<'m> Agent<'m> {
                 .map_or(0, |parts| parts.len() / chunk.len().max(1));
             for (i, &v) in chunk.iter().enumerate() {
                 let row = i * f..(i + 1) * f;
+                let phi = phis[row.clone()].to_vec();
+                let mut hasher = std::collections::hash_map::DefaultHasher::new();
+                phi.iter().for_each(|x| x.to_bits().hash(&mut hasher));
                 entry.insert(
                     v,
                     CachedView {
-                        phi: phis[row.clone()].to_vec(),
+                        digest: hasher.finish(),
+                        phi,
                         view_part: view_parts.get(row.clone()).unwrap_or_default().to_vec(),
                         target_part: target_parts.get(row.clone()).unwrap_or_default().to_vec(),
                         controller_part: controller_parts
@@ -390,7 +443,13 @@ impl<'m> Agent<'m> {
         previous: Option<Action>,
     ) -> Result<Action> {
         self.move_logits = None;
-        let (logits, stop) = self.observe(scene, panorama, target_view, previous)?;
+        let (mut logits, stop) = self.observe(scene, panorama, target_view, previous)?;
+        let seen = (self.revisit_penalty > 0.0).then(|| self.panorama_digests(scene, panorama));
+        if let Some(seen) = seen {
+            for (logit, times) in logits.iter_mut().zip(self.visits.counts(seen)) {
+                *logit -= self.revisit_penalty * f32::from(times);
+            }
+        }
         if stop.is_some() && !self.greedy {
             self.move_logits = logits.get(..NUM_MOVES).and_then(|m| m.try_into().ok());
         }
@@ -411,7 +470,17 @@ impl<'m> Agent<'m> {
         } else {
             sample_softmax(&logits[..n], &mut self.rng)
         };
-        Ok(Action::from_id(choice).unwrap_or(Action::Stop))
+        let action = Action::from_id(choice).unwrap_or(Action::Stop);
+        if let Some(seen) = seen {
+            self.visits.record(seen, action);
+        }
+        Ok(action)
+    }
+
+    /// The digests of the panorama's cached features: what the agent sees, not where it is.
+    fn panorama_digests(&self, scene: &Scene, panorama: [u32; 4]) -> PanoramaDigests {
+        let entry = &self.cache[scene.name()];
+        panorama.map(|view| entry[&view].digest)
     }
 }
 

@@ -9,17 +9,19 @@ use neonav_env::rng::mix_seed;
 use neonav_env::scene::Scene;
 use neonav_env::tasks::Task;
 
-use crate::acting::agent::{Agent, DEFAULT_STOP_THRESHOLD};
+use crate::acting::agent::{Agent, DEFAULT_REVISIT_PENALTY, DEFAULT_STOP_THRESHOLD};
 use crate::error::{ModelError, Result};
 use crate::network::NeoNav;
 
-/// How episodes pick actions: the sampling seed, argmax instead of sampling, and the
-/// target checker's probability above which the agent stops.
+/// How episodes pick actions: the sampling seed, argmax instead of sampling, the
+/// target checker's probability above which the agent stops, and the logit a move loses
+/// per earlier time it was taken from the same panorama (see `Agent`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Acting {
     pub seed: u64,
     pub greedy: bool,
     pub stop_threshold: f32,
+    pub revisit_penalty: f32,
 }
 
 impl Acting {
@@ -28,12 +30,20 @@ impl Acting {
             seed,
             greedy,
             stop_threshold: DEFAULT_STOP_THRESHOLD,
+            revisit_penalty: DEFAULT_REVISIT_PENALTY,
         }
     }
 
     pub fn with_stop_threshold(self, stop_threshold: f32) -> Self {
         Self {
             stop_threshold,
+            ..self
+        }
+    }
+
+    pub fn with_revisit_penalty(self, revisit_penalty: f32) -> Self {
+        Self {
+            revisit_penalty,
             ..self
         }
     }
@@ -67,7 +77,7 @@ fn run_tasks(
     acting: Acting,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<Vec<EpisodeResult>> {
-    agent.set_stop_threshold(acting.stop_threshold)?;
+    agent.set_acting(&acting)?;
     let mut results = Vec::with_capacity(tasks.len());
     for (i, task) in tasks.iter().enumerate() {
         let (scene, experts) = find(scenes, task)?;

@@ -103,26 +103,18 @@ pub fn checkpoints_dir(run: &Path) -> PathBuf {
     run.join("checkpoints")
 }
 
-/// Evaluates an inference copy of `model` on the first `count` tasks, stopping at
-/// `stop_threshold` (the recipe's, as `neonav eval` of its checkpoints acts).
+/// Evaluates an inference copy of `model` on the first `count` tasks, acting as `acting`
+/// says (the recipe's settings, as `neonav eval` of its checkpoints acts).
 pub fn quick_eval(
     model: &crate::NeoNav,
     device: &Device,
     modality: neonav_env::Modality,
     scenes: &[(&Scene, &SceneExperts)],
     tasks: &[Task],
-    seed: u64,
-    stop_threshold: f32,
+    acting: Acting,
 ) -> Result<Metrics> {
-    let results = evaluate_model_parallel(
-        model,
-        device,
-        modality,
-        scenes,
-        tasks,
-        Acting::new(seed, false).with_stop_threshold(stop_threshold),
-        |_| Ok(()),
-    )?;
+    let results =
+        evaluate_model_parallel(model, device, modality, scenes, tasks, acting, |_| Ok(()))?;
     Ok(Summary::of(&results).overall)
 }
 
@@ -235,10 +227,7 @@ pub fn train(
                     network.modality,
                     &test_pairs,
                     &data.eval_tasks,
-                    opts.seed,
-                    trainer
-                        .stop_threshold
-                        .unwrap_or(crate::acting::agent::DEFAULT_STOP_THRESHOLD),
+                    trainer.acting.acting(opts.seed),
                 )
             })
             .transpose()?;
@@ -373,9 +362,9 @@ fn open_trainer(opts: &TrainOptions, network: &NetworkConfig, device: &Device) -
     let recipe = &opts.recipe;
     let weights = recipe.loss_config()?;
     std::fs::create_dir_all(&opts.run).map_err(|e| ModelError::io(&opts.run, e))?;
-    // The run's recipe says how its checkpoints' agents stop, resumed or not.
+    // The run's recipe says how its checkpoints' agents act, resumed or not.
     let with_threshold = |mut trainer: Trainer| {
-        trainer.stop_threshold = recipe.stop_threshold;
+        trainer.acting = recipe.acting();
         trainer
     };
     match (

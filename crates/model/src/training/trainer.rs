@@ -226,8 +226,8 @@ pub struct Trainer {
     pub loss: LossConfig,
     pub optim_config: OptimConfig,
     pub device: Device,
-    /// The recipe's stop threshold, recorded in every checkpoint (`None`: the default).
-    pub stop_threshold: Option<f32>,
+    /// How the recipe's agent acts, recorded in every checkpoint.
+    pub acting: crate::checkpoint::ActingRecord,
 }
 
 /// What one update did.
@@ -255,7 +255,7 @@ impl Trainer {
             loss,
             optim_config,
             device: device.clone(),
-            stop_threshold: None,
+            acting: Default::default(),
         })
     }
 

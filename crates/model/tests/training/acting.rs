@@ -162,3 +162,48 @@ fn the_goal_blind_comparison_sees_a_controller_that_ignores_the_target() {
         blind.goal_blind_optimal_share
     );
 }
+
+#[test]
+fn the_revisit_penalty_makes_the_agent_try_what_it_has_not_from_a_panorama() {
+    use neonav_model::acting::agent::Agent;
+    let dev = Device::flex();
+    let (scene, _, tasks) = corridor_tasks(1);
+    let model = NetworkConfig::preset("tiny").unwrap().init(&dev).unwrap();
+    let panorama = scene.panorama(tasks[0].start).unwrap();
+    let target = scene.target(tasks[0].target).view;
+    // Greedy and never stopping, the agent standing at one panorama (as when every move is
+    // blocked) takes the same move each time, unless the penalty counts what it took. The
+    // previous action stays unset so that only the penalty changes the logits.
+    let moves = |penalty: f32, decisions: usize| {
+        let mut agent = Agent::new(&model, &dev, neonav_env::Modality::Depth, 0, true).unwrap();
+        agent.set_stop_threshold(0.999_999).unwrap();
+        agent.set_revisit_penalty(penalty).unwrap();
+        let mut taken = Vec::new();
+        for episode in 0..2 {
+            if episode > 0 {
+                agent.reset_memory();
+            }
+            for _ in 0..decisions {
+                let action = agent.decide(&scene, panorama, target, None).unwrap();
+                assert_ne!(action, Action::Stop);
+                taken.push(action);
+            }
+        }
+        taken
+    };
+    let plain = moves(0.0, 6);
+    assert!(plain[..6].windows(2).all(|w| w[0] == w[1]), "{plain:?}");
+    // A penalty larger than any gap between logits: all six moves before any repeats.
+    let penalised = moves(1e4, 6);
+    let mut first: Vec<usize> = penalised[..6].iter().map(|a| a.id()).collect();
+    first.sort_unstable();
+    assert_eq!(first, (0..6).collect::<Vec<_>>(), "{penalised:?}");
+    // A new episode forgets the panoramas seen: it starts as the first did.
+    assert_eq!(penalised[6], penalised[0]);
+    assert_eq!(penalised[6], plain[0]);
+    for bad in [-0.5, f32::NAN, f32::INFINITY] {
+        let mut agent = Agent::new(&model, &dev, neonav_env::Modality::Depth, 0, true).unwrap();
+        let err = agent.set_revisit_penalty(bad).unwrap_err().to_string();
+        assert!(err.contains("revisit_penalty"), "{err}");
+    }
+}
