@@ -538,30 +538,39 @@ fn export_args(checkpoint: &Path, out: &Path, extra: &[&str]) -> Vec<String> {
     args
 }
 
-/// A recipe's stop threshold goes with the model: every checkpoint records it, `eval` acts
-/// with it unless `--stop-threshold` says otherwise, and an export can record another.
-#[test]
-fn a_recipes_stop_threshold_is_recorded_in_its_checkpoints_and_eval_acts_with_it() {
-    let dir = tempfile::tempdir().unwrap();
-    tiny(&dir.path().join("bench"));
-    let data = dir.path().join("bench");
-    let d = data.to_str().unwrap();
-    let recipe = dir.path().join("eager.json");
-    std::fs::write(
-        &recipe,
-        r#"{"preset": "tiny", "variant": "no-vg", "stop_threshold": 0.0}"#,
-    )
-    .unwrap();
-    let run = dir.path().join("run");
+/// A tiny benchmark in `dir/bench` and 2 updates of the recipe `recipe_text` on it, in
+/// `dir/run`: the benchmark, the last checkpoint and its meta.json.
+fn two_updates_of(
+    dir: &Path,
+    recipe_text: &str,
+) -> (std::path::PathBuf, std::path::PathBuf, serde_json::Value) {
+    let data = dir.join("bench");
+    tiny(&data);
+    let recipe = dir.join("recipe.json");
+    std::fs::write(&recipe, recipe_text).unwrap();
+    let run = dir.join("run");
     ok(&tiny_train(
-        d,
+        data.to_str().unwrap(),
         run.to_str().unwrap(),
         "2",
         &["--recipe", recipe.to_str().unwrap()],
     ));
     let checkpoint = run.join("checkpoints/step-0000000002");
-    let meta: serde_json::Value =
+    let meta =
         serde_json::from_slice(&std::fs::read(checkpoint.join("meta.json")).unwrap()).unwrap();
+    (data, checkpoint, meta)
+}
+
+/// A recipe's stop threshold goes with the model: every checkpoint records it, `eval` acts
+/// with it unless `--stop-threshold` says otherwise, and an export can record another.
+#[test]
+fn a_recipes_stop_threshold_is_recorded_in_its_checkpoints_and_eval_acts_with_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let (data, checkpoint, meta) = two_updates_of(
+        dir.path(),
+        r#"{"preset": "tiny", "variant": "no-vg", "stop_threshold": 0.0}"#,
+    );
+    let d = data.to_str().unwrap();
     assert_eq!(meta["stop_threshold"], 0.0, "{meta}");
     let csv = dir.path().join("e.csv");
 
@@ -636,25 +645,11 @@ fn a_recipes_stop_threshold_is_recorded_in_its_checkpoints_and_eval_acts_with_it
 #[test]
 fn a_recipes_greedy_choice_and_revisit_penalty_are_recorded_and_acted_on() {
     let dir = tempfile::tempdir().unwrap();
-    tiny(&dir.path().join("bench"));
-    let data = dir.path().join("bench");
-    let d = data.to_str().unwrap();
-    let recipe = dir.path().join("greedy.json");
-    std::fs::write(
-        &recipe,
+    let (data, checkpoint, meta) = two_updates_of(
+        dir.path(),
         r#"{"preset": "tiny", "variant": "no-vg", "greedy": true, "revisit_penalty": 2.0}"#,
-    )
-    .unwrap();
-    let run = dir.path().join("run");
-    ok(&tiny_train(
-        d,
-        run.to_str().unwrap(),
-        "2",
-        &["--recipe", recipe.to_str().unwrap()],
-    ));
-    let checkpoint = run.join("checkpoints/step-0000000002");
-    let meta: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(checkpoint.join("meta.json")).unwrap()).unwrap();
+    );
+    let d = data.to_str().unwrap();
     assert_eq!(meta["greedy"], true, "{meta}");
     assert_eq!(meta["revisit_penalty"], 2.0, "{meta}");
     let csv = dir.path().join("e.csv");
@@ -718,4 +713,24 @@ fn a_recipes_greedy_choice_and_revisit_penalty_are_recorded_and_acted_on() {
         "--revisit-penalty=-1",
     ]);
     assert!(err.contains("--revisit-penalty"), "{err}");
+
+    // A meta.json that records a penalty no agent takes is refused as the checkpoint's.
+    let meta_path = sampling.join("meta.json");
+    let mut hostile: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&meta_path).unwrap()).unwrap();
+    hostile["revisit_penalty"] = serde_json::json!(-3.0);
+    std::fs::write(&meta_path, serde_json::to_vec(&hostile).unwrap()).unwrap();
+    let err = fails(&[
+        "eval",
+        "--checkpoint",
+        sampling.to_str().unwrap(),
+        "--data",
+        d,
+        "--tasks",
+        "2",
+    ]);
+    assert!(
+        err.contains("meta.json") && err.contains("revisit_penalty"),
+        "{err}"
+    );
 }

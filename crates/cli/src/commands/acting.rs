@@ -44,10 +44,17 @@ impl ActingArgs {
             revisit_penalty: self.revisit_penalty,
             greedy,
         };
-        let acting = meta.recorded_acting().overridden_by(flags).acting(seed);
-        check_stop_threshold(acting.stop_threshold).context("--stop-threshold")?;
-        check_revisit_penalty(acting.revisit_penalty).context("--revisit-penalty")?;
-        Ok(acting)
+        if let Some(threshold) = flags.stop_threshold {
+            check_stop_threshold(threshold).context("--stop-threshold")?;
+        }
+        if let Some(penalty) = flags.revisit_penalty {
+            check_revisit_penalty(penalty).context("--revisit-penalty")?;
+        }
+        let recorded = meta.recorded_acting();
+        recorded
+            .check()
+            .context("the checkpoint's meta.json records how its agent acts")?;
+        Ok(recorded.overridden_by(flags).acting(seed))
     }
 }
 

@@ -363,7 +363,7 @@ fn open_trainer(opts: &TrainOptions, network: &NetworkConfig, device: &Device) -
     let weights = recipe.loss_config()?;
     std::fs::create_dir_all(&opts.run).map_err(|e| ModelError::io(&opts.run, e))?;
     // The run's recipe says how its checkpoints' agents act, resumed or not.
-    let with_threshold = |mut trainer: Trainer| {
+    let with_recipes_acting = |mut trainer: Trainer| {
         trainer.acting = recipe.acting();
         trainer
     };
@@ -382,7 +382,7 @@ fn open_trainer(opts: &TrainOptions, network: &NetworkConfig, device: &Device) -
             None => recipe.fresh_trainer(network, device, opts.seed),
         },
     }
-    .map(with_threshold)
+    .map(with_recipes_acting)
 }
 
 /// Writes the trainer's checkpoint, with the recipe and the run's data and seed in its
