@@ -136,6 +136,11 @@ pub struct EpisodeResult {
     pub shortest_actions: u32,
     pub stopped: bool,
     pub final_view: u32,
+    /// The fewest actions from any view the episode stood on to the success region: 0
+    /// when it passed through the goal (and, if it failed, did not stop there). `None`
+    /// where the path is not known, as for results read back from a store.
+    #[serde(default)]
+    pub closest_actions: Option<u32>,
     pub trace: Vec<StepRecord>,
 }
 
@@ -204,6 +209,10 @@ pub fn run_episode(
     }
     let success = stopped && expert.in_success_region(view);
     let actions = trace.len() as u32;
+    let closest_actions = std::iter::once(task.start)
+        .chain(trace.iter().map(|s| s.view))
+        .filter_map(|v| expert.distance(v))
+        .min();
     let shortest = match expert.spl {
         SplPath::ToRegion => expert
             .distance(task.start)
@@ -223,6 +232,7 @@ pub fn run_episode(
         shortest_actions: shortest,
         stopped,
         final_view: view,
+        closest_actions,
         trace,
     }
 }

@@ -71,6 +71,49 @@ pub struct Summary {
     /// first; groups without tasks are left out.
     #[serde(default)]
     pub by_shortest_path: Vec<PathGroup>,
+    /// How the episodes ended; `None` where their paths are not known (results read back
+    /// from a store keep neither the path nor whether a failure stopped).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub outcomes: Option<Outcomes>,
+}
+
+/// How episodes ended, which says where a failure is to be mended: a wrong stop is the
+/// target checker's, a timeout that passed through the goal is the checker's too (it did
+/// not say "reached" there), and a timeout that never came near is the controller's.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+pub struct Outcomes {
+    pub successes: usize,
+    /// Stopped outside the success region.
+    pub wrong_stops: usize,
+    /// Ran out of actions without stopping.
+    pub timeouts: usize,
+    /// Failures (of either kind) that stood in the success region at some step.
+    pub failures_through_goal: usize,
+    /// Failures whose closest view was 1 to 3 actions from the success region.
+    pub failures_near_goal: usize,
+}
+
+impl Outcomes {
+    /// `None` unless every result knows its closest approach to the goal.
+    pub fn of(results: &[EpisodeResult]) -> Option<Outcomes> {
+        let mut o = Outcomes::default();
+        for r in results {
+            let closest = r.closest_actions?;
+            match (r.success, r.stopped) {
+                (true, _) => o.successes += 1,
+                (false, true) => o.wrong_stops += 1,
+                (false, false) => o.timeouts += 1,
+            }
+            if !r.success {
+                match closest {
+                    0 => o.failures_through_goal += 1,
+                    1..=3 => o.failures_near_goal += 1,
+                    _ => {}
+                }
+            }
+        }
+        Some(o)
+    }
 }
 
 /// Task groups by the shortest path in actions (the final stop included), with their
@@ -126,6 +169,7 @@ impl Summary {
             collision_rate_per_step: collision_curve(results),
             running_per_step: running_per_step(results),
             by_shortest_path: by_shortest_path(results),
+            outcomes: Outcomes::of(results),
         }
     }
 }

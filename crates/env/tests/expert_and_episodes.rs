@@ -2,7 +2,7 @@
 
 use neonav_env::episode::{self, EpisodeResult, OraclePolicy, Policy, StepInput, run_episode, spl};
 use neonav_env::expert::{SceneExperts, SuccessCriterion};
-use neonav_env::metrics::{Metrics, Summary};
+use neonav_env::metrics::{Metrics, Outcomes, Summary};
 use neonav_env::tasks::{SamplerConfig, Task, TaskSampler, difficulty_p};
 use neonav_env::{Action, Scene};
 
@@ -141,6 +141,54 @@ fn collisions_count_steps_and_spl_uses_actions_taken() {
 }
 
 #[test]
+fn outcomes_tell_wrong_stops_from_timeouts_and_see_a_goal_passed_by() {
+    let scene = neonav_env::testing::corridor(5);
+    let experts = SceneExperts::new(&scene, SuccessCriterion::default());
+    let e = experts.target(0);
+    // From x = 0 the success region is 3 forward moves away.
+    let play = |actions: Vec<Action>, limit: usize| {
+        run_episode(
+            &scene,
+            e,
+            &task(&scene, 0, 3),
+            &mut Scripted(actions, 0),
+            limit,
+        )
+    };
+    let success = play(vec![Action::Forward; 3], episode::MAX_ACTIONS);
+    let wrong_stop = play(vec![Action::Forward], episode::MAX_ACTIONS);
+    // Walks into the region and on to the corridor's end, never stopping.
+    let timeout = play(vec![Action::Forward; 200], 10);
+    let stayed = play(vec![Action::Left; 200], 10);
+    assert_eq!(success.closest_actions, Some(0));
+    assert_eq!(wrong_stop.closest_actions, Some(2));
+    assert_eq!(timeout.closest_actions, Some(0));
+    assert_eq!(
+        stayed.closest_actions,
+        Some(3),
+        "the start counts as visited"
+    );
+
+    let outcomes = Outcomes::of(&[success, wrong_stop, timeout.clone(), stayed]);
+    assert_eq!(
+        outcomes,
+        Some(Outcomes {
+            successes: 1,
+            wrong_stops: 1,
+            timeouts: 2,
+            failures_through_goal: 1,
+            failures_near_goal: 2,
+        })
+    );
+    // A result without its path (as read back from a store) leaves the outcomes unknown.
+    let unknown = EpisodeResult {
+        closest_actions: None,
+        ..timeout
+    };
+    assert_eq!(Outcomes::of(&[unknown]), None);
+}
+
+#[test]
 fn spl_and_success_rate_arithmetic() {
     assert_eq!(spl(true, 4, 4), 1.0);
     assert_eq!(spl(true, 4, 8), 0.5);
@@ -158,6 +206,7 @@ fn spl_and_success_rate_arithmetic() {
             shortest_actions: 1,
             stopped: true,
             final_view: 0,
+            closest_actions: Some(0),
             trace: trace
                 .into_iter()
                 .map(|collided| episode::StepRecord {

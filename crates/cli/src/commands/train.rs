@@ -299,6 +299,17 @@ fn report_evaluation(
         let per_scene = summary.per_scene.iter().map(|(s, m)| (s.as_str(), m));
         println!("{}", metrics_table(per_scene, &summary.overall));
         println!("{}", path_table(&summary));
+        if let Some(o) = summary.outcomes {
+            println!(
+                "{} successes, {} wrong stops, {} timeouts; of the failures {} passed through \
+                 the goal's success region and {} came within 3 actions of it",
+                o.successes,
+                o.wrong_stops,
+                o.timeouts,
+                o.failures_through_goal,
+                o.failures_near_goal
+            );
+        }
     }
     Ok(())
 }

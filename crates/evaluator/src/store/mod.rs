@@ -121,6 +121,7 @@ impl Row {
             shortest_actions: self.shortest,
             stopped: self.success,
             final_view: 0,
+            closest_actions: None,
             trace: Vec::new(),
         }
     }
