@@ -477,6 +477,46 @@ fn sigterm_to_cluster_local_stops_every_process_it_started() {
 }
 
 #[test]
+fn a_learner_frozen_past_the_call_deadline_does_not_end_cluster_local() {
+    use std::io::{BufRead, BufReader};
+    let dir = tempfile::tempdir().unwrap();
+    let mut cluster = endless_tiny_cluster(dir.path());
+    let stdout = cluster.stdout.take().unwrap();
+    let mut lines = BufReader::new(stdout).lines();
+    for line in lines.by_ref() {
+        if line.unwrap().starts_with("worker-1") {
+            break;
+        }
+    }
+    let learner = children_of(cluster.id())
+        .into_iter()
+        .find(|&pid| {
+            std::fs::read(format!("/proc/{pid}/cmdline"))
+                .map(|c| c.split(|&b| b == 0).nth(1) == Some(b"learner".as_slice()))
+                .unwrap_or(false)
+        })
+        .expect("a learner among the cluster's processes");
+    let signal = |name: &str| {
+        let sent = std::process::Command::new("kill")
+            .args([name, &learner.to_string()])
+            .status()
+            .unwrap();
+        assert!(sent.success(), "kill {name} {learner}");
+    };
+    // Longer than a status call's deadline: the cluster must ask again, not give up.
+    signal("-STOP");
+    std::thread::sleep(neonav_proto::CALL_DEADLINE + std::time::Duration::from_secs(4));
+    signal("-CONT");
+    std::thread::sleep(std::time::Duration::from_secs(2));
+    let exited = cluster.try_wait().unwrap();
+    assert!(
+        exited.is_none(),
+        "cluster local gave the run up while its learner was frozen: {exited:?}"
+    );
+    stop_cluster_and_find_none_left(cluster, dir.path());
+}
+
+#[test]
 fn sigterm_while_cluster_local_starts_its_services_still_stops_each_one() {
     let dir = tempfile::tempdir().unwrap();
     let cluster = endless_tiny_cluster(dir.path());

@@ -13,6 +13,11 @@ use neonav_proto::v1::{GetStatusRequest, LearnerStatus};
 use crate::error::{ClusterError, Result};
 use crate::process::{Launcher, Service};
 
+/// How long `train` goes on asking a learner that runs but does not answer its status
+/// before it gives the run up: long enough for a machine loaded by other work (a build, an
+/// evaluation) to answer again, short enough that a frozen learner ends the run.
+pub const STATUS_PATIENCE: Duration = Duration::from_secs(120);
+
 /// What to start.
 #[derive(Debug, Clone)]
 pub struct LocalSpec {
@@ -173,19 +178,40 @@ impl LocalCluster {
 
     /// Polls the learner's status every half second, handing each to `progress`, until
     /// the learner has written the checkpoint of the last update; returns the final status.
-    /// A learner that exits first is an error naming its log.
+    /// A learner that exits first is an error naming its log. One that is running but does
+    /// not answer (a machine loaded by other work can hold an answer past the call's
+    /// deadline) is asked again until `STATUS_PATIENCE` has passed without an answer.
     pub async fn train(
         &mut self,
         mut progress: impl FnMut(&LearnerStatus),
     ) -> Result<LearnerStatus> {
         let mut client = self.learner_remote().learner().await?;
         let final_id = neonav_model::checkpoint::dir_name(self.steps);
+        let mut last_answer = std::time::Instant::now();
         loop {
-            let status = neonav_proto::answered(
+            let status = match neonav_proto::answered(
                 "the learner's status",
                 client.get_status(GetStatusRequest {}),
             )
-            .await?;
+            .await
+            {
+                Ok(status) => status,
+                Err(e @ neonav_proto::CallError::NoAnswer { .. }) => {
+                    self.learner.check_running()?;
+                    let silent = last_answer.elapsed();
+                    if silent >= STATUS_PATIENCE {
+                        return Err(e.into());
+                    }
+                    tracing::warn!(
+                        silent_s = silent.as_secs(),
+                        patience_s = STATUS_PATIENCE.as_secs(),
+                        "{e}; the learner still runs, asking again"
+                    );
+                    continue;
+                }
+                Err(e) => return Err(e.into()),
+            };
+            last_answer = std::time::Instant::now();
             progress(&status);
             if status.latest_checkpoint >= final_id {
                 return Ok(status);

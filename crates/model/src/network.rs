@@ -237,20 +237,40 @@ impl NeoNav {
     }
 
     /// fc1's output per view (before its ReLU): [B, 4, F] views and [B, F] target → [B, 4, F].
+    ///
+    /// fc1 reads [view, target, …] per view; the target's rows of its weight are applied once
+    /// per sample, not once per view, which spares a sixteenth of the compare fusion's
+    /// products (and a quarter of the concatenation's) and their gradients.
     pub fn fuse_first_layer(&self, views: Tensor<3>, target: Tensor<2>) -> Tensor<3> {
         let [b, n, f] = views.dims();
-        let target = target.reshape([b, 1, f]).expand([b, n, f]);
-        let parts = match self.fusion {
-            Fusion::Concat => vec![views, target],
+        let weight = self.fuse1.weight.val();
+        let target_part = target
+            .clone()
+            .matmul(weight.clone().narrow(0, f, f))
+            .reshape([b, 1, f])
+            .expand([b, n, f]);
+        let (x, per_view_weight) = match self.fusion {
+            Fusion::Concat => (views.reshape([b * n, f]), weight.narrow(0, 0, f)),
             Fusion::Compare => {
+                let target = target.reshape([b, 1, f]).expand([b, n, f]);
                 let difference = (views.clone() - target.clone()).abs();
-                let product = views.clone() * target.clone();
-                vec![views, target, difference, product]
+                let product = views.clone() * target;
+                let x = Tensor::cat(vec![views, difference, product], 2).reshape([b * n, 3 * f]);
+                let w = Tensor::cat(
+                    vec![
+                        weight.clone().narrow(0, 0, f),
+                        weight.narrow(0, 2 * f, 2 * f),
+                    ],
+                    0,
+                );
+                (x, w)
             }
         };
-        let width = self.fusion.width() * f;
-        let x = Tensor::cat(parts, 2).reshape([b * n, width]);
-        self.fuse1.forward(x).reshape([b, n, f])
+        let out = x.matmul(per_view_weight).reshape([b, n, f]) + target_part;
+        match &self.fuse1.bias {
+            Some(bias) => out + bias.val().reshape([1, 1, f]).expand([b, n, f]),
+            None => out,
+        }
     }
 
     /// fc1 of the fusion split in its view and target halves: fc1([v, g]) = view_part(v) +

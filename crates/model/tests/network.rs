@@ -148,6 +148,66 @@ fn acting_from_cached_fusion_halves_matches_the_full_heads() {
 }
 
 #[test]
+fn the_fusions_first_layer_applies_the_target_once_as_the_whole_layer_would_per_view() {
+    use neonav_model::config::Fusion;
+    let dev = device();
+    for fusion in [Fusion::Concat, Fusion::Compare] {
+        let mut cfg = NetworkConfig::preset("tiny").unwrap();
+        cfg.fusion = Some(fusion);
+        let model = cfg.init(&dev).unwrap();
+        let f = cfg.feature;
+        let b = 3;
+        let views = Tensor::<3>::random([b, 4, f], Distribution::Default, &dev).require_grad();
+        let target = Tensor::<2>::random([b, f], Distribution::Default, &dev).require_grad();
+        let fast = model.fuse_first_layer(views.clone(), target.clone());
+        // fc1 over every view's whole input, the target's part included.
+        let expanded = target.clone().reshape([b, 1, f]).expand([b, 4, f]);
+        let mut parts = vec![views.clone(), expanded.clone()];
+        if fusion == Fusion::Compare {
+            parts.push((views.clone() - expanded.clone()).abs());
+            parts.push(views.clone() * expanded);
+        }
+        let whole = model
+            .fuse1
+            .forward(Tensor::cat(parts, 2).reshape([b * 4, fusion.width() * f]))
+            .reshape([b, 4, f]);
+        let close = |a: Vec<f32>, c: Vec<f32>, what: &str| {
+            assert_eq!(a.len(), c.len());
+            for (x, y) in a.iter().zip(&c) {
+                assert!(
+                    (x - y).abs() <= 1e-4 * (1.0 + x.abs()),
+                    "{fusion:?} {what}: {x} vs {y}"
+                );
+            }
+        };
+        close(values(fast.clone()), values(whole.clone()), "output");
+        // And the same gradients, into the inputs and into fc1's weight.
+        let weights = Tensor::<3>::random([b, 4, f], Distribution::Default, &dev);
+        let grads_fast = (fast * weights.clone()).sum().backward();
+        let grads_whole = (whole * weights).sum().backward();
+        for (name, fast, whole) in [
+            (
+                "views",
+                views.grad(&grads_fast).map(values),
+                views.grad(&grads_whole).map(values),
+            ),
+            (
+                "target",
+                target.grad(&grads_fast).map(values),
+                target.grad(&grads_whole).map(values),
+            ),
+            (
+                "fc1 weight",
+                model.fuse1.weight.val().grad(&grads_fast).map(values),
+                model.fuse1.weight.val().grad(&grads_whole).map(values),
+            ),
+        ] {
+            close(fast.expect(name), whole.expect(name), name);
+        }
+    }
+}
+
+#[test]
 fn the_paper_preset_has_the_designed_shapes() {
     let dev = Device::flex();
     let cfg = NetworkConfig::preset("paper").unwrap();
@@ -592,7 +652,7 @@ fn gradients_of(model: &neonav_model::NeoNav, cfg: &NetworkConfig) -> Vec<Option
     let batch = random_batch(cfg, 4, &dev);
     let noise = LatentNoise::draw(4, cfg.feature, &dev);
     let (out, next) = forward_batch_with(model, &batch, noise);
-    let next = model.variant.generative().then_some(next.detach());
+    let next = next.map(|n| n.detach());
     let config = neonav_model::LossConfig::reference();
     let (total, _) = loss(&config, &out, next, &batch.labels, None).unwrap();
     let grads = burn::optim::GradientsParams::from_grads(total.backward(), model);

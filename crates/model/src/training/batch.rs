@@ -23,6 +23,10 @@ pub struct Batch {
     pub views: Tensor<1, Int>,
     pub target: Tensor<1, Int>,
     pub next: Tensor<1, Int>,
+    /// Rows of `images` from this one on are needed only as next views x_{t+1}, whose
+    /// features only a generative variant's reconstruction reads: the others encode the
+    /// rows before it alone.
+    pub next_only_from: usize,
     /// One-hot previous action (zeros at an episode's first step), [B, 7].
     pub previous: Tensor<2>,
     /// One-hot label action, [B, 7].
@@ -67,6 +71,7 @@ impl Batch {
             views: self.views.clone().to_device(device),
             target: self.target.clone().to_device(device),
             next: self.next.clone().to_device(device),
+            next_only_from: self.next_only_from,
             previous: self.previous.clone().to_device(device),
             label_onehot: self.label_onehot.clone().to_device(device),
             labels: Labels {
@@ -266,14 +271,19 @@ pub fn make_batch<S: ImageSource>(
         rows: HashMap::new(),
         pixels: Vec::new(),
     };
-    let (mut views, mut target, mut next) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut views, mut target) = (Vec::new(), Vec::new());
     for s in steps {
         for &v in &s.panorama {
             views.push(table.row(s.scene, v)?);
         }
         target.push(table.row(s.scene, s.target_view)?);
-        next.push(table.row(s.scene, s.next_view)?);
     }
+    // Next views come last, so that the rows a non-generative variant encodes are a prefix.
+    let next_only_from = table.rows.len();
+    let next = steps
+        .iter()
+        .map(|s| table.row(s.scene, s.next_view))
+        .collect::<Result<Vec<_>>>()?;
     let u = table.rows.len();
     let b = steps.len();
     let ints =
@@ -287,6 +297,7 @@ pub fn make_batch<S: ImageSource>(
         views: ints(views),
         target: ints(target),
         next: ints(next),
+        next_only_from,
         previous: one_hot(steps.iter().map(|s| s.previous.map(|a| a.id())), device),
         label_onehot: one_hot(steps.iter().map(|s| Some(s.label.id())), device),
         labels: Labels {
@@ -330,6 +341,7 @@ pub fn random_batch_of_images(channels: usize, side: usize, b: usize, device: &D
         views: ints((0..4 * b64).collect()),
         target: ints((4 * b64..5 * b64).collect()),
         next: ints((5 * b64..6 * b64).collect()),
+        next_only_from: 5 * b,
         previous: one_hot((0..b).map(|i| Some((i * 3) % NUM_ACTIONS)), device),
         label_onehot: one_hot(labels.iter().map(|&l| Some(l)), device),
         labels: Labels {

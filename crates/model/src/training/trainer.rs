@@ -104,11 +104,16 @@ pub fn rmsprop(cfg: &OptimConfig) -> ModuleOptimizer {
         .init()
 }
 
-/// Forward pass of a training batch; returns the outputs and φ(x_{t+1}). A batch read as
-/// segments unrolls a recurrent state through them.
-pub fn forward_batch(model: &NeoNav, batch: &Batch) -> (Outputs, Tensor<2>) {
+/// Forward pass of a training batch; returns the outputs and, for a generative variant,
+/// φ(x_{t+1}). A batch read as segments unrolls a recurrent state through them.
+pub fn forward_batch(model: &NeoNav, batch: &Batch) -> (Outputs, Option<Tensor<2>>) {
     let device = batch.images.device();
-    let noise = LatentNoise::draw(batch.size, model.feature, &device);
+    let noise = if model.variant.generative() {
+        LatentNoise::draw(batch.size, model.feature, &device)
+    } else {
+        // Nothing samples a latent: zeros cost a fill where draws cost a generator.
+        LatentNoise::zeros(batch.size, model.feature, &device)
+    };
     forward_batch_with(model, batch, noise)
 }
 
@@ -128,6 +133,14 @@ impl LatentNoise {
         }
     }
 
+    /// No noise, for a variant without a generative module (which reads none).
+    pub fn zeros(b: usize, f: usize, device: &Device) -> Self {
+        Self {
+            posterior: Tensor::zeros([b, f], device),
+            prior: Tensor::zeros([b, f], device),
+        }
+    }
+
     pub fn to_device(&self, device: &Device) -> Self {
         Self {
             posterior: self.posterior.clone().to_device(device),
@@ -142,8 +155,14 @@ pub fn forward_batch_with(
     model: &NeoNav,
     batch: &Batch,
     noise: LatentNoise,
-) -> (Outputs, Tensor<2>) {
-    let feats = model.phi.forward(batch.images.clone());
+) -> (Outputs, Option<Tensor<2>>) {
+    let generative = model.variant.generative();
+    let images = if generative {
+        batch.images.clone()
+    } else {
+        batch.images.clone().narrow(0, 0, batch.next_only_from)
+    };
+    let feats = model.phi.forward(images);
     let f = model.feature;
     let b = batch.size;
     let views = feats
@@ -151,7 +170,7 @@ pub fn forward_batch_with(
         .select(0, batch.views.clone())
         .reshape([b, 4, f]);
     let target = feats.clone().select(0, batch.target.clone());
-    let next = feats.select(0, batch.next.clone());
+    let next = generative.then(|| feats.select(0, batch.next.clone()));
     let eps = noise.posterior;
     let label = Some((batch.label_onehot.clone(), noise.prior));
     // `Batch::in_segments` made the sequences for exactly this batch's rows.
@@ -285,11 +304,10 @@ impl Trainer {
         self.model.power_iteration();
         let (out, next) = forward_batch(&self.model, batch);
         let next = if self.loss.detach_neo_target {
-            next.detach()
+            next.map(Tensor::detach)
         } else {
             next
         };
-        let next = self.model.variant.generative().then_some(next);
         let (total, terms) = loss(&self.loss, &out, next, &batch.labels, batch.layout())?;
         let grads = total.backward();
         let mut grads = GradientsParams::from_grads(grads, &self.model);
