@@ -180,7 +180,8 @@ impl LocalCluster {
     /// the learner has written the checkpoint of the last update; returns the final status.
     /// A learner that exits first is an error naming its log. One that is running but does
     /// not answer (a machine loaded by other work can hold an answer past the call's
-    /// deadline) is asked again until `STATUS_PATIENCE` has passed without an answer.
+    /// deadline, and its connection is then dropped) is asked again until
+    /// `STATUS_PATIENCE` has passed without an answer.
     pub async fn train(
         &mut self,
         mut progress: impl FnMut(&LearnerStatus),
@@ -196,7 +197,15 @@ impl LocalCluster {
             .await
             {
                 Ok(status) => status,
-                Err(e @ neonav_proto::CallError::NoAnswer { .. }) => {
+                // A frozen learner misses the deadline, and then the keepalive drops its
+                // connection (unavailable) until the channel connects again.
+                Err(
+                    e @ (neonav_proto::CallError::NoAnswer { .. }
+                    | neonav_proto::CallError::Refused {
+                        code: tonic::Code::Unavailable,
+                        ..
+                    }),
+                ) => {
                     self.learner.check_running()?;
                     let silent = last_answer.elapsed();
                     if silent >= STATUS_PATIENCE {
@@ -207,6 +216,7 @@ impl LocalCluster {
                         patience_s = STATUS_PATIENCE.as_secs(),
                         "{e}; the learner still runs, asking again"
                     );
+                    tokio::time::sleep(Duration::from_millis(500)).await;
                     continue;
                 }
                 Err(e) => return Err(e.into()),
