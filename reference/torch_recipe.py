@@ -14,7 +14,8 @@ encoder), as `neonav bench train --recipe FILE` does: the same network, loss and
   rows weighted by the recipe's stop_weight.
 - Batch: segments × segment_len + sampled_states samples, each 6 distinct images
   (4 views, the goal, the next view) as rows of cached inputs; RMSprop with the recipe's
-  learning rate, alpha, epsilon and gradient clip (none when null).
+  learning rate, alpha, epsilon and gradient clip (none when null). `no-vg` reads no next
+  view, so neither implementation encodes those rows (neonav's batch puts them last).
 
   pip install torch
   python3 torch_recipe.py --recipe ../recipes/navigator.json --threads 2 --iters 20
@@ -52,7 +53,8 @@ class Navigator(nn.Module):
 
     def forward(self, images, views, target, prev):
         b, f = target.shape[0], self.f
-        phi = F.relu(self.fc(F.relu(self.stem(images))))
+        # The next views' rows (the last b) are not read: encode the 4 views and the goal.
+        phi = F.relu(self.fc(F.relu(self.stem(images[: 5 * b]))))
         fv = phi[views].view(b, 4, f)
         fg = phi[target][:, None].expand(b, 4, f)
         parts = [fv, fg] + ([(fv - fg).abs(), fv * fg] if self.compare else [])

@@ -642,16 +642,18 @@ impl burn::module::ModuleVisitor for GradientPresence<'_> {
     }
 }
 
-fn gradients_of(model: &neonav_model::NeoNav, cfg: &NetworkConfig) -> Vec<Option<Vec<f32>>> {
+/// Each parameter's gradient (`None`: not trained) of the reference loss on `batch` with
+/// the latent `noise`: one draw of both for every network compared, since tests running
+/// beside this one draw from the same device's generator.
+fn gradients_of(
+    model: &neonav_model::NeoNav,
+    batch: &neonav_model::training::batch::Batch,
+    noise: &neonav_model::training::trainer::LatentNoise,
+) -> Vec<Option<Vec<f32>>> {
     use burn::module::Module;
-    use neonav_model::training::batch::random_batch;
     use neonav_model::training::loss::loss;
-    use neonav_model::training::trainer::{LatentNoise, forward_batch_with};
-    let dev = device();
-    dev.seed(11);
-    let batch = random_batch(cfg, 4, &dev);
-    let noise = LatentNoise::draw(4, cfg.feature, &dev);
-    let (out, next) = forward_batch_with(model, &batch, noise);
+    use neonav_model::training::trainer::forward_batch_with;
+    let (out, next) = forward_batch_with(model, batch, noise.clone());
     let next = next.map(|n| n.detach());
     let config = neonav_model::LossConfig::reference();
     let (total, _) = loss(&config, &out, next, &batch.labels, None).unwrap();
@@ -678,8 +680,10 @@ fn a_fresh_network_trains_every_parameter_a_loaded_one_does() {
         let origin = std::path::Path::new("in memory");
         let bytes = weights_bytes(&fresh, origin).unwrap();
         let loaded = model_from_weights(&cfg, bytes, &dev, origin).unwrap();
-        let of_fresh = gradients_of(&fresh, &cfg);
-        let of_loaded = gradients_of(&loaded, &cfg);
+        let batch = neonav_model::training::batch::random_batch(&cfg, 4, &dev);
+        let noise = neonav_model::training::trainer::LatentNoise::draw(4, cfg.feature, &dev);
+        let of_fresh = gradients_of(&fresh, &batch, &noise);
+        let of_loaded = gradients_of(&loaded, &batch, &noise);
         assert_eq!(of_fresh.len(), of_loaded.len());
         let trained = of_fresh.iter().filter(|g| g.is_some()).count();
         for (i, (a, b)) in of_fresh.iter().zip(&of_loaded).enumerate() {
