@@ -624,6 +624,26 @@ fn a_recipes_stop_threshold_is_recorded_in_its_checkpoints_and_eval_acts_with_it
     assert!((flagged["stop_threshold"].as_f64().unwrap() - 0.99).abs() < 1e-6);
     assert!(!at_once, "--stop-threshold 0.99 overrides the recorded 0");
 
+    // `train`'s own evaluation after its last update acts with the recipe's threshold
+    // too: at 0 every episode stops at once and none collides; at 0.99 the same network
+    // walks and runs into walls.
+    let last_eval = |run: &Path| -> serde_json::Value {
+        let metrics = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap();
+        let last: serde_json::Value =
+            serde_json::from_str(metrics.lines().last().unwrap()).unwrap();
+        last["eval"].clone()
+    };
+    let stopping = last_eval(&dir.path().join("run"));
+    assert_eq!(stopping["collisions"], 0.0, "{stopping}");
+    let walking_dir = dir.path().join("walking");
+    std::fs::create_dir(&walking_dir).unwrap();
+    two_updates_of(
+        &walking_dir,
+        r#"{"preset": "tiny", "variant": "no-vg", "stop_threshold": 0.99}"#,
+    );
+    let walking = last_eval(&walking_dir.join("run"));
+    assert!(walking["collisions"].as_f64().unwrap() > 0.0, "{walking}");
+
     // An export keeps the source's threshold, or records the one it is given.
     let export = |out: &Path, extra: &[&str]| export_args(&checkpoint, out, extra);
     let kept = dir.path().join("kept");
