@@ -404,6 +404,23 @@ fn endless_tiny_cluster(dir: &std::path::Path) -> std::process::Child {
         .unwrap()
 }
 
+/// Reads the cluster's output up to the worker's line, printed once the learner, the
+/// evaluator and the worker run; the rest of the output, to keep open while the cluster
+/// runs (it would fail on a closed pipe at its next line).
+fn wait_until_every_service_runs(
+    cluster: &mut std::process::Child,
+) -> std::io::Lines<std::io::BufReader<std::process::ChildStdout>> {
+    use std::io::BufRead;
+    let stdout = cluster.stdout.take().unwrap();
+    let mut lines = std::io::BufReader::new(stdout).lines();
+    for line in lines.by_ref() {
+        if line.unwrap().starts_with("worker-1") {
+            break;
+        }
+    }
+    lines
+}
+
 /// Running processes whose command line names `dir`: whatever a cluster there started,
 /// found even after its parent is gone (orphans are no one's children any more).
 fn processes_naming(dir: &std::path::Path) -> Vec<u32> {
@@ -456,17 +473,9 @@ fn stop_cluster_and_find_none_left(mut cluster: std::process::Child, dir: &std::
 
 #[test]
 fn sigterm_to_cluster_local_stops_every_process_it_started() {
-    use std::io::{BufRead, BufReader};
     let dir = tempfile::tempdir().unwrap();
     let mut cluster = endless_tiny_cluster(dir.path());
-    // The worker's line is printed once the learner, the evaluator and the worker run.
-    let stdout = cluster.stdout.take().unwrap();
-    let mut lines = BufReader::new(stdout).lines();
-    for line in lines.by_ref() {
-        if line.unwrap().starts_with("worker-1") {
-            break;
-        }
-    }
+    let _output = wait_until_every_service_runs(&mut cluster);
     let children = children_of(cluster.id());
     assert_eq!(
         children.len(),
@@ -478,16 +487,9 @@ fn sigterm_to_cluster_local_stops_every_process_it_started() {
 
 #[test]
 fn a_learner_frozen_past_the_call_deadline_does_not_end_cluster_local() {
-    use std::io::{BufRead, BufReader};
     let dir = tempfile::tempdir().unwrap();
     let mut cluster = endless_tiny_cluster(dir.path());
-    let stdout = cluster.stdout.take().unwrap();
-    let mut lines = BufReader::new(stdout).lines();
-    for line in lines.by_ref() {
-        if line.unwrap().starts_with("worker-1") {
-            break;
-        }
-    }
+    let _output = wait_until_every_service_runs(&mut cluster);
     let learner = children_of(cluster.id())
         .into_iter()
         .find(|&pid| {

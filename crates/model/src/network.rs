@@ -243,34 +243,30 @@ impl NeoNav {
     /// products (and a quarter of the concatenation's) and their gradients.
     pub fn fuse_first_layer(&self, views: Tensor<3>, target: Tensor<2>) -> Tensor<3> {
         let [b, n, f] = views.dims();
-        let weight = self.fuse1.weight.val();
-        let target_part = target
-            .clone()
-            .matmul(weight.clone().narrow(0, f, f))
+        let target_part = self
+            .fuse_target_part(target.clone())
             .reshape([b, 1, f])
             .expand([b, n, f]);
-        let (x, per_view_weight) = match self.fusion {
-            Fusion::Concat => (views.reshape([b * n, f]), weight.narrow(0, 0, f)),
+        let view_part = match self.fusion {
+            Fusion::Concat => self.fuse_view_part(views.reshape([b * n, f])),
             Fusion::Compare => {
                 let target = target.reshape([b, 1, f]).expand([b, n, f]);
                 let difference = (views.clone() - target.clone()).abs();
                 let product = views.clone() * target;
                 let x = Tensor::cat(vec![views, difference, product], 2).reshape([b * n, 3 * f]);
-                let w = Tensor::cat(
+                // fc1's rows for the view, the difference and the product: all but the goal's.
+                let weight = self.fuse1.weight.val();
+                let rows = Tensor::cat(
                     vec![
                         weight.clone().narrow(0, 0, f),
                         weight.narrow(0, 2 * f, 2 * f),
                     ],
                     0,
                 );
-                (x, w)
+                self.with_fuse1_bias(x.matmul(rows))
             }
         };
-        let out = x.matmul(per_view_weight).reshape([b, n, f]) + target_part;
-        match &self.fuse1.bias {
-            Some(bias) => out + bias.val().reshape([1, 1, f]).expand([b, n, f]),
-            None => out,
-        }
+        view_part.reshape([b, n, f]) + target_part
     }
 
     /// fc1 of the fusion split in its view and target halves: fc1([v, g]) = view_part(v) +
@@ -279,7 +275,11 @@ impl NeoNav {
     pub fn fuse_view_part(&self, views: Tensor<2>) -> Tensor<2> {
         let f = self.feature;
         let weight = self.fuse1.weight.val().narrow(0, 0, f);
-        let out = views.matmul(weight);
+        self.with_fuse1_bias(views.matmul(weight))
+    }
+
+    /// `out` [N, F] plus fc1's bias, where it has one.
+    fn with_fuse1_bias(&self, out: Tensor<2>) -> Tensor<2> {
         match &self.fuse1.bias {
             Some(bias) => out + bias.val().unsqueeze(),
             None => out,
