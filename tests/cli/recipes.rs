@@ -377,10 +377,22 @@ fn running(pid: u32) -> bool {
         .unwrap_or(false)
 }
 
-/// `cluster local` on the tiny preset for a million updates: it runs until stopped.
+/// `cluster local` on the tiny preset for a million updates (it runs until stopped), its
+/// output piped and its log dropped.
 fn endless_tiny_cluster(dir: &std::path::Path) -> std::process::Child {
+    tiny_cluster_command(dir)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+/// `cluster local` of the tiny benchmark in `dir` (generated here) for far more updates
+/// than a test waits for: it runs until it is stopped.
+fn tiny_cluster_command(dir: &std::path::Path) -> std::process::Command {
     tiny(dir);
-    std::process::Command::new(env!("CARGO_BIN_EXE_neonav"))
+    let mut command = std::process::Command::new(env!("CARGO_BIN_EXE_neonav"));
+    command
         .args([
             "cluster",
             "local",
@@ -397,11 +409,29 @@ fn endless_tiny_cluster(dir: &std::path::Path) -> std::process::Child {
             "--preset",
             "tiny-pooled",
         ])
-        .env("NEONAV_LOG", "warn")
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap()
+        .env("NEONAV_LOG", "warn");
+    command
+}
+
+/// The learner among the processes `cluster local` started.
+fn learner_of(cluster: &std::process::Child) -> u32 {
+    children_of(cluster.id())
+        .into_iter()
+        .find(|&pid| {
+            std::fs::read(format!("/proc/{pid}/cmdline"))
+                .map(|c| c.split(|&b| b == 0).nth(1) == Some(b"learner".as_slice()))
+                .unwrap_or(false)
+        })
+        .expect("a learner among the cluster's processes")
+}
+
+/// `kill SIGNAL pid`, which must be delivered.
+fn signal(pid: u32, name: &str) {
+    let sent = std::process::Command::new("kill")
+        .args([name, &pid.to_string()])
+        .status()
+        .unwrap();
+    assert!(sent.success(), "kill {name} {pid}");
 }
 
 /// Reads the cluster's output up to the worker's line, printed once the learner, the
@@ -490,25 +520,11 @@ fn a_learner_frozen_past_the_call_deadline_does_not_end_cluster_local() {
     let dir = tempfile::tempdir().unwrap();
     let mut cluster = endless_tiny_cluster(dir.path());
     let _output = wait_until_every_service_runs(&mut cluster);
-    let learner = children_of(cluster.id())
-        .into_iter()
-        .find(|&pid| {
-            std::fs::read(format!("/proc/{pid}/cmdline"))
-                .map(|c| c.split(|&b| b == 0).nth(1) == Some(b"learner".as_slice()))
-                .unwrap_or(false)
-        })
-        .expect("a learner among the cluster's processes");
-    let signal = |name: &str| {
-        let sent = std::process::Command::new("kill")
-            .args([name, &learner.to_string()])
-            .status()
-            .unwrap();
-        assert!(sent.success(), "kill {name} {learner}");
-    };
+    let learner = learner_of(&cluster);
     // Longer than a status call's deadline: the cluster must ask again, not give up.
-    signal("-STOP");
+    signal(learner, "-STOP");
     std::thread::sleep(neonav_proto::CALL_DEADLINE + std::time::Duration::from_secs(4));
-    signal("-CONT");
+    signal(learner, "-CONT");
     std::thread::sleep(std::time::Duration::from_secs(2));
     let exited = cluster.try_wait().unwrap();
     assert!(
@@ -516,6 +532,55 @@ fn a_learner_frozen_past_the_call_deadline_does_not_end_cluster_local() {
         "cluster local gave the run up while its learner was frozen: {exited:?}"
     );
     stop_cluster_and_find_none_left(cluster, dir.path());
+}
+
+#[test]
+fn a_learner_frozen_past_the_status_patience_ends_cluster_local_with_its_reason() {
+    let dir = tempfile::tempdir().unwrap();
+    let stderr = dir.path().join("cluster.stderr");
+    let mut cluster = tiny_cluster_command(dir.path())
+        .args(["--status-patience", "2"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::fs::File::create(&stderr).unwrap())
+        .spawn()
+        .unwrap();
+    let _output = wait_until_every_service_runs(&mut cluster);
+    let learner = learner_of(&cluster);
+    signal(learner, "-STOP");
+    // The first unanswered call takes its deadline, the patience runs out after it, and
+    // the frozen learner gets the stop grace before it is killed.
+    let deadline = std::time::Instant::now()
+        + neonav_proto::CALL_DEADLINE
+        + std::time::Duration::from_secs(60);
+    let exited = loop {
+        if let Some(status) = cluster.try_wait().unwrap() {
+            break Some(status);
+        }
+        if std::time::Instant::now() >= deadline {
+            break None;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    };
+    // A learner still frozen would outlive the test otherwise.
+    let _ = std::process::Command::new("kill")
+        .args(["-CONT", &learner.to_string()])
+        .stderr(std::process::Stdio::null())
+        .status();
+    let Some(status) = exited else {
+        stop_cluster_and_find_none_left(cluster, dir.path());
+        panic!("cluster local went on past its status patience with a frozen learner");
+    };
+    assert!(!status.success(), "a run given up is not a finished one");
+    let said = std::fs::read_to_string(&stderr).unwrap();
+    assert!(
+        said.contains("has not answered its status") && said.contains("learner.log"),
+        "the reason, naming the learner's log: {said}"
+    );
+    let left = processes_naming(dir.path());
+    assert!(
+        left.is_empty(),
+        "still running after the cluster gave up: {left:?}"
+    );
 }
 
 #[test]

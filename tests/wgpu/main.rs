@@ -199,7 +199,7 @@ fn forward_and_backward(
     noise: LatentNoise,
 ) -> Pass {
     let (out, next) = forward_batch_with(model, batch, noise);
-    let next = model.variant.generative().then_some(next.detach());
+    let next = next.map(Tensor::detach);
     let (total, terms) =
         loss(loss_config, &out, next, &batch.labels, batch.layout()).expect("the loss forms");
     let outputs = heads(&out)

@@ -22,6 +22,16 @@ pub enum ClusterError {
         status: std::process::ExitStatus,
         log: PathBuf,
     },
+    #[error(
+        "the learner still runs but has not answered its status for {silent_s} s, so the run \
+         is given up (a machine this loaded needs a longer --status-patience); see {}: {source}",
+        log.display()
+    )]
+    LearnerSilent {
+        silent_s: u64,
+        log: PathBuf,
+        source: neonav_proto::CallError,
+    },
     #[error("{0}")]
     Invalid(String),
     #[error(transparent)]

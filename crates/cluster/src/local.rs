@@ -14,8 +14,9 @@ use crate::error::{ClusterError, Result};
 use crate::process::{Launcher, Service};
 
 /// How long `train` goes on asking a learner that runs but does not answer its status
-/// before it gives the run up: long enough for a machine loaded by other work (a build, an
-/// evaluation) to answer again, short enough that a frozen learner ends the run.
+/// before it gives the run up, unless the spec says otherwise: long enough for a machine
+/// loaded by other work (a build, an evaluation) to answer again, short enough that a
+/// frozen learner ends the run.
 pub const STATUS_PATIENCE: Duration = Duration::from_secs(120);
 
 /// What to start.
@@ -47,6 +48,9 @@ pub struct LocalSpec {
     pub learner_device: Option<String>,
     /// Every process requires (and sends) this token.
     pub token: Option<String>,
+    /// How long a learner that runs may leave its status unanswered before the run is
+    /// given up (`STATUS_PATIENCE` unless a caller knows its machine better).
+    pub status_patience: Duration,
 }
 
 /// The running processes.
@@ -59,6 +63,7 @@ pub struct LocalCluster {
     pub evaluator_url: String,
     pub steps: u64,
     token: Option<String>,
+    status_patience: Duration,
 }
 
 fn s(v: impl ToString) -> String {
@@ -162,6 +167,7 @@ impl LocalCluster {
             evaluator_url,
             steps: spec.steps,
             token: spec.token.clone(),
+            status_patience: spec.status_patience,
         })
     }
 
@@ -181,7 +187,7 @@ impl LocalCluster {
     /// A learner that exits first is an error naming its log. One that is running but does
     /// not answer (a machine loaded by other work can hold an answer past the call's
     /// deadline, and its connection is then dropped) is asked again until
-    /// `STATUS_PATIENCE` has passed without an answer.
+    /// the spec's status patience has passed without an answer.
     pub async fn train(
         &mut self,
         mut progress: impl FnMut(&LearnerStatus),
@@ -208,12 +214,16 @@ impl LocalCluster {
                 ) => {
                     self.learner.check_running()?;
                     let silent = last_answer.elapsed();
-                    if silent >= STATUS_PATIENCE {
-                        return Err(e.into());
+                    if silent >= self.status_patience {
+                        return Err(ClusterError::LearnerSilent {
+                            silent_s: silent.as_secs(),
+                            log: self.learner.log().to_path_buf(),
+                            source: e,
+                        });
                     }
                     tracing::warn!(
                         silent_s = silent.as_secs(),
-                        patience_s = STATUS_PATIENCE.as_secs(),
+                        patience_s = self.status_patience.as_secs(),
                         "{e}; the learner still runs, asking again"
                     );
                     tokio::time::sleep(Duration::from_millis(500)).await;

@@ -4,7 +4,7 @@
 //! (SIGTERM, then killed) when the command ends, whichever way.
 
 use std::path::{Path, PathBuf};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
@@ -65,6 +65,12 @@ pub struct LocalArgs {
     /// build with `--features wgpu`. Workers and the evaluator act on the CPU.
     #[arg(long, value_enum, default_value_t = DeviceKind::Cpu)]
     device: DeviceKind,
+    /// Seconds a learner that runs may leave its status unanswered before the run is given
+    /// up: a machine loaded by other work (builds, a second run) can hold its answers for a
+    /// while, a frozen learner never answers.
+    #[arg(long, default_value_t = neonav_cluster::local::STATUS_PATIENCE.as_secs(),
+          value_parser = clap::value_parser!(u64).range(1..))]
+    status_patience: u64,
     /// Test tasks in the final evaluation (300: one standard error about 0.027 at SR 0.3).
     #[arg(long, default_value_t = 300)]
     eval_tasks: u32,
@@ -122,6 +128,7 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
         init_from: args.init_from.clone(),
         learner_device: (args.device != DeviceKind::Cpu).then(|| args.device.name().into()),
         token: args.auth.token.clone(),
+        status_patience: Duration::from_secs(args.status_patience),
     })?;
     for service in cluster.services() {
         match service.url() {
