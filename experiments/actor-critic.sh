@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # On-policy fine-tuning through the service, with and without the actor-critic term.
 #
-# Both arms start from the shipped imitation model (models/navigator, made by
-# experiments/transfer.sh) and train through `neonav cluster local`: a learner, WORKERS
+# Both arms start from the reactive imitation model of the transfer recipe (START, by
+# default what experiments/transfer.sh leaves in runs/transfer/navigator; it was the shipped
+# model when these runs were made) and train through `neonav cluster local`: a learner, WORKERS
 # workers acting with the newest policy on HOMES training homes, and an evaluator. Each
 # update is 8 rollout segments of 16 steps (episodes continued across updates), labelled
 # by the expert (DAgger; the expert's share of executed actions falls from 0.25 to 0 over
@@ -31,7 +32,7 @@ VAL_TASKS=${VAL_TASKS:-300}
 TEST_TASKS=${TEST_TASKS:-1000}
 FRESH_TASKS=${FRESH_TASKS:-500}
 ARMS=${ARMS:-actor-critic dagger}
-START=${START:-models/navigator}
+START=${START:-runs/transfer/navigator}
 OUT=${OUT:-runs/actor-critic}
 DOC=${DOC:-docs/actor-critic.md}
 FRESH_DATA=${FRESH_DATA:-data/fresh}

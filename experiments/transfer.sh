@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# The transfer recipe end to end, and the model shipped in models/navigator.
+# The transfer recipe end to end: the reactive model that was shipped in models/navigator
+# until the memory recipe with the learned encoder replaced it (models/navigator.md).
 #
 # Trains `no-vg` with the pooled encoder (every RGB-D channel averaged to 8×8, then two
 # learned layers), the comparison fusion and expert-labelled states sampled around the goals
@@ -22,7 +23,7 @@ VAL_TASKS=${VAL_TASKS:-300}
 TEST_TASKS=${TEST_TASKS:-1000}
 SEED=${SEED:-0}
 OUT=${OUT:-runs/transfer}
-MODEL=${MODEL:-models/navigator}
+MODEL=${MODEL:-$OUT/navigator}
 DOC=${DOC:-docs/transfer.md}
 TRAIN_DATA=data/homes$HOMES
 VAL_DATA=data/validation

@@ -213,7 +213,13 @@ pub async fn serve(
     )
     .map(|cache| Dataset::open(&config.data).map(|dataset| (cache, dataset)))
     .transpose()?;
-    let (status_tx, status_rx) = watch::channel(TrainerStatus::default());
+    // Known before the trainer thread runs: a status asked for before its first report
+    // still names the checkpoint the run resumed from.
+    let (status_tx, status_rx) = watch::channel(TrainerStatus {
+        step: trainer.step,
+        latest_checkpoint: checkpoint.clone(),
+        ..Default::default()
+    });
     let stop = Arc::new(AtomicBool::new(false));
     let (closing_tx, closing) = watch::channel(false);
     let final_status = status_rx.clone();

@@ -396,11 +396,16 @@ fn a_recipe_file_names_only_what_it_changes_and_unknown_fields_are_refused() {
 #[test]
 fn the_shipped_model_was_trained_with_the_shipped_recipe() {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
-    let recipe = Recipe::load(&root.join("recipes/transfer.json")).unwrap();
     assert_eq!(
         Recipe::transfer().unwrap(),
-        recipe,
+        Recipe::load(&root.join("recipes/transfer.json")).unwrap(),
         "the binary holds the file"
+    );
+    // models/navigator.md: the memory recipe with the shipped encoder.
+    let recipe = Recipe::load(&root.join("recipes/memory-encoder.json")).unwrap();
+    assert_eq!(
+        recipe.backbone.as_ref().map(|b| b.weights.as_str()),
+        Some("models/encoder")
     );
     let paper = Recipe::load(&root.join("recipes/paper.json")).unwrap();
     assert_eq!(
