@@ -40,6 +40,12 @@ NOISY_DATA=${NOISY_DATA:-data/fresh-noise}
 STAGES=${STAGES:-train page}
 source experiments/common.sh
 case " $STAGES " in *" train "*)
+  if [ ! -f "$START/meta.json" ]; then
+    echo "START=$START is not a checkpoint: run experiments/transfer.sh first, or name a model of recipes/actor-critic.json's network (the reactive transfer recipe)" >&2
+    exit 2
+  fi
+esac
+case " $STAGES " in *" train "*)
 use_binary
 ensure_datasets "$HOMES"
 ensure_fresh_homes

@@ -213,11 +213,11 @@ pub async fn serve(
     )
     .map(|cache| Dataset::open(&config.data).map(|dataset| (cache, dataset)))
     .transpose()?;
-    // Known before the trainer thread runs: a status asked for before its first report
-    // still names the checkpoint the run resumed from.
+    // Known before the trainer thread runs, which starts from it: a status asked for
+    // before its first report still names the checkpoint the run resumed from.
     let (status_tx, status_rx) = watch::channel(TrainerStatus {
         step: trainer.step,
-        latest_checkpoint: checkpoint.clone(),
+        latest_checkpoint: checkpoint,
         ..Default::default()
     });
     let stop = Arc::new(AtomicBool::new(false));
@@ -243,7 +243,6 @@ pub async fn serve(
     let thread = TrainerThread {
         trainer,
         run_id,
-        latest_checkpoint: checkpoint,
         recipe: recipe.clone(),
         checkpoints,
         settings: config.trainer,

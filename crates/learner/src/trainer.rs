@@ -126,8 +126,6 @@ pub struct TrainerThread {
     pub trainer: Trainer,
     /// The run's id, kept in every checkpoint (`listing::RUN_ID_KEY`).
     pub run_id: String,
-    /// The checkpoint the trainer was restored from, if any.
-    pub latest_checkpoint: Option<String>,
     /// What the run learns; every checkpoint keeps it.
     pub recipe: Recipe,
     pub checkpoints: PathBuf,
@@ -192,12 +190,8 @@ impl TrainerThread {
     }
 
     fn run(mut self) -> Result<()> {
-        let mut status = TrainerStatus {
-            step: self.trainer.step,
-            latest_checkpoint: self.latest_checkpoint.clone(),
-            ..Default::default()
-        };
-        self.status.send_replace(status.clone());
+        // The channel starts with the resumed step and checkpoint (`serve`).
+        let mut status = self.status.borrow().clone();
         let modality = self.trainer.network.modality;
         let memory_width = self.trainer.network.memory_width();
         let burn_in = self.recipe.rollout.burn_in;

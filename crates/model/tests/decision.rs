@@ -51,9 +51,21 @@ fn compare(model: &NeoNav, dev: &Device, previous: Option<usize>) {
     );
 }
 
+/// Seeds the backend's generator and holds it while the caller draws. The same weights and
+/// inputs every run: unseeded, about one run in thirty landed a sum of hundreds of products
+/// just past the tolerance, a failure no one could reproduce. The generator is one for the
+/// process and these tests run on threads side by side, hence the lock.
+fn seeded(dev: &Device, seed: u64) -> std::sync::MutexGuard<'static, ()> {
+    static GENERATOR: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let held = GENERATOR.lock().unwrap_or_else(|e| e.into_inner());
+    dev.seed(seed);
+    held
+}
+
 #[test]
 fn the_plan_decides_as_the_heads_do_for_every_variant() {
     let dev = Device::flex();
+    let _draws = seeded(&dev, 0);
     // 16: every layer on one thread; 192: the posterior's and the target checker's first
     // layers (768 × 384) split over the threads.
     for feature in [16, 192] {
@@ -88,6 +100,7 @@ fn assert_same_head(planned: Option<Vec<f32>>, reference: Option<Tensor<2>>, wha
 #[test]
 fn a_decision_from_features_gives_what_every_head_gives() {
     let dev = Device::flex();
+    let _draws = seeded(&dev, 1);
     for feature in [16, 192] {
         for variant in Variant::ALL.into_iter().filter(|v| *v != Variant::Random) {
             let cfg = NetworkConfig::preset("tiny")
@@ -140,6 +153,7 @@ fn a_decision_from_features_gives_what_every_head_gives() {
 #[test]
 fn a_decision_with_inputs_of_the_wrong_size_is_refused() {
     let dev = Device::flex();
+    let _draws = seeded(&dev, 2);
     let model = NetworkConfig::preset("tiny").unwrap().init(&dev).unwrap();
     let plan = DecisionPlan::new(&model).unwrap();
     let f = model.feature;
@@ -169,6 +183,7 @@ fn a_decision_with_inputs_of_the_wrong_size_is_refused() {
 #[test]
 fn an_agent_plans_on_flex_and_nowhere_else() {
     let dev = Device::flex();
+    let _draws = seeded(&dev, 3);
     let model = NetworkConfig::preset("tiny").unwrap().init(&dev).unwrap();
     assert!(Agent::plan_for(&model, &dev).unwrap().is_some());
     // A training run's inference device is its autodiff device without autodiff.
