@@ -23,7 +23,9 @@
 # STOP_THRESHOLD the stop threshold every checkpoint is evaluated at and the export records
 # (empty: each checkpoint's own, its recipe's); REVISIT_PENALTY likewise the revisit penalty
 # (`neonav eval --revisit-penalty`; empty: each checkpoint's own); GREEDY=1 acts greedily
-# (`--greedy`) in every evaluation and records it in the export; REPLAY_MB the learner's replay in MiB; ENCODER=none trains the recipe on the pooled grid
+# (`--greedy`) in every evaluation and records it in the export; REPLAY_MB the learner's replay in MiB;
+# POLICY_EVERY how many updates apart the learner publishes its weights; ENCODER=models/encoder
+# trains with the shipped CNN (no pre-training: leave pretrain out of STAGES); ENCODER=none trains the recipe on the pooled grid
 # alone (no CNN: nothing is pre-trained, and ENCODER_MODEL is left as it is when it ships).
 # BIN and COMMIT as experiments/common.sh says.
 set -euo pipefail
@@ -37,6 +39,8 @@ CHECKPOINT_EVERY=${CHECKPOINT_EVERY:-2000}
 WORKERS=${WORKERS:-2}
 # The learner's replay in MiB (empty: the learner's 512). Smaller holds fresher steps.
 REPLAY_MB=${REPLAY_MB:-}
+# The learner publishes its weights every this many updates (empty: the learner's 5).
+POLICY_EVERY=${POLICY_EVERY:-}
 VAL_TASKS=${VAL_TASKS:-300}
 # The validation tasks up to this one that the choice did not see confirm it against MODEL.
 CONFIRM_TASKS=${CONFIRM_TASKS:-500}
@@ -80,7 +84,7 @@ case " $STAGES " in *" train "*)
   "$BIN" cluster local --data "data/homes$HOMES" --run "$RUN" --recipe "$RECIPE_FILE" \
     "${BACKBONE_FLAG[@]}" --steps "$STEPS" --workers "$WORKERS" \
     --checkpoint-every "$CHECKPOINT_EVERY" --keep-checkpoints 1000 --eval-tasks 100 \
-    ${REPLAY_MB:+--replay-mb "$REPLAY_MB"} \
+    ${REPLAY_MB:+--replay-mb "$REPLAY_MB"} ${POLICY_EVERY:+--policy-every "$POLICY_EVERY"} \
     | tee "$RUN.out"
   echo $(( $(date +%s) - start )) > "$RUN.seconds"
 esac
@@ -128,7 +132,8 @@ PY
   then
     rm -rf "${MODEL:?}"
     cp -r "$candidate" "$MODEL"
-    if [ "$ENCODER" != none ]; then
+    # An ENCODER that already is ENCODER_MODEL (a run reusing the shipped CNN) stays.
+    if [ "$ENCODER" != none ] && [ "$(realpath "$ENCODER")" != "$(realpath -m "$ENCODER_MODEL")" ]; then
       rm -rf "${ENCODER_MODEL:?}"
       mkdir -p "$ENCODER_MODEL"
       cp "$ENCODER/backbone.json" "$ENCODER/backbone.safetensors" "$ENCODER_MODEL/"
@@ -151,7 +156,7 @@ export\`; $made_of).
 
 - made by: \`experiments/navigator.sh\` at commit $COMMIT, seed $SEED
 $encoder_line
-- recipe: \`neonav cluster local --data data/homes$HOMES --recipe $RECIPE_FILE$backbone_flag --workers $WORKERS${REPLAY_MB:+ --replay-mb $REPLAY_MB}\`
+- recipe: \`neonav cluster local --data data/homes$HOMES --recipe $RECIPE_FILE$backbone_flag --workers $WORKERS${REPLAY_MB:+ --replay-mb $REPLAY_MB}${POLICY_EVERY:+ --policy-every $POLICY_EVERY}\`
 - stop threshold: $(python3 -c "import json,sys; print(json.load(open(sys.argv[1])).get('stop_threshold', 0.5))" "$MODEL/meta.json"), revisit penalty: $(python3 -c "import json,sys; print(json.load(open(sys.argv[1])).get('revisit_penalty', 0))" "$MODEL/meta.json"), greedy: $(python3 -c "import json,sys; print(json.load(open(sys.argv[1])).get('greedy', False))" "$MODEL/meta.json"), recorded in its meta.json
 - budget: $STEPS updates through the service, $(cat "$RUN.seconds") s on the machine that ran it ($(nproc) cores)
 - chosen: $best, the best SR of the checkpoints every $CHECKPOINT_EVERY updates on the first $VAL_TASKS tasks of the validation homes (data/validation, seed 1)${STOP_THRESHOLD:+ at stop threshold $STOP_THRESHOLD}${REVISIT_PENALTY:+, revisit penalty $REVISIT_PENALTY}${GREEDY:+, greedy}, confirmed against the model it replaced on tasks $((VAL_TASKS + 1))-$CONFIRM_TASKS there; the test split played no part

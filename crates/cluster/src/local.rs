@@ -40,6 +40,10 @@ pub struct LocalSpec {
     /// The learner's replay in MiB (`None`: its default). A smaller replay holds fresher
     /// steps: less lag between the policy that acted and the weights that train.
     pub replay_mb: Option<usize>,
+    /// The learner publishes its weights to the workers every this many updates (`None`:
+    /// its default). Fewer updates between snapshots, less lag; each costs a copy of
+    /// every weight.
+    pub policy_every: Option<u64>,
     pub recipe: Recipe,
     /// Start the learner from this checkpoint's weights (fine-tuning).
     pub init_from: Option<PathBuf>,
@@ -117,6 +121,9 @@ impl LocalCluster {
         }
         if let Some(mb) = spec.replay_mb {
             learner_args.extend([s("--replay-mb"), s(mb)]);
+        }
+        if let Some(every) = spec.policy_every {
+            learner_args.extend([s("--policy-every"), s(every)]);
         }
         learner_args.extend(recipe_file_args(&recipe_file));
         if let Some(dir) = &spec.init_from {

@@ -413,16 +413,20 @@ impl Replay {
         let mut evicted = Vec::new();
         while self.counters.bytes_held > self.config.capacity_bytes as u64 && self.shards.len() > 1
         {
-            if let Some(old) = self.shards.pop_front() {
-                self.drawn.pop_front();
-                let c = &mut self.counters;
-                c.shards_held -= 1;
-                c.steps_held -= old.steps.len() as u64;
-                c.bytes_held -= old.bytes as u64;
-                evicted.push(old);
-            }
+            evicted.extend(self.remove_oldest());
         }
         evicted
+    }
+
+    /// Takes the oldest shard out of what the replay holds.
+    fn remove_oldest(&mut self) -> Option<Arc<ValidShard>> {
+        let old = self.shards.pop_front()?;
+        self.drawn.pop_front();
+        let c = &mut self.counters;
+        c.shards_held -= 1;
+        c.steps_held -= old.steps.len() as u64;
+        c.bytes_held -= old.bytes as u64;
+        Some(old)
     }
 
     /// Steps received beyond what the rate limit's target ratio has had drawn (negative
@@ -505,17 +509,27 @@ impl Replay {
         if self.shards.len() < cfg.min_shards.max(1) {
             return None;
         }
+        let queue = cfg.rate_limit.is_some_and(|limit| limit.queue);
+        let picked = if queue {
+            self.oldest_undrawn(cfg.segments_per_batch)?
+        } else {
+            (0..cfg.segments_per_batch)
+                .map(|_| self.rng.below(self.shards.len()))
+                .collect()
+        };
         let mut shards = Vec::with_capacity(cfg.segments_per_batch);
         let mut ranges = Vec::with_capacity(cfg.segments_per_batch);
-        let mut picked = Vec::with_capacity(cfg.segments_per_batch);
         let mut steps = 0u64;
-        for _ in 0..cfg.segments_per_batch {
-            let at = self.rng.below(self.shards.len());
-            picked.push(at);
+        for &at in &picked {
             let shard = &self.shards[at];
             let len = shard.steps.len();
             let take = cfg.steps_per_segment.clamp(1, len);
-            let start = self.rng.below(len - take + 1);
+            // A queue trains every step of a shard once: from its start.
+            let start = if queue {
+                0
+            } else {
+                self.rng.below(len - take + 1)
+            };
             steps += take as u64;
             shards.push(shard.clone());
             ranges.push(start..start + take);
@@ -534,7 +548,27 @@ impl Replay {
         for at in picked {
             self.drawn[at] = true;
         }
+        if queue {
+            self.let_go_of_drawn();
+        }
         Some(Draw { shards, ranges })
+    }
+
+    /// The indices of the `n` oldest shards no batch has drawn, or `None` while fewer wait.
+    fn oldest_undrawn(&self, n: usize) -> Option<Vec<usize>> {
+        let picked: Vec<usize> = (0..self.shards.len())
+            .filter(|&at| !self.drawn[at])
+            .take(n)
+            .collect();
+        (picked.len() == n).then_some(picked)
+    }
+
+    /// Removes the oldest shards while they have been drawn: a queue trains each once, and
+    /// the room goes to fresh ones (the draw holds its own references).
+    fn let_go_of_drawn(&mut self) {
+        while self.drawn.front() == Some(&true) {
+            self.remove_oldest();
+        }
     }
 }
 
@@ -679,6 +713,7 @@ pub(crate) mod tests {
             rate_limit: Some(RateLimit {
                 samples_per_insert,
                 tolerance_steps,
+                queue: false,
             }),
             ..ReplayConfig::default()
         }
@@ -731,6 +766,43 @@ pub(crate) mod tests {
                 assert!(refused > 1_000, "a fast trainer waits: {refused}");
             }
         }
+    }
+
+    #[test]
+    fn a_queue_trains_every_step_once_oldest_first_and_lets_drawn_shards_go() {
+        let mut config = limited(1.0, 100.0);
+        config.rate_limit = config.rate_limit.map(|l| RateLimit { queue: true, ..l });
+        let mut r = Replay::new(config, DedupTable::new(), 0, ReplayCounters::default());
+        // Shards of 1 and 2 steps alternating: 10 shards, 15 steps.
+        for sequence in 1..=10 {
+            r.insert(shard_of_steps("w", sequence, 1 + (sequence as usize % 2)));
+        }
+        let mut drawn = Vec::new();
+        while let Some(draw) = r.draw() {
+            for (shard, range) in draw.shards.iter().zip(&draw.ranges) {
+                assert_eq!(*range, 0..shard.steps.len(), "every step of the shard");
+                drawn.push(shard.sequence);
+            }
+        }
+        // Two batches of 4 shards, the oldest first; the 2 left are fewer than a batch.
+        assert_eq!(drawn, (1..=8).collect::<Vec<u64>>());
+        assert_eq!(r.counters.shards_held, 2);
+        assert_eq!(r.counters.steps_held, 3, "shards 9 (2 steps) and 10 (1)");
+        assert_eq!(r.shards.front().map(|s| s.sequence), Some(9));
+        assert_eq!(r.counters.steps_drawn + r.counters.steps_held, 15);
+        // Two more make a batch again: 9, 10, 11, 12.
+        for sequence in 11..=12 {
+            r.insert(shard_of_steps("w", sequence, 1));
+        }
+        let next: Vec<u64> = r
+            .draw()
+            .unwrap()
+            .shards
+            .iter()
+            .map(|s| s.sequence)
+            .collect();
+        assert_eq!(next, vec![9, 10, 11, 12]);
+        assert_eq!(r.counters.shards_held, 0);
     }
 
     #[tokio::test]

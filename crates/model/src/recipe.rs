@@ -292,6 +292,12 @@ pub struct RateLimit {
     pub samples_per_insert: f64,
     /// The band around the target, in steps, either way.
     pub tolerance_steps: f64,
+    /// Draw the oldest shards not drawn yet, each once, and let them go (a queue, as an
+    /// on-policy learner reads what its workers send), instead of uniformly from the
+    /// replay: with `samples_per_insert` 1 every step trains once, as in `neonav train`,
+    /// and what trains is what the workers sent last, so the policy lag stays small.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub queue: bool,
 }
 
 impl Default for RateLimit {
@@ -299,6 +305,7 @@ impl Default for RateLimit {
         Self {
             samples_per_insert: 1.0,
             tolerance_steps: 1024.0,
+            queue: false,
         }
     }
 }

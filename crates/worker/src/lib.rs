@@ -25,6 +25,8 @@ use neonav_env::scene::Scene;
 use neonav_env::tasks::SamplerConfig;
 use neonav_model::acting::agent::Agent;
 use neonav_model::checkpoint::model_from_weights;
+use neonav_model::network::NeoNav;
+use neonav_model::training::pooled::PooledImages;
 use neonav_model::training::rollouts::{Collector, RolloutConfig};
 use neonav_proto::v1::Shard;
 use serde::{Deserialize, Serialize};
@@ -68,7 +70,7 @@ impl WorkerConfig {
             threads: 1,
             rollout: RolloutConfig::default(),
             uplink: UplinkConfig::default(),
-            policy_poll: Duration::from_secs(1),
+            policy_poll: Duration::from_millis(250),
             max_shards: None,
             drain_deadline: Duration::from_secs(30),
             seed: 0,
@@ -87,6 +89,11 @@ struct Shared {
     next_sequence: AtomicU64,
     last_sequence: Option<u64>,
     stop: AtomicBool,
+    /// Every training home's frozen encoder inputs (the pooled grid and the backbone's
+    /// features), computed once with the first policy that has a backbone: the backbone
+    /// is frozen for the whole run, so every later snapshot carries the same one, and
+    /// without this each new policy would run the CNN again over every view it meets.
+    frozen_inputs: std::sync::Mutex<Option<Arc<Vec<PooledImages>>>>,
 }
 
 fn rollout_thread(
@@ -114,6 +121,10 @@ fn rollout_thread(
             Path::new("policy snapshot"),
         )?
         .valid();
+        let frozen = match policy.network.backbone() {
+            Some(_) => Some(shared.frozen_inputs(&model, modality)?),
+            None => None,
+        };
         let mut agent = Agent::new(
             &model,
             &shared.device,
@@ -121,6 +132,9 @@ fn rollout_thread(
             mix_seed(&[seed, round]),
             false,
         )?;
+        if let Some(frozen) = &frozen {
+            agent = agent.with_pooled_images(frozen.iter());
+        }
         tracing::debug!(thread, version = policy.version, "acting with a new policy");
         // A network with a value head trains an actor-critic term, which divides by the
         // probability each executed move was chosen with; the expert's share decays with
@@ -157,6 +171,32 @@ fn rollout_thread(
 }
 
 impl Shared {
+    /// The training homes' frozen encoder inputs under `model`'s backbone: computed by the
+    /// first thread to ask (the others wait for it rather than compute them too).
+    fn frozen_inputs(&self, model: &NeoNav, modality: Modality) -> Result<Arc<Vec<PooledImages>>> {
+        let mut slot = self
+            .frozen_inputs
+            .lock()
+            .map_err(|_| WorkerError::Stopped("rollout thread"))?;
+        if let Some(inputs) = slot.as_ref() {
+            return Ok(inputs.clone());
+        }
+        let started = std::time::Instant::now();
+        let inputs = self
+            .scenes
+            .iter()
+            .map(|scene| PooledImages::from_encoder(scene, modality, &model.phi, &self.device))
+            .collect::<std::result::Result<Vec<_>, _>>()?;
+        tracing::info!(
+            homes = inputs.len(),
+            seconds = started.elapsed().as_secs_f64(),
+            "frozen encoder inputs cached"
+        );
+        let inputs = Arc::new(inputs);
+        *slot = Some(inputs.clone());
+        Ok(inputs)
+    }
+
     /// Checks the configuration and loads the train split the rollout threads share.
     fn open(config: &WorkerConfig, device: Device) -> Result<Self> {
         neonav_proto::check_worker_id(&config.id)
@@ -195,6 +235,7 @@ impl Shared {
                 .map(|m| first_sequence + m.saturating_sub(1)),
             next_sequence: AtomicU64::new(first_sequence),
             stop: AtomicBool::new(false),
+            frozen_inputs: std::sync::Mutex::new(None),
             device,
             config: config.clone(),
         })

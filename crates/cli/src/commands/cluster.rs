@@ -56,6 +56,10 @@ pub struct LocalArgs {
     /// fresher, so the policy that acted lags the trained weights less.
     #[arg(long)]
     replay_mb: Option<usize>,
+    /// The learner publishes its weights to the workers every this many updates (default
+    /// 5): fewer keeps the policy that acts closer to the one that trains.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    policy_every: Option<u64>,
     #[command(flatten)]
     recipe: RecipeArgs,
     /// Start the learner from this checkpoint's weights (fine-tuning).
@@ -124,6 +128,7 @@ pub fn run(cmd: ClusterCommand) -> Result<()> {
         checkpoint_every: args.checkpoint_every,
         keep_checkpoints: args.keep_checkpoints,
         replay_mb: args.replay_mb,
+        policy_every: args.policy_every,
         recipe,
         init_from: args.init_from.clone(),
         learner_device: (args.device != DeviceKind::Cpu).then(|| args.device.name().into()),

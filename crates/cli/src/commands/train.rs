@@ -57,6 +57,10 @@ pub struct TrainArgs {
     eval_tasks: usize,
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Roll out with the weights of N updates ago, as the service's workers act with a
+    /// snapshot some versions behind the learner: to measure what that policy lag costs.
+    #[arg(long, default_value_t = 0)]
+    acting_lag: u64,
     #[arg(long, value_enum, default_value_t = DeviceKind::Cpu)]
     device: DeviceKind,
 }
@@ -81,6 +85,7 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
     opts.eval_every = args.eval_every;
     opts.eval_tasks = args.eval_tasks;
     opts.seed = args.seed;
+    opts.acting_lag = args.acting_lag;
     let dev = device(args.device)?.autodiff();
     let bar = progress::bar(args.steps, "train");
     let trainer = train(&opts, &dev, |p| {

@@ -25,7 +25,7 @@ use crate::recipe::Recipe;
 use crate::training::batch::{Batch, make_batch};
 use crate::training::loss::LossTerms;
 use crate::training::pooled::PooledImages;
-use crate::training::rollouts::{Collector, Segment, Step};
+use crate::training::rollouts::{Collector, Step};
 use crate::training::trainer::Trainer;
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -50,6 +50,11 @@ pub struct TrainOptions {
     /// A fresh run starts from this checkpoint's weights (see `checkpoint::init_from`).
     #[serde(default)]
     pub init_from: Option<PathBuf>,
+    /// Roll out with the weights of this many updates ago rather than the newest, as a
+    /// learner's workers act with a snapshot some versions old: what the service's policy
+    /// lag costs, measured in one process with nothing else changed.
+    #[serde(default)]
+    pub acting_lag: u64,
 }
 
 impl TrainOptions {
@@ -67,6 +72,7 @@ impl TrainOptions {
             seed: 0,
             resume: false,
             init_from: None,
+            acting_lag: 0,
         }
     }
 }
@@ -190,13 +196,29 @@ pub fn train(
     collector.record_behaviour(recipe.actor_critic.is_some());
     let images = BatchImages::of(&data, network.modality);
     let mut metrics = MetricsFile::open(&opts.run)?;
+    // Inference copies of the last `acting_lag + 1` updates' weights, oldest first.
+    let mut acting_weights = std::collections::VecDeque::new();
 
     while trainer.step < opts.steps {
         let span = tracing::info_span!("step", step = trainer.step + 1);
         let _guard = span.enter();
         let started = Instant::now();
         collector.set_update(trainer.step);
-        let segments = collect_segments(&mut collector, &trainer, &plain, opts, &data.pooled)?;
+        // One update's states: expert-labelled states sampled around the goals, or rollouts
+        // of a recent policy (an inference copy, on `plain`, reading the homes' pooled
+        // images where the run keeps only those) relabelled by the expert.
+        let segments = if recipe.rollout.expert_states {
+            collector.collect_states()?
+        } else {
+            acting_weights.push_back(trainer.model.valid());
+            while acting_weights.len() as u64 > opts.acting_lag + 1 {
+                acting_weights.pop_front();
+            }
+            let seed = mix_seed(&[opts.seed, trainer.step, 2]);
+            let mut agent = Agent::new(&acting_weights[0], &plain, network.modality, seed, false)?
+                .with_pooled_images(&data.pooled);
+            collector.collect(&mut agent)?
+        };
         let steps: Vec<&Step> = segments.iter().flat_map(|s| s.steps.iter()).collect();
         let lengths: Vec<usize> = segments.iter().map(|s| s.steps.len()).collect();
         let batch = images.batch(&steps, device)?.in_segments(
@@ -254,27 +276,6 @@ pub fn train(
         });
     }
     Ok(trainer)
-}
-
-/// One update's states: expert-labelled states sampled around the goals, or rollouts of
-/// the current policy (an inference copy, on `plain`, reading the homes' pooled images
-/// where the run keeps only those) relabelled by the expert.
-fn collect_segments(
-    collector: &mut Collector,
-    trainer: &Trainer,
-    plain: &Device,
-    opts: &TrainOptions,
-    pooled: &[PooledImages],
-) -> Result<Vec<Segment>> {
-    if opts.recipe.rollout.expert_states {
-        return collector.collect_states();
-    }
-    let inference = trainer.model.valid();
-    let modality = trainer.network.modality;
-    let seed = mix_seed(&[opts.seed, trainer.step, 2]);
-    let mut agent =
-        Agent::new(&inference, plain, modality, seed, false)?.with_pooled_images(pooled);
-    collector.collect(&mut agent)
 }
 
 /// What a run reads, checked against its network before training starts: the training
