@@ -24,7 +24,9 @@
 # (empty: each checkpoint's own, its recipe's); REVISIT_PENALTY likewise the revisit penalty
 # (`neonav eval --revisit-penalty`; empty: each checkpoint's own); GREEDY=1 acts greedily
 # (`--greedy`) in every evaluation and records it in the export; REPLAY_MB the learner's replay in MiB;
-# POLICY_EVERY how many updates apart the learner publishes its weights; ENCODER=models/encoder
+# REPLACE=always ships the candidate even where MODEL beats it on validation (a MODEL made
+# another way, when the shipped model must come from this path; the comparison is still
+# printed and the page shows both); POLICY_EVERY how many updates apart the learner publishes its weights; ENCODER=models/encoder
 # trains with the shipped CNN (no pre-training: leave pretrain out of STAGES); ENCODER=none trains the recipe on the pooled grid
 # alone (no CNN: nothing is pre-trained, and ENCODER_MODEL is left as it is when it ships).
 # BIN and COMMIT as experiments/common.sh says.
@@ -55,6 +57,7 @@ DOC=${DOC:-docs/navigator.md}
 FRESH_DATA=${FRESH_DATA:-data/fresh}
 NOISY_DATA=${NOISY_DATA:-data/fresh-noise}
 STAGES=${STAGES:-pretrain train export evaluate page}
+REPLACE=${REPLACE:-}
 # Read before common.sh, whose RECIPE is the flag set of the single-process experiments.
 RECIPE_FILE=${RECIPE:-recipes/navigator.json}
 source experiments/common.sh
@@ -117,7 +120,10 @@ case " $STAGES " in *" export "*)
   if [ -d "$MODEL" ]; then
     confirm "$MODEL" "$OUT/shipped.confirm.json"
   fi
-  if [ ! -d "$MODEL" ] || python3 - "$VAL_TASKS" "$OUT/candidate.confirm.json.csv" "$OUT/shipped.confirm.json.csv" data/validation/tasks/test.json <<'PY'
+  # 0 when the candidate beats MODEL on the tasks the choice did not see (or there is none).
+  beats=0
+  if [ -d "$MODEL" ]; then
+    python3 - "$VAL_TASKS" "$OUT/candidate.confirm.json.csv" "$OUT/shipped.confirm.json.csv" data/validation/tasks/test.json > "$OUT/confirm.txt" <<'PY' || beats=1
 import csv, json, sys
 seen = int(sys.argv[1])
 order = {(t["scene"], str(t["id"])): i for i, t in enumerate(json.load(open(sys.argv[4]))["tasks"])}
@@ -129,7 +135,14 @@ new, old = unseen(sys.argv[2]), unseen(sys.argv[3])
 print(f"on the {new[2]} validation tasks the choice did not see: candidate SR {new[0]:.3f} / SPL {new[1]:.3f}, shipped {old[0]:.3f} / {old[1]:.3f}")
 sys.exit(0 if new[:2] > old[:2] else 1)
 PY
-  then
+    cat "$OUT/confirm.txt"
+  fi
+  if [ "$beats" = 0 ] || [ "$REPLACE" = always ]; then
+    if [ "$beats" = 0 ]; then
+      verdict="confirmed against the model it replaced on tasks $((VAL_TASKS + 1))-$CONFIRM_TASKS there"
+    else
+      verdict="shipped over the model it replaced, made another way, which beat it on tasks $((VAL_TASKS + 1))-$CONFIRM_TASKS there ($(cat "$OUT/confirm.txt"); REPLACE=always)"
+    fi
     rm -rf "${MODEL:?}"
     cp -r "$candidate" "$MODEL"
     # An ENCODER that already is ENCODER_MODEL (a run reusing the shipped CNN) stays.
@@ -139,6 +152,10 @@ PY
       cp "$ENCODER/backbone.json" "$ENCODER/backbone.safetensors" "$ENCODER_MODEL/"
     fi
     echo "$MODEL" > "$OUT/shipped"
+    rm -f "$OUT/replaced-anyway"
+    if [ "$beats" != 0 ]; then
+      touch "$OUT/replaced-anyway"
+    fi
     if [ "$ENCODER" = none ]; then
       made_of="the pooled grid alone, no CNN"
       encoder_line="- encoder: none (the pooled grid alone)"
@@ -146,6 +163,9 @@ PY
     else
       made_of="the frozen CNN inside; the CNN alone in \`$ENCODER_MODEL\` for new runs"
       encoder_line="- encoder: \`neonav encoder train --data data/homes$HOMES --homes $ENCODER_HOMES --steps $ENCODER_STEPS --seed $SEED\`, $(cat "$OUT/encoder.seconds" 2>/dev/null || echo "?") s"
+      if [ "$(realpath "$ENCODER")" = "$(realpath "$ENCODER_MODEL")" ]; then
+        encoder_line="- encoder: the shipped \`$ENCODER_MODEL\`, not trained again (\`$ENCODER_MODEL.md\` says how it was made)"
+      fi
       backbone_flag=" --backbone ENCODER"
     fi
     cat > "$MODEL.md" <<MD
@@ -159,7 +179,7 @@ $encoder_line
 - recipe: \`neonav cluster local --data data/homes$HOMES --recipe $RECIPE_FILE$backbone_flag --workers $WORKERS${REPLAY_MB:+ --replay-mb $REPLAY_MB}${POLICY_EVERY:+ --policy-every $POLICY_EVERY}\`
 - stop threshold: $(python3 -c "import json,sys; print(json.load(open(sys.argv[1])).get('stop_threshold', 0.5))" "$MODEL/meta.json"), revisit penalty: $(python3 -c "import json,sys; print(json.load(open(sys.argv[1])).get('revisit_penalty', 0))" "$MODEL/meta.json"), greedy: $(python3 -c "import json,sys; print(json.load(open(sys.argv[1])).get('greedy', False))" "$MODEL/meta.json"), recorded in its meta.json
 - budget: $STEPS updates through the service, $(cat "$RUN.seconds") s on the machine that ran it ($(nproc) cores)
-- chosen: $best, the best SR of the checkpoints every $CHECKPOINT_EVERY updates on the first $VAL_TASKS tasks of the validation homes (data/validation, seed 1)${STOP_THRESHOLD:+ at stop threshold $STOP_THRESHOLD}${REVISIT_PENALTY:+, revisit penalty $REVISIT_PENALTY}${GREEDY:+, greedy}, confirmed against the model it replaced on tasks $((VAL_TASKS + 1))-$CONFIRM_TASKS there; the test split played no part
+- chosen: $best, the best SR of the checkpoints every $CHECKPOINT_EVERY updates on the first $VAL_TASKS tasks of the validation homes (data/validation, seed 1)${STOP_THRESHOLD:+ at stop threshold $STOP_THRESHOLD}${REVISIT_PENALTY:+, revisit penalty $REVISIT_PENALTY}${GREEDY:+, greedy}, $verdict; the test split played no part
 MD
   else
     echo "$candidate" > "$OUT/shipped"

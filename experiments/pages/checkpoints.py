@@ -120,6 +120,21 @@ def acting_summary(path):
     return ", ".join(parts)
 
 
+def verdict(out, shipped):
+    """What became of the chosen checkpoint: shipped because it beat the model before it on
+    the validation tasks the choice did not see, shipped although it did not (the script's
+    REPLACE=always, which leaves `replaced-anyway` in OUT), or left as a candidate."""
+    if shipped.endswith("/candidate"):
+        return ("It did not beat the shipped model on the validation tasks the choice did not "
+                f"see, so that model stays and this one is in {shipped}.")
+    if os.path.exists(f"{out}/replaced-anyway"):
+        return ("It did not beat the model shipped before it on the validation tasks the choice "
+                f"did not see ({read_text(f'{out}/confirm.txt')}), and replaced it all the same "
+                f"(`REPLACE=always`: the shipped model comes through the service); it is now {shipped}.")
+    return ("It beat the model shipped before it on the validation tasks the choice did not "
+            f"see and is now {shipped}.")
+
+
 def navigator_page(out, commit, steps, workers, encoder, recipe="recipes/navigator.json"):
     best = read_text(f"{out}/best")
     seconds = read_text(f"{out}/cluster.seconds")
@@ -134,10 +149,7 @@ def navigator_page(out, commit, steps, workers, encoder, recipe="recipes/navigat
     print(f"Written by `experiments/navigator.sh` (commit {commit}). {trained}, from scratch, "
           f"through `cluster local` with {workers} workers, {seconds} s. The chosen checkpoint is "
           f"{best}, the best on the validation homes; the test split played no part. "
-          + ("It beat the model shipped before it on the validation tasks the choice did not "
-             f"see and is now {shipped}." if not shipped.endswith("/candidate") else
-             "It did not beat the shipped model on the validation tasks the choice did not "
-             f"see, so that model stays and this one is in {shipped}."))
+          + verdict(out, shipped))
     acting = acting_summary(f"{out}/test.json")
     if acting:
         print(f"\nEvery evaluation below acts with {acting}.")

@@ -436,6 +436,88 @@ fn a_rate_limited_learner_holds_its_worker_and_releases_it_when_training_ends() 
     assert_eq!(c["accepted"], c["queued"], "nothing held was dropped: {c}");
 }
 
+/// A learner that reads its replay as a queue, on a network with a frozen backbone: every
+/// step its worker sends trains once (what it holds is exactly what it has received and not
+/// trained), and the worker encodes its homes' frozen inputs once, however many policies
+/// it acts with.
+#[test]
+fn a_queue_trains_each_sent_step_once_and_a_backbone_worker_encodes_its_homes_once() {
+    let (tmp, data, run) = fixture();
+    let encoder = tmp.path().join("encoder");
+    succeeds(
+        Command::new(BIN)
+            .args(["encoder", "train", "--data"])
+            .arg(&data)
+            .args([
+                "--modality",
+                "depth",
+                "--cnn-width",
+                "4",
+                "--feature",
+                "8",
+                "--homes",
+                "2",
+            ])
+            .args(["--steps", "2", "--batch", "8", "--eval-every", "0", "--out"])
+            .arg(&encoder),
+    );
+    let recipe = tmp.path().join("queue.json");
+    std::fs::write(
+        &recipe,
+        serde_json::json!({
+            "preset": "tiny-pooled", "variant": "no-vg", "memory": "gru",
+            "backbone": {"weights": encoder, "cnn_width": 4, "feature": 8},
+            "rollout": {"segments": 2, "segment_len": 4, "continue_episodes": true,
+                        "sampled_states": 4},
+            "rate_limit": {"samples_per_insert": 1.0, "tolerance_steps": 16, "queue": true}
+        })
+        .to_string(),
+    )
+    .unwrap();
+    let recipe = recipe.to_str().unwrap();
+    let mut cmd = Command::new(BIN);
+    cmd.args(["learner", "--listen", "127.0.0.1:0", "--data"])
+        .arg(&data)
+        .arg("--run")
+        .arg(&run)
+        .args(["--recipe", recipe, "--steps", "40", "--policy-every", "2"]);
+    let (_learner, url) = announced(cmd, "learner");
+    let log = tmp.path().join("worker.log");
+    let w = Proc(
+        Command::new(BIN)
+            .args(["worker", "--learner", &url, "--id", "w", "--data"])
+            .arg(&data)
+            .args(["--recipe", recipe, "--window", "4"])
+            .stdout(Stdio::piped())
+            .stderr(std::fs::File::create(&log).unwrap())
+            .spawn()
+            .unwrap(),
+    );
+    let mut checked = 0;
+    wait_for("40 updates", Duration::from_secs(180), || {
+        let s = status(&url);
+        assert_eq!(
+            s.replay_steps + s.steps_trained,
+            s.steps_received,
+            "held and trained are what arrived, each step once: {s:?}"
+        );
+        checked += 1;
+        s.step >= 40
+    });
+    assert!(checked > 0);
+    let s = status(&url);
+    assert!(s.policy_version > 10, "policies were published: {s:?}");
+    term(w.0.id());
+    let c = worker_counters(w);
+    assert_eq!(c["pending"], 0, "{c}");
+    let log = std::fs::read_to_string(&log).unwrap();
+    assert_eq!(
+        log.matches("frozen encoder inputs cached").count(),
+        1,
+        "encoded once for every policy: {log}"
+    );
+}
+
 /// Pushes the probe's shards `sequences` one by one; what each ack said.
 fn push_probe(url: &str, sequences: impl IntoIterator<Item = u64>) -> Vec<AckStatus> {
     rt().block_on(async {

@@ -401,8 +401,10 @@ fn the_shipped_model_was_trained_with_the_shipped_recipe() {
         Recipe::load(&root.join("recipes/transfer.json")).unwrap(),
         "the binary holds the file"
     );
-    // models/navigator.md: the memory recipe with the shipped encoder.
-    let recipe = Recipe::load(&root.join("recipes/memory-encoder.json")).unwrap();
+    // models/navigator.md: the memory recipe with the shipped encoder, read as a queue by
+    // the learner that trained it.
+    let recipe = Recipe::load(&root.join("recipes/memory-encoder-service.json")).unwrap();
+    assert!(recipe.rate_limit.is_some_and(|limit| limit.queue));
     assert_eq!(
         recipe.backbone.as_ref().map(|b| b.weights.as_str()),
         Some("models/encoder")
@@ -420,8 +422,11 @@ fn the_shipped_model_was_trained_with_the_shipped_recipe() {
     assert_eq!(meta.network, recipe.network());
     assert_eq!(meta.loss, recipe.loss_config().unwrap());
     assert_eq!(meta.optim, recipe.optim);
-    let rollout: RolloutConfig = serde_json::from_value(meta.extra["rollout"].clone()).unwrap();
-    assert_eq!(rollout, recipe.rollout);
+    // The learner keeps the whole recipe; the export records how the model acts beside it.
+    let trained: Recipe = serde_json::from_value(meta.extra["recipe"].clone()).unwrap();
+    assert_eq!(trained.rollout, recipe.rollout);
+    assert_eq!(trained.rate_limit, recipe.rate_limit);
+    assert_eq!(trained.backbone, recipe.backbone);
     assert_eq!(meta.preset, recipe.preset.as_str());
 }
 
