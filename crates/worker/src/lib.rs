@@ -121,9 +121,11 @@ fn rollout_thread(
             Path::new("policy snapshot"),
         )?
         .valid();
+        // Sampled expert states need no policy, so nothing is encoded for them.
+        let acts = !cfg.rollout.expert_states;
         let frozen = match policy.network.backbone() {
-            Some(_) => Some(shared.frozen_inputs(&model, modality)?),
-            None => None,
+            Some(_) if acts => Some(shared.frozen_inputs(&model, modality)?),
+            _ => None,
         };
         let mut agent = Agent::new(
             &model,
