@@ -138,10 +138,12 @@ PY
     cat "$OUT/confirm.txt"
   fi
   if [ "$beats" = 0 ] || [ "$REPLACE" = always ]; then
-    if [ "$beats" = 0 ]; then
+    if [ ! -d "$MODEL" ]; then
+      verdict="the first model shipped there"
+    elif [ "$beats" = 0 ]; then
       verdict="confirmed against the model it replaced on tasks $((VAL_TASKS + 1))-$CONFIRM_TASKS there"
     else
-      verdict="shipped over the model it replaced, made another way, which beat it on tasks $((VAL_TASKS + 1))-$CONFIRM_TASKS there ($(cat "$OUT/confirm.txt"); REPLACE=always)"
+      verdict="shipped over the model it replaced although it did not beat it on tasks $((VAL_TASKS + 1))-$CONFIRM_TASKS there ($(cat "$OUT/confirm.txt"); REPLACE=always)"
     fi
     rm -rf "${MODEL:?}"
     cp -r "$candidate" "$MODEL"
