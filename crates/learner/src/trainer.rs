@@ -141,8 +141,8 @@ pub struct TrainerThread {
     pub events: Option<neonav_proto::tensorboard::EventWriter>,
 }
 
-/// Key under which checkpoints keep the replay's de-duplication table.
-pub const DEDUP_KEY: &str = "ingest_dedup";
+/// Key under which checkpoints keep the replay's de-duplication table (an export drops it).
+pub const DEDUP_KEY: &str = checkpoint::INGEST_DEDUP_KEY;
 
 impl TrainerThread {
     pub fn spawn(self) -> Result<std::thread::JoinHandle<Result<()>>> {

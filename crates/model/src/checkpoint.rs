@@ -27,6 +27,10 @@ pub const META: &str = "meta.json";
 pub const WEIGHTS: &str = "weights.safetensors";
 pub const OPTIMIZER: &str = "optimizer.bpk";
 pub const CHECKPOINT_FORMAT: &str = "neonav-checkpoint";
+/// Key under which a learner's checkpoints keep its table of the worker sequences it has
+/// received, to recognise resends when it resumes: state of the run, not of the model, so
+/// an export leaves it out.
+pub const INGEST_DEDUP_KEY: &str = "ingest_dedup";
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FileDigest {
@@ -467,7 +471,7 @@ pub fn resume_matching(
 
 /// Writes the weights of the checkpoint at `src` (verified first) as a checkpoint of its
 /// own at `out`, without optimiser state; `meta.json` keeps the step, the configs, the
-/// stop threshold, revisit penalty and greedy choice (`acting` replaces them where set) and the source's `extra`, and records
+/// stop threshold, revisit penalty and greedy choice (`acting` replaces them where set) and the source's `extra` (but a learner's resend table, `INGEST_DEDUP_KEY`), and records
 /// where it came from (for an export of an export, where the first came from). Written as `save` writes (see `write_atomically`), so `out` is
 /// either the whole export or absent. Refuses to replace an existing `out`.
 pub fn export_weights(src: &Path, out: &Path, acting: ActingRecord) -> Result<PathBuf> {
@@ -487,6 +491,7 @@ pub fn export_weights(src: &Path, out: &Path, acting: ActingRecord) -> Result<Pa
     meta.greedy = recorded.greedy;
     // An export of an export keeps where the weights were trained.
     if let serde_json::Value::Object(extra) = &mut meta.extra {
+        extra.remove(INGEST_DEDUP_KEY);
         extra.entry("exported_from").or_insert_with(
             || serde_json::json!({ "step": meta.step, "dir": src.display().to_string() }),
         );

@@ -271,6 +271,23 @@ fn an_export_holds_the_weights_only_and_a_new_run_starts_from_it() {
     assert_eq!(meta.step, 1);
     // Exporting over an existing directory is refused.
     assert!(checkpoint::export_weights(&src, &export, Default::default()).is_err());
+    // A learner's resend table stays with its run; the rest of `extra` goes along.
+    let learner_dir = out.path().join("learner");
+    let learner_src = checkpoint::save(
+        &learner_dir,
+        &trained,
+        "tiny",
+        serde_json::json!({ checkpoint::INGEST_DEDUP_KEY: {"w/1": {}}, "run_id": "r" }),
+    )
+    .unwrap();
+    let learner_export = out.path().join("from-learner");
+    checkpoint::export_weights(&learner_src, &learner_export, Default::default()).unwrap();
+    let exported = checkpoint::verify(&learner_export).unwrap().extra;
+    assert!(
+        exported.get(checkpoint::INGEST_DEDUP_KEY).is_none(),
+        "{exported}"
+    );
+    assert_eq!(exported["run_id"], "r");
     // The weights are the trained ones.
     let (model, _) = checkpoint::load_model(&export, &dev).unwrap();
     assert_eq!(

@@ -90,9 +90,10 @@ struct Shared {
     last_sequence: Option<u64>,
     stop: AtomicBool,
     /// Every training home's frozen encoder inputs (the pooled grid and the backbone's
-    /// features), computed once with the first policy that has a backbone: the backbone
-    /// is frozen for the whole run, so every later snapshot carries the same one, and
-    /// without this each new policy would run the CNN again over every view it meets.
+    /// features), computed with the first policy that has a backbone: the backbone is
+    /// frozen for the whole run, so later snapshots carry the same one (checked on one
+    /// view each), and without this each new policy would run the CNN again over every
+    /// view it meets.
     frozen_inputs: std::sync::Mutex<Option<Arc<Vec<PooledImages>>>>,
 }
 
@@ -174,14 +175,21 @@ fn rollout_thread(
 
 impl Shared {
     /// The training homes' frozen encoder inputs under `model`'s backbone: computed by the
-    /// first thread to ask (the others wait for it rather than compute them too).
+    /// first thread to ask (the others wait for it rather than compute them too), and
+    /// again only for a policy whose backbone is not the one they were made with (a
+    /// learner restarted on another run while this worker went on).
     fn frozen_inputs(&self, model: &NeoNav, modality: Modality) -> Result<Arc<Vec<PooledImages>>> {
         let mut slot = self
             .frozen_inputs
             .lock()
             .map_err(|_| WorkerError::Stopped("rollout thread"))?;
         if let Some(inputs) = slot.as_ref() {
-            return Ok(inputs.clone());
+            if inputs[0].encoded_by(&self.scenes[0], modality, &model.phi, &self.device)? {
+                return Ok(inputs.clone());
+            }
+            tracing::warn!(
+                "the policy's frozen backbone differs from the one the cached encoder inputs were made with; encoding again"
+            );
         }
         let started = std::time::Instant::now();
         let inputs = self

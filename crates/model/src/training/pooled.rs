@@ -74,40 +74,34 @@ impl PooledImages {
         encoder: &Encoder,
         device: &Device,
     ) -> Result<Self> {
-        let width = encoder.frozen_width();
-        if width == 0 {
-            return Err(ModelError::Config(
-                "only a pooled encoder has a fixed input to cache".into(),
-            ));
-        }
-        let res = scene.observations.resolution;
-        let side = res.width as usize;
-        let channels = modality.channels();
-        let mut values = Vec::with_capacity(scene.num_views() * width);
         let views: Vec<u32> = (0..scene.num_views() as u32).collect();
-        for chunk in views.chunks(ENCODE_CHUNK) {
-            let mut pixels = Vec::with_capacity(chunk.len() * channels * side * side);
-            for &view in chunk {
-                append_input(scene, view, modality, &mut pixels)?;
-            }
-            let images = Tensor::<4>::from_data(
-                TensorData::new(pixels, [chunk.len(), channels, side, side]),
-                device,
-            );
-            let frozen = encoder.frozen_input(images).into_data();
-            values.extend(
-                frozen
-                    .convert::<f32>()
-                    .try_into_vec::<f32>()
-                    .map_err(|e| ModelError::Data(format!("reading encoder inputs: {e:?}")))?,
-            );
-        }
         Ok(Self {
             name: scene.name().to_string(),
             grid: 1,
-            channels: width,
-            values,
+            channels: encoder.frozen_width(),
+            values: frozen_rows(scene, &views, modality, encoder, device)?,
         })
+    }
+
+    /// Whether these inputs are `encoder`'s: `scene`'s first view encoded again matches
+    /// its row to within rounding (alone rather than in a chunk of views, the sums may
+    /// run in another order). A cache made under one frozen backbone is wrong under another.
+    pub fn encoded_by(
+        &self,
+        scene: &Scene,
+        modality: Modality,
+        encoder: &Encoder,
+        device: &Device,
+    ) -> Result<bool> {
+        let fresh = frozen_rows(scene, &[0], modality, encoder, device)?;
+        Ok(self.grid == 1
+            && self.view(0).is_some_and(|row| {
+                row.len() == fresh.len()
+                    && row
+                        .iter()
+                        .zip(&fresh)
+                        .all(|(a, b)| (a - b).abs() <= 1e-4 * (1.0 + b.abs()))
+            }))
     }
 
     /// The pooled values of one view, [channels, grid, grid].
@@ -120,6 +114,45 @@ impl PooledImages {
     pub fn num_views(&self) -> usize {
         self.values.len() / (self.channels * self.grid * self.grid).max(1)
     }
+}
+
+/// `encoder.frozen_input` of `views` of `scene`, one row of `frozen_width` values a view,
+/// encoded `ENCODE_CHUNK` views at a time.
+fn frozen_rows(
+    scene: &Scene,
+    views: &[u32],
+    modality: Modality,
+    encoder: &Encoder,
+    device: &Device,
+) -> Result<Vec<f32>> {
+    let width = encoder.frozen_width();
+    if width == 0 {
+        return Err(ModelError::Config(
+            "only a pooled encoder has a fixed input to cache".into(),
+        ));
+    }
+    let side = scene.observations.resolution.width as usize;
+    let channels = modality.channels();
+    let mut values = Vec::with_capacity(views.len() * width);
+    for chunk in views.chunks(ENCODE_CHUNK) {
+        let mut pixels = Vec::with_capacity(chunk.len() * channels * side * side);
+        for &view in chunk {
+            append_input(scene, view, modality, &mut pixels)?;
+        }
+        let images = Tensor::<4>::from_data(
+            TensorData::new(pixels, [chunk.len(), channels, side, side]),
+            device,
+        );
+        values.extend(
+            encoder
+                .frozen_input(images)
+                .into_data()
+                .convert::<f32>()
+                .try_into_vec::<f32>()
+                .map_err(|e| ModelError::Data(format!("reading encoder inputs: {e:?}")))?,
+        );
+    }
+    Ok(values)
 }
 
 /// Appends a view's network input, or says which scene lacks the modality's images.

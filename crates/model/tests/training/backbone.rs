@@ -98,6 +98,17 @@ fn cached_backbone_inputs_equal_the_live_encoders() {
     let other = model.clone().map(&mut Perturb);
     let moved = PooledImages::from_encoder(&scene, Modality::Depth, &other.phi, &dev).unwrap();
     assert_ne!(moved.view(0), cache.view(0));
+    // Which is how a worker tells a cache made under another backbone.
+    assert!(
+        cache
+            .encoded_by(&scene, Modality::Depth, &model.phi, &dev)
+            .unwrap()
+    );
+    assert!(
+        !cache
+            .encoded_by(&scene, Modality::Depth, &other.phi, &dev)
+            .unwrap()
+    );
 }
 
 #[test]
