@@ -69,6 +69,25 @@ fn recipe_prints_what_a_file_and_flags_resolve_to_and_check_args_parses_without_
     assert_eq!(v["rollout"]["segments"], 256);
     let err = fails(&["recipe", "--segments", "0"]);
     assert!(err.contains("segments"), "{err}");
+    // `--backbone none` drops a file's learned encoder; the TD-A3C baseline's recipe
+    // trains its moves by the reward alone.
+    let memory = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../recipes/memory-encoder-service.json"
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&ok(&["recipe", "--recipe", memory])).unwrap();
+    assert_eq!(v["backbone"]["weights"], "models/encoder", "{v}");
+    let v: serde_json::Value =
+        serde_json::from_str(&ok(&["recipe", "--recipe", memory, "--backbone", "none"]))
+            .unwrap();
+    assert!(v["backbone"].is_null(), "{v}");
+    assert_eq!(v["memory"], "gru", "{v}");
+    let td_a3c = concat!(env!("CARGO_MANIFEST_DIR"), "/../../recipes/td-a3c.json");
+    let v: serde_json::Value = serde_json::from_str(&ok(&["recipe", "--recipe", td_a3c])).unwrap();
+    assert_eq!(v["actor_critic"]["imitation"], 0.0, "{v}");
+    assert_eq!(v["rollout"]["expert_mix"], 0.0, "{v}");
+    assert_eq!(v["variant"], "td-a3c-il", "{v}");
 
     let out = ok(&[
         "check-args",

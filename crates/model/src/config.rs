@@ -144,6 +144,12 @@ pub struct ActorCriticConfig {
     pub rho_bar: f32,
     pub c_bar: f32,
     pub reward: RewardConfig,
+    /// Weight of the imitation term on the moves (the controller's cross-entropy to the
+    /// expert's action) beside this one: 1 keeps imitation as it is, 0 trains the moves
+    /// by the reward alone, reinforcement learning from scratch as the paper's TD-A3C
+    /// baseline is (the collision head and the target checker keep their labels, which the
+    /// environment gives, not the expert).
+    pub imitation: f64,
 }
 
 impl Default for ActorCriticConfig {
@@ -156,6 +162,7 @@ impl Default for ActorCriticConfig {
             rho_bar: 1.0,
             c_bar: 1.0,
             reward: RewardConfig::default(),
+            imitation: 1.0,
         }
     }
 }
@@ -167,6 +174,7 @@ impl ActorCriticConfig {
             ("policy", self.policy),
             ("value", self.value),
             ("entropy", self.entropy),
+            ("imitation", self.imitation),
         ] {
             if !(value.is_finite() && value >= 0.0) {
                 return Err(ModelError::Config(format!(

@@ -95,6 +95,21 @@ fn parse_max_grad_norm(text: &str) -> std::result::Result<MaxGradNorm, String> {
     }
 }
 
+/// `--backbone`: a learned encoder's directory, or `none` for no backbone at all.
+#[derive(Clone, Debug)]
+pub enum BackboneArg {
+    None,
+    Dir(PathBuf),
+}
+
+fn parse_backbone(text: &str) -> std::result::Result<BackboneArg, String> {
+    match text {
+        "" => Err("expected a directory or `none`".into()),
+        "none" => Ok(BackboneArg::None),
+        dir => Ok(BackboneArg::Dir(PathBuf::from(dir))),
+    }
+}
+
 /// Every setting of what a run learns.
 #[derive(Args, Clone, Debug, Default)]
 pub struct RecipeArgs {
@@ -165,9 +180,10 @@ pub struct RecipeArgs {
     actor_critic: bool,
     /// A learned encoder's frozen CNN, as `neonav encoder train --out DIR` wrote it: its
     /// features join the pooled grid (preset pooled). Fresh networks load it; checkpoints
-    /// carry it from then on. Part of the network.
-    #[arg(long, value_name = "DIR")]
-    backbone: Option<PathBuf>,
+    /// carry it from then on. `none` drops the recipe file's (the pooled grid alone). Part
+    /// of the network.
+    #[arg(long, value_name = "DIR", value_parser = parse_backbone)]
+    backbone: Option<BackboneArg>,
     #[command(flatten)]
     rollout: RolloutArgs,
 }
@@ -219,14 +235,18 @@ impl RecipeArgs {
         if let Some(MaxGradNorm(v)) = self.max_grad_norm {
             recipe.optim.max_grad_norm = v;
         }
-        if let Some(dir) = &self.backbone {
-            let meta = neonav_model::backbone::read_meta(dir)
-                .with_context(|| format!("--backbone {}", dir.display()))?;
-            recipe.backbone = Some(BackboneRecipe {
-                weights: dir.display().to_string(),
-                cnn_width: meta.backbone.cnn_width,
-                feature: meta.backbone.feature,
-            });
+        match &self.backbone {
+            None => {}
+            Some(BackboneArg::None) => recipe.backbone = None,
+            Some(BackboneArg::Dir(dir)) => {
+                let meta = neonav_model::backbone::read_meta(dir)
+                    .with_context(|| format!("--backbone {}", dir.display()))?;
+                recipe.backbone = Some(BackboneRecipe {
+                    weights: dir.display().to_string(),
+                    cnn_width: meta.backbone.cnn_width,
+                    feature: meta.backbone.feature,
+                });
+            }
         }
         if self.actor_critic && recipe.actor_critic.is_none() {
             recipe.actor_critic = Some(ActorCriticConfig::default());

@@ -150,7 +150,8 @@ pub fn loss(
         Some(w) => weighted_cross_entropy(out.logits.clone(), labels.action.clone(), w.clone()),
     };
     terms.action = scalar(&action);
-    let mut total = action * weights.action;
+    let imitation = weights.actor_critic.as_ref().map_or(1.0, |c| c.imitation);
+    let mut total = action * (weights.action * imitation);
     if let Some(c) = &out.collision {
         let l = match &labels.row_weights {
             None => bce_with_logits(c.clone(), labels.collision.clone()),

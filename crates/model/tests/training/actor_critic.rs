@@ -328,3 +328,75 @@ fn a_run_with_the_actor_critic_term_trains_it_and_adds_a_value_head_to_an_imitat
     states.rollout.expert_states = true;
     assert!(states.check().is_err());
 }
+
+#[test]
+fn an_imitation_weight_of_zero_leaves_the_moves_to_the_reward_alone() {
+    use burn::tensor::{Int, Tensor, TensorData};
+    use neonav_model::LossConfig;
+    use neonav_model::network::Outputs;
+    use neonav_model::training::loss::{Labels, loss};
+    let device = Device::flex();
+    let logits = Tensor::<2>::from_data(
+        TensorData::new(
+            vec![
+                0.5f32, -0.2, 0.1, 0.0, 0.3, -0.4, -2.0, 0.2, 0.1, -0.3, 0.4, 0.0, 0.1, -2.0,
+            ],
+            [2, 7],
+        ),
+        &device,
+    );
+    let value = Tensor::<2>::from_data(TensorData::new(vec![0.2f32, -0.1], [2, 1]), &device);
+    let out = Outputs {
+        logits,
+        collision: None,
+        target_check: None,
+        neo: None,
+        mu_q: None,
+        s_q: None,
+        neo_prior: None,
+        mu_p: None,
+        s_p: None,
+        memory: None,
+        value: Some(value),
+    };
+    let labels = Labels {
+        action: Tensor::<1, Int>::from_data(TensorData::new(vec![3i64, 1], [2]), &device),
+        collision: Tensor::<2>::zeros([2, 7], &device),
+        stop: Tensor::<1>::zeros([2], &device),
+        row_weights: None,
+    };
+    let layout = SegmentLayout {
+        lengths: vec![2],
+        outcomes: vec![outcome(1), outcome(-1)],
+        continues: vec![true, false],
+        behaviour: vec![Some(0.2), Some(0.3)],
+        executed: vec![0, 2],
+    };
+    let total_with = |imitation: f64| {
+        let mut weights = LossConfig::reference();
+        weights.actor_critic = Some(ActorCriticConfig {
+            imitation,
+            ..ActorCriticConfig::default()
+        });
+        let (total, terms) = loss(&weights, &out, None, &labels, Some(&layout)).unwrap();
+        (total.into_scalar::<f32>() as f64, terms)
+    };
+    let (imitating, terms) = total_with(1.0);
+    let (from_reward, terms_from_reward) = total_with(0.0);
+    // The cross-entropy is still measured (and logged) but no longer counts.
+    assert!(terms.action > 0.1, "{terms:?}");
+    assert!((terms_from_reward.action - terms.action).abs() < 1e-6);
+    assert!(
+        (imitating - from_reward - terms.action).abs() < 1e-5,
+        "{imitating} − {from_reward} should be the action term {}",
+        terms.action
+    );
+    assert!((from_reward - terms_from_reward.total).abs() < 1e-5);
+    // A negative weight is refused by name.
+    let bad = ActorCriticConfig {
+        imitation: -1.0,
+        ..ActorCriticConfig::default()
+    };
+    let message = bad.check().unwrap_err().to_string();
+    assert!(message.contains("actor_critic.imitation"), "{message}");
+}
