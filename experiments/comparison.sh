@@ -77,8 +77,8 @@ case " $STAGES " in *" train "*)
           --split test --tasks "$TASKS" --json --csv "$OUT/random.csv"
         continue ;;
       td-a3c-s*)
-        seed=${run##*-s}
-        args="--data data/homes$HOMES --recipe $TD_A3C_RECIPE --lr-decay-steps $STEPS --seed $seed --workers 1"
+        # `cluster local` seeds its learner and workers itself: one run, named seed 0.
+        args="--data data/homes$HOMES --recipe $TD_A3C_RECIPE --lr-decay-steps $STEPS --workers 1"
         rm -rf "${OUT:?}/$run"
         start=$(date +%s)
         # shellcheck disable=SC2086 # the arguments are words by design

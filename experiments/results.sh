@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# The paper's comparison rerun under one budget, and written to docs/results.md:
+# The paper's comparison rerun under one budget, and written into docs/results.md (its part
+# between the "transfer" markers; experiments/comparison.sh writes the shipped recipe's):
 #   - the paper-faithful model (`ours`, `small` preset, docs/design.md's training on the default
 #     benchmark's 8 training homes), three seeds;
 #   - every variant under the transfer recipe (pooled encoder, comparison fusion,
@@ -92,7 +93,8 @@ case " $STAGES " in *" table "*)
   if [ ${#curves[@]} -gt 0 ]; then
     "$BIN" collision-curves --out "$PLOT" "${curves[@]}" > "$OUT/collisions.md"
   fi
-  write_through "$DOC" pages results "$OUT" "$STEPS" "$TASKS" \
-    "$(cat "$OUT/commit" 2>/dev/null || echo "$COMMIT")" "$(nproc)" "$PLOT"
-  echo "wrote $DOC"
+  pages results "$OUT" "$STEPS" "$TASKS" \
+    "$(cat "$OUT/commit" 2>/dev/null || echo "$COMMIT")" "$(nproc)" "$PLOT" > "$OUT/results.md"
+  pages splice "$DOC" transfer "$OUT/results.md"
+  echo "wrote the transfer recipe's comparison into $DOC"
 esac

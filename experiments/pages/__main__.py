@@ -3,7 +3,7 @@ Pages go to standard output; the scripts write them through a temporary file."""
 
 import argparse
 
-from . import avd, checkpoints, long_runs, one_home, results, senv3_random, sweep, transfer
+from . import avd, checkpoints, comparison, files, long_runs, one_home, results, scaling, senv3_random, sweep, transfer
 
 
 def parser():
@@ -18,6 +18,30 @@ def parser():
     c.add_argument("cores", type=int)
     c.add_argument("plot", help="the collision curves' PNG, as the page links it")
     c.set_defaults(run=lambda a: results.page(a.out, a.steps, a.tasks, a.commit, a.cores, a.plot))
+
+    c = sub.add_parser("comparison", help="the shipped recipe's comparison, from the runs of experiments/comparison.sh")
+    c.add_argument("out", help="the folder of runs")
+    c.add_argument("steps", type=int, help="training updates of every run")
+    c.add_argument("tasks", type=int, help="test tasks every run was evaluated on")
+    c.add_argument("commit")
+    c.add_argument("cores", type=int)
+    c.set_defaults(run=lambda a: comparison.page(a.out, a.steps, a.tasks, a.commit, a.cores))
+
+    c = sub.add_parser("scaling", help="docs/benchmarks.md's scaling table, from the runs of experiments/scaling.sh")
+    c.add_argument("out", help="the folder of runs")
+    c.add_argument("target", type=float, help="the validation SR whose first crossing is timed")
+    c.add_argument("val_tasks", type=int, help="validation tasks every checkpoint was scored on")
+    c.add_argument("checkpoint_every", type=int, help="updates between the scored checkpoints")
+    c.add_argument("commit")
+    c.add_argument("cores", type=int)
+    c.add_argument("workers", type=int, nargs="+", help="the worker counts run")
+    c.set_defaults(run=lambda a: scaling.page(a.out, a.target, a.val_tasks, a.checkpoint_every, a.commit, a.cores, a.workers))
+
+    c = sub.add_parser("splice", help="a page's part between <!-- begin MARKER --> and <!-- end MARKER --> replaced by a file")
+    c.add_argument("doc", help="the page, rewritten in place")
+    c.add_argument("marker")
+    c.add_argument("fragment", help="the file with the new part")
+    c.set_defaults(run=lambda a: files.splice(a.doc, a.marker, a.fragment))
 
     c = sub.add_parser("collision-curve", help="a summary with running_per_step, for `neonav collision-curves`")
     c.add_argument("summary", help="`neonav eval --json` output")

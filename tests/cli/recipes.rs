@@ -75,12 +75,10 @@ fn recipe_prints_what_a_file_and_flags_resolve_to_and_check_args_parses_without_
         env!("CARGO_MANIFEST_DIR"),
         "/../../recipes/memory-encoder-service.json"
     );
-    let v: serde_json::Value =
-        serde_json::from_str(&ok(&["recipe", "--recipe", memory])).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&ok(&["recipe", "--recipe", memory])).unwrap();
     assert_eq!(v["backbone"]["weights"], "models/encoder", "{v}");
     let v: serde_json::Value =
-        serde_json::from_str(&ok(&["recipe", "--recipe", memory, "--backbone", "none"]))
-            .unwrap();
+        serde_json::from_str(&ok(&["recipe", "--recipe", memory, "--backbone", "none"])).unwrap();
     assert!(v["backbone"].is_null(), "{v}");
     assert_eq!(v["memory"], "gru", "{v}");
     let td_a3c = concat!(env!("CARGO_MANIFEST_DIR"), "/../../recipes/td-a3c.json");

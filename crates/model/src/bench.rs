@@ -46,15 +46,17 @@ pub struct TrainingSpeed {
 /// network, loss weights and optimiser, a batch of as many samples as an update of it
 /// holds, and for a pooled encoder each image as its cached input (the pooled grid, and the
 /// backbone's features where the recipe has one), which is what a training batch carries.
-/// Sampled-state and rollout recipes without memory or an actor-critic term only.
+/// With memory, the batch is read as the update's segments (`segments` of `segment_len`
+/// steps, then each sampled state a segment of one) and the state unrolled through them
+/// from zeros. Recipes without an actor-critic term only.
 pub fn recipe_training_speed(
     recipe: &crate::Recipe,
     iters: usize,
     device: &Device,
 ) -> Result<TrainingSpeed> {
-    if recipe.memory.is_recurrent() || recipe.actor_critic.is_some() {
+    if recipe.actor_critic.is_some() {
         return Err(ModelError::Config(
-            "bench train --recipe times recipes without memory or an actor-critic term".into(),
+            "bench train --recipe times recipes without an actor-critic term".into(),
         ));
     }
     if iters == 0 {
@@ -69,10 +71,16 @@ pub fn recipe_training_speed(
         ));
     }
     let mut trainer = Trainer::new(network.clone(), recipe.loss_config()?, recipe.optim, device)?;
-    let samples = match network.pooled() {
+    let mut samples = match network.pooled() {
         Some(_) => random_batch_of_images(trainer.model.phi.frozen_width(), 1, batch, device),
         None => random_batch(&network, batch, device),
     };
+    if let Some(width) = network.memory_width() {
+        let lengths: Vec<usize> = std::iter::repeat_n(r.segment_len, r.segments)
+            .chain(std::iter::repeat_n(1, r.sampled_states))
+            .collect();
+        samples = samples.in_fresh_segments(&lengths, width, device)?;
+    }
     timed_updates(&mut trainer, &samples, iters)
 }
 

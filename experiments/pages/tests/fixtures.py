@@ -126,7 +126,51 @@ def sweep_folder(folder):
     return [folder, "test", "1000", "200", "0"]
 
 
+def comparison_runs(folder):
+    def with_paths(sr, spl, collisions, far):
+        buckets = [{"actions": a, "success": v} for a, v in
+                   (("1-4", 0.9), ("5-9", 0.8), ("10-19", sr), ("20+", far))]
+        return summary(sr, spl, collisions, 1000, by_shortest_path=buckets,
+                       outcomes={"timeouts": 200, "wrong_stops": 100})
+    for seed, sr in enumerate([0.5, 0.56, 0.53]):
+        name = f"nav-no-vg-s{seed}"
+        write_json(f"{folder}/{name}.json", with_paths(sr, sr / 2, 2.5, sr - 0.2))
+        write_text(f"{folder}/{name}.seconds", f"{1000 + seed}\n")
+        write_text(f"{folder}/{name}.args", f"train --data data/homes200 --seed {seed}\n")
+    write_json(f"{folder}/nav-ours-s0.json", with_paths(0.4, 0.2, 3.0, 0.1))
+    write_json(f"{folder}/td-a3c-s0.json", with_paths(0.03, 0.01, 9.0, 0.0))
+    write_text(f"{folder}/td-a3c-s0.args", "cluster local --recipe recipes/td-a3c.json\n")
+    write_json(f"{folder}/random.json", summary(0.02, 0.01, 3.25, 1000, by_shortest_path=[
+        {"actions": a, "success": v} for a, v in (("1-4", 0.1), ("5-9", 0.0), ("20+", 0.0))]))
+    return [folder, "3000", "1000", "abc1234", "2"]
+
+
+def scaling_runs(folder):
+    for n, first in ((1, 0.21), (2, 0.18)):
+        write_text(f"{folder}/w{n}.out", "\n".join([
+            f"trained 500 updates in {60 + n} s: 130000 shards from {n} workers, 2100 samples/s, starved 0.5%, "
+            "policy lag 3.0 versions (at most 4)",
+            "steps: 130000 received, 128000 trained (1.02 received per step trained); intake held 40 times, 33.5 s in all",
+            "| scene    | episodes | success |   spl | collisions |",
+            "| overall  |      300 |   0.250 | 0.120 |       5.00 |",
+            f"{90 + n} s end to end (generating, starting, training and evaluating)",
+        ]) + "\n")
+        write_text(f"{folder}/w{n}/logs/learner.log", "\n".join([
+            "2026-12-25T10:00:00.000000Z  INFO learner run run_id=a",
+            "2026-12-25T10:00:40.500000Z  INFO step{step=250}:checkpoint{step=250}: checkpoint written "
+            "checkpoint=runs/w/learner/checkpoints/step-0000000250",
+            "2026-12-25T10:01:10.000000Z  INFO step{step=500}:checkpoint{step=500}: checkpoint written "
+            "checkpoint=runs/w/learner/checkpoints/step-0000000500",
+        ]) + "\n")
+        write_json(f"{folder}/w{n}.val-step-0000000250.json", summary(first, 0.05, 2.0, 300))
+        write_json(f"{folder}/w{n}.val-step-0000000500.json", summary(0.19, 0.06, 2.0, 300))
+    write_json(f"{folder}/ceiling.json", {"train_samples_per_s": 3151.2})
+    return [folder, "0.20", "300", "250", "abc1234", "2", "1", "2"]
+
+
 PAGES = {
+    "scaling": scaling_runs,
+    "comparison": comparison_runs,
     "results": results_runs,
     "one-home": one_home_runs,
     "long-runs": long_runs,

@@ -55,6 +55,33 @@ class Pages(unittest.TestCase):
         self.assertIn("invalid int value: 'many'", err.getvalue())
 
 
+class Splice(unittest.TestCase):
+    def test_only_the_marked_part_changes_and_a_page_without_it_gains_it(self):
+        from pages import files
+        with tempfile.TemporaryDirectory() as folder:
+            doc, part = f"{folder}/page.md", f"{folder}/part.md"
+            fixtures.write_text(doc, "intro\n<!-- begin a -->\nold a\n<!-- end a -->\n\ntail\n")
+            fixtures.write_text(part, "new a\n")
+            files.splice(doc, "a", part)
+            with open(doc) as f:
+                self.assertEqual(f.read(), "intro\n<!-- begin a -->\nnew a\n<!-- end a -->\n\ntail\n")
+            fixtures.write_text(part, "b\n")
+            files.splice(doc, "b", part)
+            with open(doc) as f:
+                self.assertTrue(f.read().endswith("tail\n\n<!-- begin b -->\nb\n<!-- end b -->\n"))
+            fixtures.write_text(doc, "<!-- begin a -->\nno end\n")
+            with self.assertRaises(SystemExit) as stop:
+                files.splice(doc, "a", part)
+            self.assertIn("has no `<!-- end a -->`", str(stop.exception))
+
+    def test_a_summary_without_success_by_shortest_path_is_named(self):
+        with tempfile.TemporaryDirectory() as folder:
+            fixtures.write_json(f"{folder}/random.json", fixtures.summary(0.02, 0.01, 1.0, 10, policy="random"))
+            with self.assertRaises(SystemExit) as stop:
+                run_page(["comparison", folder, "10", "10", "c", "2"])
+            self.assertIn("random: no success by shortest path", str(stop.exception))
+
+
 class BestStep(unittest.TestCase):
     def test_best_success_then_spl_then_the_earlier_step(self):
         with tempfile.TemporaryDirectory() as folder:

@@ -150,6 +150,38 @@ impl Batch {
     }
 }
 
+impl Batch {
+    /// The batch's rows read as segments of `lengths` steps, each unrolled from a zero
+    /// state with no episode beginning inside: the shape of a recurrent update without the
+    /// steps `in_segments` reads it from, for timing one (`bench train --recipe`).
+    pub fn in_fresh_segments(
+        mut self,
+        lengths: &[usize],
+        memory_width: usize,
+        device: &Device,
+    ) -> Result<Self> {
+        if lengths.iter().sum::<usize>() != self.size {
+            return Err(ModelError::Data(format!(
+                "segments of {} steps in all for a batch of {}",
+                lengths.iter().sum::<usize>(),
+                self.size
+            )));
+        }
+        let starts = vec![false; self.size];
+        let mut segments = Vec::with_capacity(lengths.len());
+        let mut first = 0;
+        for &len in lengths {
+            segments.push(SegmentRows {
+                initial: None,
+                episode_starts: &starts[first..first + len],
+            });
+            first += len;
+        }
+        self.sequences = Some(Sequences::new(&segments, memory_width, device)?);
+        Ok(self)
+    }
+}
+
 /// Each row's loss weight under a burn-in of `burn_in` steps: 0 for the first `burn_in`
 /// rows of a segment, unless an episode starts at or before the row within the segment
 /// (its state was then reset, not carried in, and needs no refreshing); 1 otherwise.

@@ -362,3 +362,31 @@ fn burn_in_steps_weigh_nothing_until_an_episode_starts_and_a_run_with_them_train
         "{err}"
     );
 }
+
+#[test]
+fn a_recurrent_recipes_update_is_timed_over_its_segments_and_an_actor_critic_one_refused() {
+    use neonav_model::bench::recipe_training_speed;
+    use neonav_model::recipe::Recipe;
+    let recipe = Recipe::parse(
+        r#"{"preset": "tiny-pooled", "variant": "no-vg", "fusion": "compare", "memory": "gru",
+            "rollout": {"segments": 2, "segment_len": 3, "continue_episodes": true,
+                        "sampled_states": 2}}"#,
+        "a test recipe",
+    )
+    .unwrap();
+    let device = Device::flex().autodiff();
+    let speed = recipe_training_speed(&recipe, 1, &device).unwrap();
+    assert_eq!(speed.batch, 8);
+    assert!(speed.train_samples_per_s > 0.0, "{speed:?}");
+    // The segments must cover the batch's rows exactly.
+    let batch = neonav_model::training::batch::random_batch_of_images(5, 2, 8, &device);
+    let err = batch.in_fresh_segments(&[3, 3], 4, &device).unwrap_err();
+    assert!(
+        err.to_string().contains("6 steps in all for a batch of 8"),
+        "{err}"
+    );
+    let mut with_ac = recipe.clone();
+    with_ac.actor_critic = Some(Default::default());
+    let err = recipe_training_speed(&with_ac, 1, &device).unwrap_err();
+    assert!(err.to_string().contains("actor-critic"), "{err}");
+}
