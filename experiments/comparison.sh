@@ -5,7 +5,7 @@
 #     DAgger rollouts with sampled states; its variant is `no-vg`) and the same recipe with
 #     the generative module (`ours`), three seeds each;
 #   - the recipe without the memory, without the learned encoder, and with the actor-critic
-#     term, seed 0;
+#     term, three seeds each;
 #   - TD-A3C, reinforcement learning from scratch through the workers (`cluster local
 #     --recipe recipes/td-a3c.json`: the paper's TD-A3C network over the same frozen
 #     features, its moves trained by the reward alone), seed 0;
@@ -15,9 +15,10 @@
 # evaluated once on the first TASKS tasks of the default benchmark's test split, which
 # nothing here selects on, acting as its recipe records (threshold 0.85, greedy moves,
 # revisit penalty 1).
-#   experiments/comparison.sh                          # about 3 hours on 2 cores
+#   experiments/comparison.sh                          # the 17 runs one after another
 #   STEPS=20 TASKS=20 OUT=/tmp/c DOC=/tmp/c/results.md experiments/comparison.sh
-# Two single-threaded instances share a 2-core machine, then one writes the table:
+# Two single-threaded instances share a 2-core machine (95 minutes for docs/results.md's
+# runs, TD-A3C as a third beside them), then one writes the table:
 #   RUNS="$(experiments/comparison.sh --list 0)" STAGES=train RAYON_NUM_THREADS=1 experiments/comparison.sh &
 #   RUNS="$(experiments/comparison.sh --list 1)" STAGES=train RAYON_NUM_THREADS=1 experiments/comparison.sh; wait
 #   STAGES=table experiments/comparison.sh
@@ -40,8 +41,8 @@ TD_A3C_RECIPE=${TD_A3C_RECIPE:-recipes/td-a3c.json}
 OURS_FLAGS="--variant ours --latent-std softplus"
 
 # Two queues of about the same length for two instances side by side.
-QUEUES=("nav-no-vg-s0 nav-no-vg-s1 nav-no-vg-s2 nav-no-memory-s0 nav-no-encoder-s0 random"
-  "nav-ours-s0 nav-ours-s1 nav-ours-s2 nav-actor-critic-s0 td-a3c-s0")
+QUEUES=("nav-no-vg-s0 nav-no-vg-s1 nav-no-vg-s2 nav-no-memory-s0 nav-no-encoder-s0 random nav-no-memory-s1 nav-no-encoder-s1 nav-actor-critic-s1"
+  "nav-ours-s0 nav-ours-s1 nav-ours-s2 nav-actor-critic-s0 td-a3c-s0 nav-no-memory-s2 nav-no-encoder-s2 nav-actor-critic-s2")
 if [ "${1:-}" = --list ]; then
   echo "${QUEUES[${2:?--list needs 0 or 1}]}"
   exit 0

@@ -13,9 +13,9 @@ BUCKETS = ["1-4", "5-9", "10-19", "20+"]
 ROWS = [
     ("shipped recipe (`no-vg`: memory, learned encoder, DAgger)", [f"nav-no-vg-s{s}" for s in SEEDS]),
     ("with the generative module (`ours`)", [f"nav-ours-s{s}" for s in SEEDS]),
-    ("without the memory", ["nav-no-memory-s0"]),
-    ("without the learned encoder (pooled grid alone)", ["nav-no-encoder-s0"]),
-    ("with the actor-critic term", ["nav-actor-critic-s0"]),
+    ("without the memory", [f"nav-no-memory-s{s}" for s in SEEDS]),
+    ("without the learned encoder (pooled grid alone)", [f"nav-no-encoder-s{s}" for s in SEEDS]),
+    ("with the actor-critic term", [f"nav-actor-critic-s{s}" for s in SEEDS]),
     ("TD-A3C: reinforcement learning from scratch, 1 worker", ["td-a3c-s0"]),
     ("`random`", ["random"]),
 ]
@@ -30,6 +30,13 @@ def cell(values, digits):
         return f"{values[0]:.{digits}f}"
     each = ", ".join(f"{v:.{digits}f}" for v in values)
     return f"{statistics.mean(values):.{digits}f} ± {statistics.stdev(values):.{digits}f} ({each})"
+
+
+def mean_or_dash(values):
+    """The mean of the values to 3 places, or "–" where a run has none."""
+    if any(v is None for v in values):
+        return "–"
+    return f"{statistics.mean(values):.3f}"
 
 
 def bucket(summary, name):
@@ -76,26 +83,29 @@ def page(out, steps, tasks, commit, cores):
     print("Where a row has three seeds (0, 1, 2) it gives the mean ± the standard deviation over")
     print("seeds, then each seed's value. One standard error of an SR near 0.5 on")
     print(f"{tasks} tasks is about {((0.25 / max(int(tasks), 1)) ** 0.5):.3f}.\n")
-    print("| model | seeds | SR | SPL | collisions / episode | " + " | ".join(
-        f"{b.replace('-', '–')} actions" for b in BUCKETS) + " | timeouts / wrong stops | training time |")
-    print("|---|---:|---|---|---|" + "---|" * len(BUCKETS) + "---|---:|")
+    heads = " | ".join(f"{b.replace('-', '–')} actions" for b in BUCKETS)
+    print("| model | seeds | SR | SPL | collisions / episode | " + heads + " | timeouts / wrong stops | training time |")
+    print("|---|---:|---|---|---|" + "---:|" * len(BUCKETS) + "---:|---:|")
     for label, runs in found:
         summaries = [r["summary"] for r in runs]
-        buckets = [cell([bucket(s, b) for s in summaries], 3) for b in BUCKETS]
-        outcomes = ", ".join(
-            f"{s['outcomes']['timeouts']} / {s['outcomes']['wrong_stops']}" if "outcomes" in s else "–"
-            for s in summaries)
+        buckets = [mean_or_dash([bucket(s, b) for s in summaries]) for b in BUCKETS]
+        outcomes = [s.get("outcomes") for s in summaries]
+        ends = "–" if None in outcomes else (
+            f"{statistics.mean(o['timeouts'] for o in outcomes):.0f} / "
+            f"{statistics.mean(o['wrong_stops'] for o in outcomes):.0f}")
         secs = [int(r["seconds"]) for r in runs if r["seconds"]]
         time = f"{round(statistics.mean(secs))} s" if secs else "–"
         print(f"| {label} | {len(runs)} | {cell([s['success'] for s in summaries], 3)} "
               f"| {cell([s['spl'] for s in summaries], 3)} | {cell([s['collisions'] for s in summaries], 2)} | "
-              + " | ".join(buckets) + f" | {outcomes} | {time} |")
+              + " | ".join(buckets) + f" | {ends} | {time} |")
     print()
+    print("Success by the task's shortest path in actions and the timeouts and wrong stops are means")
+    print("over a row's seeds; the table below has every run's.\n")
     print("Training time is wall-clock for the whole run, the encoder's cache of every training view")
     print("included, with two runs side by side on the 2 cores when the script was run that way; the")
     print("budget that is the same for every row is the number of updates.\n")
-    print("| run | how it was trained | SR | SPL | collisions | episodes | training time |")
-    print("|---|---|---:|---:|---:|---:|---:|")
+    print("| run | how it was trained | SR | SPL | collisions | " + heads + " | timeouts / wrong stops | training time |")
+    print("|---|---|---:|---:|---:|" + "---:|" * len(BUCKETS) + "---:|---:|")
     for _, runs in found:
         for r in runs:
             s = r["summary"]
@@ -103,9 +113,12 @@ def page(out, steps, tasks, commit, cores):
                 args = f"`neonav {r['args']}`"
             else:
                 args = "`neonav eval --variant random`" if r["name"] == "random" else "–"
+            buckets = " | ".join(mean_or_dash([bucket(s, b)]) for b in BUCKETS)
+            o = s.get("outcomes")
+            ends = f"{o['timeouts']} / {o['wrong_stops']}" if o else "–"
             secs = f"{r['seconds']} s" if r["seconds"] else "–"
             print(f"| {r['name']} | {args} | {s['success']:.3f} | {s['spl']:.3f} | {s['collisions']:.2f} "
-                  f"| {s['episodes']} | {secs} |")
+                  f"| {buckets} | {ends} | {secs} |")
     print()
     if missing:
         print("Not run yet: " + ", ".join(f"`{n}`" for n in missing) + ".\n")
