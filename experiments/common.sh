@@ -79,6 +79,16 @@ evaluate() {
     ${REVISIT_PENALTY:+--revisit-penalty "$REVISIT_PENALTY"} ${GREEDY:+--greedy} > "$4"
 }
 
+# test_run NAME EVAL_ARGS...: `neonav eval EVAL_ARGS` on the first TASKS tasks of the default
+# benchmark's test split, its summary in OUT/NAME.json and its episodes in OUT/NAME.csv, the
+# files the result pages read.
+test_run() {
+  local name=$1
+  shift
+  write_through "$OUT/$name.json" "$BIN" eval "$@" --data data/benchmark --split test \
+    --tasks "$TASKS" --json --csv "$OUT/$name.csv"
+}
+
 # pretrain_encoder HOMES ENCODER_HOMES STEPS SEED ENCODER LOG: the learned encoder's CNN
 # (`neonav encoder train`) into ENCODER, scored on the validation homes; its output in LOG
 # and its wall-clock seconds in LOG's folder as encoder.seconds.

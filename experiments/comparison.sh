@@ -74,8 +74,7 @@ case " $STAGES " in *" train "*)
   for run in $RUNS; do
     case "$run" in
       random)
-        write_through "$OUT/random.json" "$BIN" eval --variant random --data data/benchmark \
-          --split test --tasks "$TASKS" --json --csv "$OUT/random.csv"
+        test_run random --variant random
         continue ;;
       td-a3c-s*)
         # `cluster local` seeds its learner and workers itself: one run, named seed 0.
@@ -95,8 +94,7 @@ case " $STAGES " in *" train "*)
         echo "train $args" > "$OUT/$run.args"
         checkpoint="$OUT/$run" ;;
     esac
-    write_through "$OUT/$run.json" "$BIN" eval --checkpoint "$checkpoint" --data data/benchmark \
-      --split test --tasks "$TASKS" --json --csv "$OUT/$run.csv"
+    test_run "$run" --checkpoint "$checkpoint"
   done
   echo "$COMMIT" > "$OUT/commit"
 esac

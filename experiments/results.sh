@@ -68,16 +68,14 @@ mkdir -p "$OUT"
 case " $STAGES " in *" train "*)
   for run in $RUNS; do
     if [ "$run" = random ]; then
-      write_through "$OUT/random.json" "$BIN" eval --variant random --data data/benchmark \
-        --split test --tasks "$TASKS" --json --csv "$OUT/random.csv"
+      test_run random --variant random
       continue
     fi
     args=$(train_args "$run")
     # shellcheck disable=SC2086 # the arguments are words by design
     timed_train "$OUT/$run" $args --steps "$STEPS" --eval-every 0 --checkpoint-every "$STEPS"
     echo "$args" > "$OUT/$run.args"
-    write_through "$OUT/$run.json" "$BIN" eval --checkpoint "$OUT/$run" --data data/benchmark \
-      --split test --tasks "$TASKS" --json --csv "$OUT/$run.csv"
+    test_run "$run" --checkpoint "$OUT/$run"
   done
   echo "$COMMIT" > "$OUT/commit"
 esac

@@ -37,8 +37,7 @@ case " $STAGES " in *" train "*)
     for ckpt in "$run"/learner/checkpoints/step-*; do
       step=$((10#${ckpt##*step-}))
       if (( step % CHECKPOINT_EVERY == 0 || step == STEPS )); then
-        "$BIN" eval --checkpoint "$ckpt" --data data/validation --split test --tasks "$VAL_TASKS" \
-          --json > "$run.val-$(basename "$ckpt").json"
+        evaluate "$ckpt" data/validation "$VAL_TASKS" "$run.val-$(basename "$ckpt").json"
       fi
     done
   done

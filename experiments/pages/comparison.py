@@ -4,7 +4,7 @@ time) and NAME.args (how it was trained)."""
 
 import statistics
 
-from .results import load
+from .results import load, mean_cell, seconds_cell
 
 SEEDS = [0, 1, 2]
 BUCKETS = ["1-4", "5-9", "10-19", "20+"]
@@ -19,17 +19,6 @@ ROWS = [
     ("TD-A3C: reinforcement learning from scratch, 1 worker", ["td-a3c-s0"]),
     ("`random`", ["random"]),
 ]
-
-
-def cell(values, digits):
-    """One value, or the mean ± sample standard deviation with every seed's value after it;
-    "–" where a run has no value (a bucket without tasks)."""
-    if any(v is None for v in values):
-        return "–"
-    if len(values) == 1:
-        return f"{values[0]:.{digits}f}"
-    each = ", ".join(f"{v:.{digits}f}" for v in values)
-    return f"{statistics.mean(values):.{digits}f} ± {statistics.stdev(values):.{digits}f} ({each})"
 
 
 def mean_or_dash(values):
@@ -54,8 +43,9 @@ def page(out, steps, tasks, commit, cores):
     """Prints the part of docs/results.md between its "comparison" markers."""
     found, missing = [], []
     for label, names in ROWS:
-        runs = [r for r in (load(out, n) for n in names) if r is not None]
-        missing.extend(n for n in names if load(out, n) is None)
+        loaded = {n: load(out, n) for n in names}
+        runs = [r for r in loaded.values() if r is not None]
+        missing.extend(n for n, r in loaded.items() if r is None)
         if runs:
             found.append((label, runs))
     print("# The shipped recipe's comparison under one budget\n")
@@ -94,11 +84,8 @@ def page(out, steps, tasks, commit, cores):
         ends = "–" if None in outcomes else (
             f"{statistics.mean(o['timeouts'] for o in outcomes):.0f} / "
             f"{statistics.mean(o['wrong_stops'] for o in outcomes):.0f}")
-        secs = [int(r["seconds"]) for r in runs if r["seconds"]]
-        time = f"{round(statistics.mean(secs))} s" if secs else "–"
-        print(f"| {label} | {len(runs)} | {cell([s['success'] for s in summaries], 3)} "
-              f"| {cell([s['spl'] for s in summaries], 3)} | {cell([s['collisions'] for s in summaries], 2)} | "
-              + " | ".join(buckets) + f" | {ends} | {time} |")
+        print(f"| {label} | {len(runs)} | {mean_cell(runs, 'success', 3)} | {mean_cell(runs, 'spl', 3)} "
+              f"| {mean_cell(runs, 'collisions', 2)} | " + " | ".join(buckets) + f" | {ends} | {seconds_cell(runs)} |")
     print()
     print("Success by the task's shortest path in actions and the timeouts and wrong stops are means")
     print("over a row's seeds; the table below has every run's.\n")

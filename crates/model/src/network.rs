@@ -158,6 +158,25 @@ pub struct Outputs {
     pub value: Option<Tensor<2>>,
 }
 
+impl Outputs {
+    /// The controller's logits and no other head: what a network fills in from.
+    pub fn of_logits(logits: Tensor<2>) -> Self {
+        Self {
+            logits,
+            collision: None,
+            target_check: None,
+            neo: None,
+            mu_q: None,
+            s_q: None,
+            neo_prior: None,
+            mu_p: None,
+            s_p: None,
+            memory: None,
+            value: None,
+        }
+    }
+}
+
 /// What the heads read for a batch (see `NeoNav::forward_heads`).
 struct HeadInputs {
     /// φ of the current view, [B, F].
@@ -415,21 +434,13 @@ impl NeoNav {
         } = inputs;
         let b = current.dims()[0];
         let mut out = Outputs {
-            logits: Tensor::zeros([b, NUM_ACTIONS], &xx.device()),
             collision: self
                 .collision
                 .as_ref()
                 .zip(all_views)
                 .map(|(m, v)| m.forward(v)),
             target_check: self.target_check.as_ref().map(|m| m.forward(xx.clone())),
-            neo: None,
-            mu_q: None,
-            s_q: None,
-            neo_prior: None,
-            mu_p: None,
-            s_p: None,
-            memory: None,
-            value: None,
+            ..Outputs::of_logits(Tensor::zeros([b, NUM_ACTIONS], &xx.device()))
         };
         let previous = self
             .previous_embedding

@@ -347,17 +347,8 @@ fn an_imitation_weight_of_zero_leaves_the_moves_to_the_reward_alone() {
     );
     let value = Tensor::<2>::from_data(TensorData::new(vec![0.2f32, -0.1], [2, 1]), &device);
     let out = Outputs {
-        logits,
-        collision: None,
-        target_check: None,
-        neo: None,
-        mu_q: None,
-        s_q: None,
-        neo_prior: None,
-        mu_p: None,
-        s_p: None,
-        memory: None,
         value: Some(value),
+        ..Outputs::of_logits(logits)
     };
     let labels = Labels {
         action: Tensor::<1, Int>::from_data(TensorData::new(vec![3i64, 1], [2]), &device),
