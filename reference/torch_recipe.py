@@ -10,11 +10,13 @@ FILE` does: the same network, loss and batch.
   frozen input (C·8·8 pooled values, plus the backbone's features when the recipe names
   one), the fusion of each of the 4 views with the goal (`concat` or `compare`), `no-vg`'s
   controller [φ(current), ReLU(projection(xx)), ReLU(embedding(previous))], the collision
-  head on the 4 views and the target checker on xx. With `"memory": "gru"`, a GRU cell of
-  width f over [xx, previous] unrolled through the update's segments (each from a zero
-  state, time-major, the segments still running at step t in one call, longest first, as
-  neonav's `memory::unroll` runs it), its state read by the controller after its other
-  inputs.
+  head on the 4 views and the target checker on xx. The fusion's first layer applies its
+  goal rows once per sample, as neonav's does. With `"memory": "gru"`, a GRU cell of width f
+  over [xx, previous] (`nn.GRUCell`'s equations and weights) unrolled through the update's
+  segments (each from a zero state, time-major, the segments still running at step t in one
+  call, longest first), its input projection taken for every row at once before the steps,
+  as neonav's `memory::unroll` runs it; its state is read by the controller after its other
+  inputs. So both sides compute the same matrix products.
 - Loss: cross-entropy + 0.4 · BCE(collision) + 0.4 · BCE(target checker) with the stop
   rows weighted by the recipe's stop_weight.
 - Batch: segments × segment_len + sampled_states samples (with memory: `segments` segments
@@ -71,24 +73,44 @@ class Navigator(nn.Module):
         self.tcm = mlp(4 * f, 2 * f, f, 2)
 
     def unroll(self, inputs, steps, order, segments):
+        # The input projection of every row at once, then per step the hidden one and the
+        # gates, as neonav's `memory::unroll` computes them (and as nn.GRU does inside).
+        g = self.gru
+        projected = F.linear(inputs, g.weight_ih, g.bias_ih)
         state, outputs = torch.zeros(segments, self.f), []
         for rows in steps:
             running = rows.shape[0]
             # neonav multiplies the carried state by 1 (carry) or 0 (an episode begins).
             keep = torch.ones(running, 1)
-            nxt = self.gru(inputs[rows], state[:running] * keep)
+            carried = state[:running] * keep
+            ir, iz, in_ = projected[rows].chunk(3, 1)
+            hr, hz, hn = F.linear(carried, g.weight_hh, g.bias_hh).chunk(3, 1)
+            reset, update = torch.sigmoid(ir + hr), torch.sigmoid(iz + hz)
+            candidate = torch.tanh(in_ + reset * hn)
+            nxt = candidate + update * (carried - candidate)
             outputs.append(nxt)
             state = torch.cat([nxt, state[running:]]) if running < segments else nxt
         return torch.cat(outputs)[order]
+
+    def fuse_first_layer(self, fv, fg):
+        """fc1 over [view, goal, ...] per view, its goal rows applied once per sample (as
+        neonav's `fuse_first_layer` does): the same numbers as fc1 on every view's whole input."""
+        f, w = self.f, self.fuse1.weight
+        goal_part = F.linear(fg, w[:, f:2 * f])[:, None]
+        if self.compare:
+            g = fg[:, None].expand_as(fv)
+            view_in, view_w = torch.cat([fv, (fv - g).abs(), fv * g], -1), torch.cat([w[:, :f], w[:, 2 * f:]], 1)
+        else:
+            view_in, view_w = fv, w[:, :f]
+        return F.linear(view_in, view_w, self.fuse1.bias) + goal_part
 
     def forward(self, images, views, target, prev, schedule=None):
         b, f = target.shape[0], self.f
         # The next views' rows (the last b) are not read: encode the 4 views and the goal.
         phi = F.relu(self.fc(F.relu(self.stem(images[: 5 * b]))))
         fv = phi[views].view(b, 4, f)
-        fg = phi[target][:, None].expand(b, 4, f)
-        parts = [fv, fg] + ([(fv - fg).abs(), fv * fg] if self.compare else [])
-        h = F.relu(self.fuse2(F.relu(self.fuse1(torch.cat(parts, -1)))))
+        fg = phi[target]
+        h = F.relu(self.fuse2(F.relu(self.fuse_first_layer(fv, fg))))
         xx = torch.cat([h[:, 1], h[:, 2], h[:, 3], h[:, 0]], -1)
         parts = [fv[:, 0], F.relu(self.projection(xx)), F.relu(self.previous(prev))]
         if self.gru is not None:

@@ -10,12 +10,17 @@
 //!
 //! The unroll runs time-major: at step t, one GRU call for every segment still running.
 //! Segments are sorted longest first, so those still running are a prefix of the state
-//! tensor and each step narrows and concatenates instead of scattering.
+//! tensor and each step narrows and concatenates instead of scattering. The cell's input
+//! projection is applied to every row at once before the steps; on flex the steps then run as
+//! one operation (`layers::recurrence`), elsewhere as burn's operations.
+
+use std::sync::Arc;
 
 use burn::tensor::{Device, Int, Tensor, TensorData};
 
 use crate::error::{ModelError, Result};
 use crate::layers::gru::GruCell;
+use crate::layers::recurrence::{Schedule, recurrence};
 
 /// One segment of a batch, in row order.
 #[derive(Debug, Clone, Copy)]
@@ -37,6 +42,8 @@ pub struct Sequences {
     /// For each batch row, its place in the outputs concatenated time step by time step.
     order: Tensor<1, Int>,
     rows: usize,
+    /// The same layout as plain indices, for `layers::recurrence`.
+    schedule: Arc<Schedule>,
 }
 
 impl Sequences {
@@ -82,6 +89,7 @@ impl Sequences {
         let mut order = vec![0i64; rows];
         let mut placed = 0i64;
         let mut steps = Vec::with_capacity(longest);
+        let mut schedule_steps = Vec::with_capacity(longest);
         for t in 0..longest {
             let running: Vec<usize> = by_length
                 .iter()
@@ -102,16 +110,30 @@ impl Sequences {
                 placed += 1;
             }
             let n = running.len();
+            schedule_steps.push(
+                batch_rows
+                    .iter()
+                    .zip(&keep)
+                    .map(|(&row, &keep)| (row as usize, keep))
+                    .collect(),
+            );
             steps.push((
                 Tensor::<1, Int>::from_data(TensorData::new(batch_rows, [n]), device),
                 Tensor::<2>::from_data(TensorData::new(keep, [n, 1]), device),
             ));
         }
+        let schedule = Arc::new(Schedule {
+            width,
+            rows,
+            initial: initial.clone(),
+            steps: schedule_steps,
+        });
         Ok(Self {
             initial: Tensor::from_data(TensorData::new(initial, [segments.len(), width]), device),
             steps,
             order: Tensor::from_data(TensorData::new(order, [rows]), device),
             rows,
+            schedule,
         })
     }
 
@@ -123,6 +145,22 @@ impl Sequences {
 
 /// The state after every row's step, [N, H], from the cell's inputs per row [N, I].
 pub fn unroll(cell: &GruCell, inputs: Tensor<2>, sequences: &Sequences) -> Tensor<2> {
+    let projected = cell.input.forward(inputs);
+    recurrence(projected.clone(), &cell.hidden, &sequences.schedule)
+        .unwrap_or_else(|| unroll_projected_stepwise(cell, projected, sequences))
+}
+
+/// `unroll` in burn's operations, a step at a time, on any backend.
+pub fn unroll_stepwise(cell: &GruCell, inputs: Tensor<2>, sequences: &Sequences) -> Tensor<2> {
+    unroll_projected_stepwise(cell, cell.input.forward(inputs), sequences)
+}
+
+/// The steps from the input projection of every row [N, 3H].
+fn unroll_projected_stepwise(
+    cell: &GruCell,
+    inputs: Tensor<2>,
+    sequences: &Sequences,
+) -> Tensor<2> {
     let mut state = sequences.initial.clone();
     let segments = state.dims()[0];
     let mut outputs = Vec::with_capacity(sequences.steps.len());
@@ -130,7 +168,7 @@ pub fn unroll(cell: &GruCell, inputs: Tensor<2>, sequences: &Sequences) -> Tenso
         let running = rows.dims()[0];
         let x = inputs.clone().select(0, rows.clone());
         let carried = state.clone().narrow(0, 0, running) * keep.clone();
-        let next = cell.forward(x, carried);
+        let next = cell.forward_projected(x, carried);
         outputs.push(next.clone());
         state = if running < segments {
             Tensor::cat(vec![next, state.narrow(0, running, segments - running)], 0)

@@ -9,21 +9,20 @@
 //! is registered the way burn registers its own operations.
 
 use burn::backend::Flex;
+use burn::backend::autodiff::NodeId;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::NoCheckpointing;
 use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
-use burn::backend::autodiff::{Autodiff, NodeId};
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
 use burn::tensor::activation::leaky_relu;
 use burn::tensor::module::conv2d;
 use burn::tensor::ops::ConvOptions;
-use burn::tensor::{DType, Tensor, TensorData};
+use burn::tensor::{DType, Tensor};
 
 use crate::layers::im2col::{self, ConvShape, Epilogue};
-
-type Differentiable = Autodiff<Flex, NoCheckpointing>;
+use crate::layers::{Differentiable, f32_values as values, flex_tensor as tensor};
 
 /// What follows the convolution and its bias.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -128,18 +127,6 @@ fn on_flex(
             &x, &weight, &bias, shape, slope,
         )))
     }
-}
-
-/// A contiguous tensor's f32 values (`to_contiguous` is free for the contiguous tensors the
-/// encoder passes, a copy for a strided gradient).
-fn values(t: &FlexTensor) -> &[f32] {
-    // The dtype was checked before the operation was entered, and gradients keep it.
-    t.as_slice::<f32>()
-        .unwrap_or_else(|| panic!("conv2d_square: f32 tensors expected"))
-}
-
-fn tensor(values: Vec<f32>, dims: impl Into<Vec<usize>>) -> FlexTensor {
-    FlexTensor::from_data(TensorData::new(values, dims.into()))
 }
 
 fn flex_forward(

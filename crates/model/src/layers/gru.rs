@@ -47,8 +47,12 @@ pub fn gru_cell(inputs: usize, size: usize, device: &Device) -> GruCell {
 impl GruCell {
     /// One step: x [B, I] and h [B, H] → h' [B, H].
     pub fn forward(&self, x: Tensor<2>, h: Tensor<2>) -> Tensor<2> {
+        self.forward_projected(self.input.forward(x), h)
+    }
+
+    /// One step from the input's projection `gi` = input(x) [B, 3H], computed beforehand.
+    pub fn forward_projected(&self, gi: Tensor<2>, h: Tensor<2>) -> Tensor<2> {
         let n = self.size;
-        let gi = self.input.forward(x);
         let gh = self.hidden.forward(h.clone());
         let gate = |t: &Tensor<2>, k: usize| t.clone().narrow(1, k * n, n);
         let r = sigmoid(gate(&gi, 0) + gate(&gh, 0));

@@ -3,7 +3,7 @@
 //! backward pass, a global gradient-norm clip, and an RMSprop update.
 
 use burn::module::{Module, ModuleVisitor, Param};
-use burn::optim::{GradientsParams, ModuleOptimizer, RmsPropConfig};
+use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Distribution, Tensor};
 use serde::{Deserialize, Serialize};
 
@@ -12,6 +12,7 @@ use crate::error::{ModelError, Result};
 use crate::network::{NeoNav, Outputs};
 use crate::training::batch::Batch;
 use crate::training::loss::{LossTerms, loss};
+use crate::training::rmsprop::FusedRmsProp;
 
 /// Optimiser settings (the paper's by default).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -95,13 +96,13 @@ pub fn warn_unless_kept(kept: &OptimConfig, asked: &OptimConfig) {
     }
 }
 
+/// PyTorch's RMSprop (no momentum unless asked, where burn's default has 0.9), in one pass
+/// per parameter (`training::rmsprop`).
 pub fn rmsprop(cfg: &OptimConfig) -> ModuleOptimizer {
-    // PyTorch's RMSprop has no momentum unless asked; burn's default has 0.9.
-    RmsPropConfig::new()
-        .with_alpha(cfg.alpha as f32)
-        .with_epsilon(cfg.epsilon as f32)
-        .with_momentum(0.0)
-        .init()
+    ModuleOptimizer::from(FusedRmsProp {
+        alpha: cfg.alpha as f32,
+        epsilon: cfg.epsilon as f32,
+    })
 }
 
 /// Forward pass of a training batch; returns the outputs and, for a generative variant,

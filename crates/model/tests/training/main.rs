@@ -26,6 +26,7 @@ mod actor_critic;
 mod backbone;
 mod checkpoints;
 mod memory;
+mod rmsprop;
 mod rollouts;
 mod runs;
 

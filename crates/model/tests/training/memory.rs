@@ -8,7 +8,9 @@ use burn::tensor::{Distribution, Tensor, TensorData};
 use neonav_env::episode::{Policy, StepInput};
 use neonav_model::acting::agent::Agent;
 use neonav_model::config::Memory;
-use neonav_model::memory::{SegmentRows, Sequences, unroll};
+use neonav_model::layers::gru::GruCell;
+use neonav_model::memory::{SegmentRows, Sequences, unroll, unroll_stepwise};
+use neonav_model::network::NeoNav;
 use neonav_model::training::rollouts::RolloutConfig;
 
 use super::*;
@@ -34,16 +36,20 @@ fn close(a: &[f32], b: &[f32]) -> bool {
             .all(|(x, y)| (x - y).abs() <= 1e-5 * (1.0 + y.abs()))
 }
 
-#[test]
-fn the_unroll_resets_where_episodes_begin_and_starts_from_stored_states() {
-    let dev = Device::flex();
-    let model = recurrent_tiny().init(&dev).unwrap();
+/// A recurrent network's cell, its state's width and its input's.
+fn cell_of(model: &NeoNav) -> (&GruCell, usize, usize) {
     let cell = model
         .memory
         .as_ref()
         .expect("a recurrent network has a cell");
-    let h = cell.size;
-    let inputs_width = cell.input.weight.dims()[0];
+    (cell, cell.size, cell.input.weight.dims()[0])
+}
+
+#[test]
+fn the_unroll_resets_where_episodes_begin_and_starts_from_stored_states() {
+    let dev = Device::flex();
+    let model = recurrent_tiny().init(&dev).unwrap();
+    let (cell, h, inputs_width) = cell_of(&model);
     // Three segments: 3 steps from a stored state with an episode beginning at the second,
     // 1 step that begins an episode (its stored state is ignored), 2 steps from a state.
     let state_a: Vec<f32> = (0..h).map(|i| 0.1 * i as f32 - 0.5).collect();
@@ -95,6 +101,104 @@ fn the_unroll_resets_where_episodes_begin_and_starts_from_stored_states() {
     }];
     let err = Sequences::new(&wrong, h, &dev).unwrap_err().to_string();
     assert!(err.contains("recurrent state"), "{err}");
+}
+
+#[test]
+fn the_recurrence_as_one_operation_matches_burns_steps_in_values_and_gradients() {
+    let dev = Device::flex().autodiff();
+    let model = recurrent_tiny().init(&dev).unwrap();
+    let (cell, h, inputs_width) = cell_of(&model);
+    // Segments of 5, 1, 3 and 5 steps: stored states, zeros, resets inside and at the start,
+    // two of the same length (their order in the state must not matter).
+    let state =
+        |seed: f32| -> Vec<f32> { (0..h).map(|i| (seed * (i as f32 + 1.0)).sin()).collect() };
+    let (s0, s1, s2) = (state(0.7), state(1.3), state(2.1));
+    let starts = [
+        vec![false, false, true, false, false],
+        vec![true],
+        vec![false, true, false],
+        vec![false, false, false, false, true],
+    ];
+    let segments = [
+        SegmentRows {
+            initial: Some(&s0),
+            episode_starts: &starts[0],
+        },
+        SegmentRows {
+            initial: Some(&s1),
+            episode_starts: &starts[1],
+        },
+        SegmentRows {
+            initial: None,
+            episode_starts: &starts[2],
+        },
+        SegmentRows {
+            initial: Some(&s2),
+            episode_starts: &starts[3],
+        },
+    ];
+    let rows_total: usize = starts.iter().map(Vec::len).sum();
+    let sequences = Sequences::new(&segments, h, &dev).unwrap();
+    let inputs = Tensor::<2>::random(
+        [rows_total, inputs_width],
+        Distribution::Normal(0.0, 1.0),
+        &dev,
+    )
+    .require_grad();
+    let weights = Tensor::<2>::random([rows_total, h], Distribution::Normal(0.0, 1.0), &dev);
+
+    let fused = unroll(cell, inputs.clone(), &sequences);
+    let stepwise = unroll_stepwise(cell, inputs.clone(), &sequences);
+    crate::common::assert_close(
+        &crate::common::values(fused.clone()),
+        &crate::common::values(stepwise.clone()),
+        "states",
+    );
+    let grads_fused = (fused * weights.clone()).sum().backward();
+    let grads_stepwise = (stepwise * weights).sum().backward();
+    let hidden_bias = cell
+        .hidden
+        .bias
+        .as_ref()
+        .expect("the hidden layer has a bias");
+    for (name, fused, stepwise) in [
+        (
+            "inputs",
+            inputs.grad(&grads_fused),
+            inputs.grad(&grads_stepwise),
+        ),
+        (
+            "input weight",
+            cell.input.weight.val().grad(&grads_fused),
+            cell.input.weight.val().grad(&grads_stepwise),
+        ),
+        (
+            "hidden weight",
+            cell.hidden.weight.val().grad(&grads_fused),
+            cell.hidden.weight.val().grad(&grads_stepwise),
+        ),
+    ] {
+        let (fused, stepwise) = (fused.expect(name), stepwise.expect(name));
+        crate::common::assert_close(
+            &crate::common::values(fused),
+            &crate::common::values(stepwise),
+            name,
+        );
+    }
+    let (fused, stepwise) = (
+        hidden_bias.val().grad(&grads_fused).expect("hidden bias"),
+        hidden_bias
+            .val()
+            .grad(&grads_stepwise)
+            .expect("hidden bias"),
+    );
+    let (fused, stepwise) = (
+        crate::common::values(fused),
+        crate::common::values(stepwise),
+    );
+    crate::common::assert_close(&fused, &stepwise, "hidden bias");
+    // The gradient is not trivially zero: the comparison above could not pass on empty work.
+    assert!(stepwise.iter().any(|v| v.abs() > 1e-3), "{stepwise:?}");
 }
 
 /// The corridor's step input at `view` for target 0.

@@ -13,12 +13,11 @@
 //!
 //! Layout: `x` [N, C, H, W], `weight` [O, C, k, k], output [N, O, OH, OW], all contiguous.
 
-mod matrix;
 mod patches;
 
 use rayon::prelude::*;
 
-use matrix::{MatRef, Scratch, matmul_into};
+use crate::layers::matrix::{MatRef, Scratch, matmul_into};
 use patches::{fold_add, gather_channels, scatter_channels, unfold_chunk};
 
 /// Columns of the patch matrix a chunk aims for: wide enough that the GEMM runs at speed,

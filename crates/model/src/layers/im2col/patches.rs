@@ -5,7 +5,7 @@
 //! between per-image blocks and one matrix for a chunk.
 
 use super::ConvShape;
-use super::matrix::Scratch;
+use crate::layers::matrix::Scratch;
 
 /// Each input row split by column phase, so that a kernel tap's reads along a row are one
 /// contiguous run: phase r of row (c, y) holds x[c, y, r], x[c, y, r + stride], …, in

@@ -1,5 +1,6 @@
-//! The two pieces under every pass: scratch buffers a thread reuses, and one GEMM call on
-//! strided matrix views (a transposed operand is a view, never a copy).
+//! The two pieces under this crate's own kernels (the convolution's passes in `im2col`, the
+//! recurrence in `recurrence`): scratch buffers a thread reuses, and one GEMM call on strided
+//! matrix views (a transposed operand is a view, never a copy).
 
 thread_local! {
     /// Buffers a thread has used and may reuse: a training step runs the same shapes again and
@@ -9,10 +10,10 @@ thread_local! {
 
 /// A buffer of `len` values from the thread's spares, returned to them on drop. Its contents
 /// are unspecified (whatever a previous use left, zeros where it grew): users overwrite it.
-pub(super) struct Scratch(Vec<f32>);
+pub(crate) struct Scratch(Vec<f32>);
 
 impl Scratch {
-    pub(super) fn new(len: usize) -> Self {
+    pub(crate) fn new(len: usize) -> Self {
         // `try_with`/`try_borrow_mut` rather than panicking: a thread being torn down, or a
         // borrow that is somehow live, just allocates.
         let spare = SPARE_BUFFERS
@@ -55,7 +56,7 @@ impl std::ops::DerefMut for Scratch {
 /// A row-major matrix view inside a slice, with an explicit row stride (a transposed view
 /// swaps the strides).
 #[derive(Clone, Copy)]
-pub(super) struct MatRef<'a> {
+pub(crate) struct MatRef<'a> {
     data: &'a [f32],
     rows: usize,
     cols: usize,
@@ -64,7 +65,7 @@ pub(super) struct MatRef<'a> {
 }
 
 impl<'a> MatRef<'a> {
-    pub(super) fn new(data: &'a [f32], rows: usize, cols: usize) -> Self {
+    pub(crate) fn new(data: &'a [f32], rows: usize, cols: usize) -> Self {
         MatRef {
             data,
             rows,
@@ -74,7 +75,7 @@ impl<'a> MatRef<'a> {
         }
     }
 
-    pub(super) fn transposed(self) -> Self {
+    pub(crate) fn transposed(self) -> Self {
         MatRef {
             data: self.data,
             rows: self.cols,
@@ -93,8 +94,21 @@ impl<'a> MatRef<'a> {
     }
 }
 
+/// Products of at least this many multiply-adds use every thread (flex's own threshold):
+/// below it, waking the pool costs more than the second core saves.
+const PARALLEL_PRODUCT: usize = 192 * 192 * 192;
+
+/// How to split an `m` × `k` by `k` × `n` product that nothing else runs beside.
+pub(crate) fn parallelism(m: usize, k: usize, n: usize) -> gemm::Parallelism {
+    if m * k * n >= PARALLEL_PRODUCT {
+        gemm::Parallelism::Rayon(0)
+    } else {
+        gemm::Parallelism::None
+    }
+}
+
 /// dst (rows × cols, row-major, contiguous) = lhs · rhs, or += when `accumulate`.
-pub(super) fn matmul_into(
+pub(crate) fn matmul_into(
     dst: &mut [f32],
     lhs: MatRef,
     rhs: MatRef,
