@@ -296,6 +296,15 @@ impl Trainer {
     /// One update on `batch`; fails only where the loss cannot be formed from it (an
     /// actor-critic term over a batch not read as segments).
     pub fn update(&mut self, batch: &Batch) -> Result<UpdateStats> {
+        // On one of rayon's threads, each parallel product or pass of the update shares its
+        // work with the other threads from there; called from outside the pool, every one of
+        // them would hand the work over and put the calling thread to sleep until it is
+        // done, a wake-up and a sleep per operation (about 4% of an update's time on two
+        // cores, in a profile of the recurrent recipe).
+        rayon::scope(|_| self.update_on_pool_thread(batch))
+    }
+
+    fn update_on_pool_thread(&mut self, batch: &Batch) -> Result<UpdateStats> {
         if self.step == 0 && self.model.phi.set_input_mean(&batch.images) {
             tracing::info!(
                 images = batch.images.dims()[0],
