@@ -41,8 +41,7 @@ pub struct Sequences {
     steps: Vec<(Tensor<1, Int>, Tensor<2>)>,
     /// For each batch row, its place in the outputs concatenated time step by time step.
     order: Tensor<1, Int>,
-    rows: usize,
-    /// The same layout as plain indices, for `layers::recurrence`.
+    /// The same layout as plain indices, for `layers::recurrence` (and the row count).
     schedule: Arc<Schedule>,
 }
 
@@ -132,14 +131,13 @@ impl Sequences {
             initial: Tensor::from_data(TensorData::new(initial, [segments.len(), width]), device),
             steps,
             order: Tensor::from_data(TensorData::new(order, [rows]), device),
-            rows,
             schedule,
         })
     }
 
     /// Rows of the batch this layout covers.
     pub fn rows(&self) -> usize {
-        self.rows
+        self.schedule.rows
     }
 }
 

@@ -299,8 +299,8 @@ impl Trainer {
         // On one of rayon's threads, each parallel product or pass of the update shares its
         // work with the other threads from there; called from outside the pool, every one of
         // them would hand the work over and put the calling thread to sleep until it is
-        // done, a wake-up and a sleep per operation (about 4% of an update's time on two
-        // cores, in a profile of the recurrent recipe).
+        // done, a wake-up and a sleep per operation (the recurrent recipe's update ran about
+        // 6% faster on a pool thread, median of five rounds on two cores).
         rayon::scope(|_| self.update_on_pool_thread(batch))
     }
 
